@@ -1,0 +1,36 @@
+# Controllers (eqs 24-44): abtsmc (default), tsmc, pidc, pid.
+/**:
+  ros__parameters:
+    controller_type: abtsmc
+    backstepping:
+      position_error_gain_per_s: 15.0       # k1
+      velocity_error_gain_per_s: 50.0       # k2
+      surface_gain: 6.0                     # Lambda
+      surface_exponent: 0.7777777777777778  # alpha = 7/9
+      reaching_exponent: 0.7142857142857143 # nu = 5/7
+      reaching_power_gain: 50.0             # lambda
+      reaching_linear_gain_per_s: 50.0      # rho
+      singularity_band_rad_s: 1.0e-3        # Lambda_s (not given in the paper)
+      rbf_learning_rate: 500.0              # Gamma1
+      rbf_weight_decay: 0.1                 # lambda1
+      rbf_width_deg: 15.0                   # r_j
+      rbf_centres_deg: [-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0]
+      leakage_learning_rate: 1500.0         # Gamma2
+      max_leakage_coefficient: 4.5e-10      # Ct bound behind the projection limits (eq 40)
+    pid:
+      proportional_gain_V_rad: 50.0         # kp
+      integral_gain_V_rad_s: 10.0           # ki
+      derivative_gain_V_s_rad: 1.3          # kd
+    model:                                  # the controller's model of the rig (Table 1)
+      inertia_kg_m2: 0.37
+      displacement_m3_rad: 1.2e-4
+      viscous_friction_N_m_s_rad: 45.0
+      supply_pressure_Pa: 10.0e+6
+      return_pressure_Pa: 0.1e+6
+      bulk_modulus_Pa: 1.5e+9
+      valve_gain_m3_s_V_sqrtPa: 2.0e-8
+      nominal_leakage_m5_N_s: 1.8e-12
+      chamber_1_initial_volume_m3: 1.2e-4
+      chamber_2_initial_volume_m3: 1.2e-4
+      valve_saturation_V: 10.0
+      valve_laminar_pressure_Pa: 1.0e+5

@@ -1,0 +1,114 @@
+"""Locating and reading the shipped config/ files (the same ones the nodes load).
+
+Layout (ROS 2 parameter files, nested keys become dotted parameter names):
+  config/rig.yaml         run-wide: control_period_s, scenario (all nodes read it)
+  config/plant.yaml       PlantParameters
+  config/fdi.yaml         threshold, LMI design parameters, model.* (the observer's model)
+  config/controller.yaml  controller_type, backstepping.*, pid.*, model.* (controller's model)
+  config/scenarios/*.yaml scenario files (plain YAML)
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+from .controllers import BacksteppingParameters, ControllerConfig, PidParameters
+from .nuio_design import NuioDesignParameters
+from .observer import FdiParameters
+from .parameters import ConfigError, PlantParameters, dataclass_subset, read_ros_parameter_file
+from .scenario import Scenario, load_scenario
+
+
+def config_dir() -> Path:
+    """$EHRA_CONFIG_DIR, else the source tree's config/, else the installed share dir."""
+    env = os.environ.get('EHRA_CONFIG_DIR')
+    if env:
+        return Path(env)
+    source = Path(__file__).resolve().parents[2] / 'config'
+    if source.is_dir():
+        return source
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory('ehra_ros')) / 'config'
+    except Exception:  # noqa: BLE001 - no ament index: fall through to a clear error
+        raise ConfigError('cannot find the ehra_ros config directory; set EHRA_CONFIG_DIR') from None
+
+
+def resolve_scenario(name_or_path: str) -> Path:
+    """'case3' -> config/scenarios/case3.yaml; anything with a suffix or slash is a path."""
+    if name_or_path.endswith(('.yaml', '.yml')) or os.sep in name_or_path:
+        return Path(name_or_path)
+    return config_dir() / 'scenarios' / f'{name_or_path}.yaml'
+
+
+def flatten(values: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """{'a': {'b': 1}} -> {'a.b': 1}, the way ROS 2 names nested parameters."""
+    flat = {}
+    for key, value in values.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def section(flat: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+    """The entries of ``flat`` under 'prefix.' with the prefix removed."""
+    start = prefix + '.'
+    return {k[len(start):]: v for k, v in flat.items() if k.startswith(start)}
+
+
+def _tupled(values: dict) -> dict:
+    return {k: tuple(float(x) for x in v) if isinstance(v, list) else v for k, v in values.items()}
+
+
+def controller_config_from(flat: Mapping[str, Any], source: str = '') -> ControllerConfig:
+    return ControllerConfig(
+        controller_type=str(flat.get('controller_type', 'abtsmc')),
+        backstepping=dataclass_subset(BacksteppingParameters, _tupled(section(flat, 'backstepping')), source),
+        pid=dataclass_subset(PidParameters, section(flat, 'pid'), source),
+        model=dataclass_subset(PlantParameters, section(flat, 'model'), source))
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    control_period_s: float
+    scenario: Scenario
+    plant: PlantParameters
+    fdi: FdiParameters
+    nuio_design: NuioDesignParameters
+    fdi_model: PlantParameters
+    controller: ControllerConfig
+
+
+def read_flat(name: str, directory: Path | None = None) -> dict[str, Any]:
+    return flatten(read_ros_parameter_file((directory or config_dir()) / f'{name}.yaml'))
+
+
+def load_rig_config(scenario: str | None = None, controller_type: str | None = None,
+                    control_period_s: float | None = None, directory: Path | None = None) -> RigConfig:
+    """The full configuration of a run from config/ files, with optional overrides."""
+    rig = read_flat('rig', directory)
+    plant = read_flat('plant', directory)
+    fdi = read_flat('fdi', directory)
+    controller = read_flat('controller', directory)
+    if controller_type is not None:
+        controller['controller_type'] = controller_type
+    period = float(control_period_s if control_period_s is not None else rig['control_period_s'])
+    return RigConfig(
+        control_period_s=period,
+        scenario=load_scenario(resolve_scenario(scenario or str(rig['scenario']))),
+        plant=dataclass_subset(PlantParameters, plant, 'plant.yaml'),
+        fdi=dataclass_subset(FdiParameters, fdi, 'fdi.yaml'),
+        nuio_design=dataclass_subset(NuioDesignParameters, fdi, 'fdi.yaml'),
+        fdi_model=dataclass_subset(PlantParameters, section(fdi, 'model'), 'fdi.yaml'),
+        controller=controller_config_from(controller, 'controller.yaml'))
+
+
+def dataclass_defaults(cls) -> dict[str, Any]:
+    obj = cls()
+    return {f.name: getattr(obj, f.name) for f in fields(cls)}

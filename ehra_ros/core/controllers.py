@@ -1,0 +1,217 @@
+"""The paper's four controllers (eqs 24-44 and the PID baselines).
+
+Every controller sees only what a rig controller sees: the measured sample (angle with
+sensor fault, velocity, both pressures), the FDI output and the reference.  ``compute``
+returns the saturated valve command u [V] and then updates the controller's own states
+(adaptive weights, integrators) by forward Euler over the control period.
+
+Internal units: rad, rad/s, x3 = A (P1 - P2) / J [rad/s^2]; RBF inputs in deg and deg/s
+because the paper's centres and width are given in those units.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .observer import FdiOutput
+from .parameters import DEG, ConfigError, PlantParameters, info, validate
+from .plant import SensorSample
+
+CONTROLLER_TYPES = ('abtsmc', 'tsmc', 'pidc', 'pid')
+
+
+@dataclass(frozen=True)
+class BacksteppingParameters:
+    """ABTSMC / TSMC gains (paper Sec. IV.A); paper symbols in brackets."""
+
+    position_error_gain_per_s: float = info(15.0, '[k1] virtual-control gain of z1 [1/s]', 0.0, exclusive_minimum=True)
+    velocity_error_gain_per_s: float = info(50.0, '[k2] virtual-control gain of z2 [1/s]', 0.0, exclusive_minimum=True)
+    surface_gain: float = info(6.0, '[Lambda] gain of z2^alpha in the sliding surface', 0.0, exclusive_minimum=True)
+    surface_exponent: float = info(7.0 / 9.0, '[alpha = alpha1/alpha2] surface exponent, in (1/2, 1)', 0.5, 1.0,
+                                   exclusive_minimum=True)
+    reaching_exponent: float = info(5.0 / 7.0, '[nu] exponent of the fast terminal reaching law, in (0, 1)', 0.0, 1.0,
+                                    exclusive_minimum=True)
+    reaching_power_gain: float = info(50.0, '[lambda] gain of |s|^nu sign(s) [SI]', 0.0)
+    reaching_linear_gain_per_s: float = info(50.0, '[rho] gain of s in the reaching law [1/s]', 0.0)
+    singularity_band_rad_s: float = info(1.0e-3, '[Lambda_s] |z2| below which eq 44 uses the polynomial '
+                                          '(paper gives no value) [rad/s]', 0.0, 1.0, exclusive_minimum=True)
+    rbf_learning_rate: float = info(500.0, '[Gamma1] RBF weight adaptation gain', 0.0)
+    rbf_weight_decay: float = info(0.1, '[lambda1] sigma-modification of the RBF weights', 0.0)
+    rbf_width_deg: float = info(15.0, '[r_j] width of every Gaussian basis function [deg]', 0.0,
+                                exclusive_minimum=True)
+    rbf_centres_deg: tuple = (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
+    leakage_learning_rate: float = info(1500.0, '[Gamma2] adaptation gain of f_a_hat (eq 39)', 0.0)
+    max_leakage_coefficient: float = info(4.5e-10, 'largest fault leakage Ct the projection bounds admit '
+                                          '[m^4/(N^0.5 s)]', 0.0)
+
+    def __post_init__(self):
+        validate(self)
+        if len(self.rbf_centres_deg) == 0:
+            raise ConfigError('rbf_centres_deg must hold at least one centre')
+
+
+@dataclass(frozen=True)
+class PidParameters:
+    proportional_gain_V_rad: float = info(50.0, '[kp] [V/rad]', 0.0)
+    integral_gain_V_rad_s: float = info(10.0, '[ki] [V/(rad s)]', 0.0)
+    derivative_gain_V_s_rad: float = info(1.3, '[kd] [V s/rad]', 0.0)
+
+    def __post_init__(self):
+        validate(self)
+
+
+class BacksteppingTsmc:
+    """ABTSMC (eqs 24-44) with RBF network and projection law; TSMC without them.
+
+    Reference derivatives are analytic; the unknown acceleration terms in the derivatives
+    of the virtual controls use the model x2' = x3 + h(x2) + d_hat.  Eq 44 as printed is
+    not continuous at |z2| = Lambda_s (it mixes nu with alpha and drops Lambda); we use
+    the C1 version Lambda (k1s z2 + k2s z2^2 sign z2), k1s = (2 - alpha) Ls^(alpha-1),
+    k2s = (alpha - 1) Ls^(alpha-2), which equals Lambda |z2|^alpha sign(z2) and its slope
+    at |z2| = Ls.  The projection bounds of eq 40 follow from eq 9:
+    |f_a| <= Ct_max beta_e A / J (1/V01 + 1/V02) sqrt(Ps - Pr).
+    """
+
+    def __init__(self, gains: BacksteppingParameters, model: PlantParameters, period_s: float, adaptive: bool):
+        self.gains, self.model, self.period_s, self.adaptive = gains, model, period_s, adaptive
+        self.weights = [0.0] * len(gains.rbf_centres_deg)
+        self.leakage_estimate = 0.0  # f_a_hat [rad/s^3]
+        m = model
+        self.leakage_bound = (gains.max_leakage_coefficient * m.bulk_modulus_Pa * m.displacement_m3_rad
+                              / m.inertia_kg_m2 * (1.0 / m.chamber_1_initial_volume_m3
+                                                   + 1.0 / m.chamber_2_initial_volume_m3)
+                              * math.sqrt(m.supply_pressure_Pa - m.return_pressure_Pa))
+        ls, alpha = gains.singularity_band_rad_s, gains.surface_exponent
+        self._k1s = (2.0 - alpha) * ls ** (alpha - 1.0)
+        self._k2s = (alpha - 1.0) * ls ** (alpha - 2.0)
+        self.last_disturbance_estimate = 0.0
+
+    def surface_term(self, z2: float) -> tuple[float, float]:
+        """sigma(z2) of eq 43-44 and its derivative d sigma / d z2."""
+        g = self.gains
+        magnitude = abs(z2)
+        sign = 1.0 if z2 > 0.0 else (-1.0 if z2 < 0.0 else 0.0)
+        if magnitude > g.singularity_band_rad_s:
+            power = magnitude ** g.surface_exponent
+            return g.surface_gain * power * sign, g.surface_gain * g.surface_exponent * power / magnitude
+        return (g.surface_gain * (self._k1s * z2 + self._k2s * z2 * z2 * sign),
+                g.surface_gain * (self._k1s + 2.0 * self._k2s * magnitude))
+
+    def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
+        g, m = self.gains, self.model
+        r, r_d, r_dd, r_ddd = reference
+        x1 = fdi.selected_angle_rad
+        x2 = sample.velocity_rad_s
+        p1, p2 = sample.chamber_1_pressure_Pa, sample.chamber_2_pressure_Pa
+        area, inertia = m.displacement_m3_rad, m.inertia_kg_m2
+        b_over_j = m.viscous_friction_N_m_s_rad / inertia
+        x3 = area * (p1 - p2) / inertia
+        k1, k2 = g.position_error_gain_per_s, g.velocity_error_gain_per_s
+
+        # RBF network d_hat = W^T phi(x_bar1, x2) (eqs 30-31), inputs in deg, deg/s.
+        width_sq = g.rbf_width_deg * g.rbf_width_deg
+        in_1, in_2 = x1 / DEG, x2 / DEG
+        if self.adaptive:
+            phi = [math.exp(-((in_1 - c) ** 2 + (in_2 - c) ** 2) / (2.0 * width_sq)) for c in g.rbf_centres_deg]
+            d_hat = sum(w * p for w, p in zip(self.weights, phi))
+        else:
+            phi, d_hat = None, 0.0
+
+        z1 = x1 - r
+        x2d = -k1 * z1 + r_d                                  # eq 26
+        accel = x3 - b_over_j * x2 + d_hat                    # model of x2'
+        x2d_dot = -k1 * (x2 - r_d) + r_dd
+        z2 = x2 - x2d
+        z2_dot = accel - x2d_dot
+        x3d = b_over_j * x2 - k2 * z2 - d_hat + x2d_dot        # eq 29
+        x2d_ddot = -k1 * (accel - r_dd) + r_ddd
+        if self.adaptive:
+            weight_rates = [g.rbf_learning_rate * (p * z2 - g.rbf_weight_decay * w)   # eq 33
+                            for w, p in zip(self.weights, phi)]
+            in_rate_1, in_rate_2 = x2 / DEG, accel / DEG
+            phi_dot = [-p * ((in_1 - c) * in_rate_1 + (in_2 - c) * in_rate_2) / width_sq
+                       for p, c in zip(phi, g.rbf_centres_deg)]
+            d_hat_dot = (sum(wr * p for wr, p in zip(weight_rates, phi))
+                         + sum(w * pd for w, pd in zip(self.weights, phi_dot)))
+        else:
+            weight_rates, d_hat_dot = None, 0.0
+        x3d_dot = b_over_j * accel - k2 * z2_dot - d_hat_dot + x2d_ddot
+        z3 = x3 - x3d
+        sigma, sigma_slope = self.surface_term(z2)
+        s = z3 + sigma                                       # eqs 43-44
+
+        v1 = m.chamber_1_initial_volume_m3 + area * x1
+        v2 = m.chamber_2_initial_volume_m3 - area * x1
+        inverse_volumes = 1.0 / v1 + 1.0 / v2
+        f = -(m.bulk_modulus_Pa * area * area * x2 / inertia + m.nominal_leakage_m5_N_s * m.bulk_modulus_Pa * x3) \
+            * inverse_volumes
+        reaching = -g.reaching_linear_gain_per_s * s - g.reaching_power_gain * abs(s) ** g.reaching_exponent * (
+            1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0))
+        # g(x1) u must equal this (eq 38); g > 0, so sign(u) = sign(demand) fixes R1, R2.
+        demand = -f - self.leakage_estimate + x3d_dot - sigma_slope * z2_dot + reaching
+        u = demand / self.valve_input_gain(demand >= 0.0, p1, p2, v1, v2)
+        u = min(max(u, -m.valve_saturation_V), m.valve_saturation_V)
+
+        if self.adaptive:
+            period = self.period_s
+            self.weights = [w + period * wr for w, wr in zip(self.weights, weight_rates)]
+            estimate = self.leakage_estimate + period * g.leakage_learning_rate * s     # eqs 39-40
+            self.leakage_estimate = min(max(estimate, -self.leakage_bound), self.leakage_bound)
+        self.last_disturbance_estimate = d_hat
+        return u
+
+    def valve_input_gain(self, opening: bool, p1: float, p2: float, v1: float, v2: float) -> float:
+        """g(x1) of eq 8 [rad/s^3 per V]; pressure drops floored at the laminar transition."""
+        m = self.model
+        floor = m.valve_laminar_pressure_Pa
+        if opening:
+            drop_1, drop_2 = m.supply_pressure_Pa - p1, p2 - m.return_pressure_Pa
+        else:
+            drop_1, drop_2 = p1 - m.return_pressure_Pa, m.supply_pressure_Pa - p2
+        r1, r2 = math.sqrt(max(drop_1, floor)), math.sqrt(max(drop_2, floor))
+        return m.bulk_modulus_Pa * m.valve_gain_m3_s_V_sqrtPa * m.displacement_m3_rad / m.inertia_kg_m2 * (
+            r1 / v1 + r2 / v2)
+
+
+class Pid:
+    """u = kp e + ki int(e) + kd de/dt, e = q_d - position [rad]; de/dt by backward difference.
+
+    ``use_observer`` True (PIDC): position = x_bar_1 of eq 23; False (PID): the measured
+    angle.  The backward difference kicks when x_bar_1 switches at detection: the pulse
+    the paper reports for PIDC.
+    """
+
+    def __init__(self, gains: PidParameters, model: PlantParameters, period_s: float, use_observer: bool):
+        self.gains, self.period_s, self.use_observer = gains, period_s, use_observer
+        self.saturation_V = model.valve_saturation_V
+        self.integral = 0.0
+        self._previous_error = None
+
+    def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
+        position = fdi.selected_angle_rad if self.use_observer else sample.angle_rad
+        error = reference[0] - position
+        self.integral += self.period_s * error
+        rate = 0.0 if self._previous_error is None else (error - self._previous_error) / self.period_s
+        self._previous_error = error
+        g = self.gains
+        u = g.proportional_gain_V_rad * error + g.integral_gain_V_rad_s * self.integral + g.derivative_gain_V_s_rad * rate
+        return min(max(u, -self.saturation_V), self.saturation_V)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything a controller is built from (controller.yaml)."""
+
+    controller_type: str = 'abtsmc'
+    backstepping: BacksteppingParameters = field(default_factory=BacksteppingParameters)
+    pid: PidParameters = field(default_factory=PidParameters)
+    model: PlantParameters = field(default_factory=PlantParameters)
+
+
+def make_controller(config: ControllerConfig, period_s: float):
+    kind = config.controller_type
+    if kind in ('abtsmc', 'tsmc'):
+        return BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=(kind == 'abtsmc'))
+    if kind in ('pidc', 'pid'):
+        return Pid(config.pid, config.model, period_s, use_observer=(kind == 'pidc'))
+    raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')

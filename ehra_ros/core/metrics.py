@@ -1,0 +1,95 @@
+"""Tracking and FDI metrics of a run, from time series (in-process runs and bags alike).
+
+The paper's L2[e] = sqrt((1/T) integral e^2 dt) of the TRUE angle error in degrees; with
+samples every T_s over a duration T = n T_s this is the RMS of the samples.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .parameters import DEG
+
+# Paper Sec. IV.B, L2[e] in deg (the text calls them IAE in places; the formula is L2).
+PAPER_L2_DEG = {
+    1: {'pid': 8.56, 'pidc': 0.43, 'tsmc': 0.28, 'abtsmc': 0.24},
+    2: {'pid': 8.6, 'pidc': 0.46, 'tsmc': 0.32, 'abtsmc': 0.24},
+    3: {'pid': 8.8, 'pidc': 0.49, 'tsmc': 0.82, 'abtsmc': 0.25},
+}
+
+
+@dataclass
+class RunMetrics:
+    case: int | None
+    controller: str
+    l2_error_deg: float
+    paper_l2_error_deg: float | None
+    iae_deg_s: float
+    max_abs_error_deg: float
+    detection_time_s: float | None
+    false_alarms_before_onset: int
+    fault_estimate_rmse_deg: float | None
+    max_abs_command_V: float
+    duration_s: float
+    samples: int
+
+    def to_dict(self) -> dict:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
+
+
+def case_number(name: str) -> int | None:
+    digits = ''.join(ch for ch in name if ch.isdigit())
+    return int(digits) if name.startswith('case') and digits else None
+
+
+def compute_metrics(*, time_s, true_angle_rad, reference_rad, command_V, fault_flag, fault_estimate_rad,
+                    true_sensor_fault_rad, sample_period_s: float, sensor_fault_onset_s: float | None,
+                    scenario_name: str, controller: str) -> RunMetrics:
+    t = np.asarray(time_s, dtype=float)
+    error_deg = (np.asarray(true_angle_rad) - np.asarray(reference_rad)) / DEG
+    flag = np.asarray(fault_flag, dtype=bool)
+    n = len(t)
+    onset = sensor_fault_onset_s
+    if onset is None:
+        detection, false_alarms = (float(t[flag][0]) if flag.any() else None), int(flag.sum() > 0)
+        rmse = None
+    else:
+        after = t >= onset
+        detected_after = flag & after
+        detection = float(t[detected_after][0]) if detected_after.any() else None
+        false_alarms = _rising_edges(flag & ~after)
+        estimate_error = (np.asarray(fault_estimate_rad) - np.asarray(true_sensor_fault_rad))[after] / DEG
+        rmse = float(np.sqrt(np.mean(estimate_error ** 2))) if estimate_error.size else None
+    case = case_number(scenario_name)
+    return RunMetrics(
+        case=case, controller=controller,
+        l2_error_deg=float(np.sqrt(np.mean(error_deg ** 2))),
+        paper_l2_error_deg=PAPER_L2_DEG.get(case, {}).get(controller),
+        iae_deg_s=float(np.sum(np.abs(error_deg)) * sample_period_s),
+        max_abs_error_deg=float(np.max(np.abs(error_deg))),
+        detection_time_s=detection, false_alarms_before_onset=false_alarms,
+        fault_estimate_rmse_deg=rmse,
+        max_abs_command_V=float(np.max(np.abs(np.asarray(command_V)))),
+        duration_s=float(n * sample_period_s), samples=n)
+
+
+def _rising_edges(flag: np.ndarray) -> int:
+    if flag.size == 0:
+        return 0
+    return int(flag[0]) + int(np.count_nonzero(flag[1:] & ~flag[:-1]))
+
+
+def format_table(rows: list[RunMetrics]) -> str:
+    """Text table: one row per run, our L2 beside the paper's."""
+    header = (f'{"case":>4} {"controller":<10} {"L2 [deg]":>9} {"paper":>7} {"IAE [deg s]":>11} '
+              f'{"max|e| [deg]":>12} {"detect [s]":>10} {"max|u| [V]":>10}')
+    lines = [header, '-' * len(header)]
+    for r in rows:
+        paper = '-' if r.paper_l2_error_deg is None else f'{r.paper_l2_error_deg:.2f}'
+        detect = 'never' if r.detection_time_s is None else f'{r.detection_time_s:.3f}'
+        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {r.l2_error_deg:>9.3f} '
+                     f'{paper:>7} {r.iae_deg_s:>11.3f} {r.max_abs_error_deg:>12.3f} {detect:>10} '
+                     f'{r.max_abs_command_V:>10.2f}')
+    return '\n'.join(lines)

@@ -1,0 +1,84 @@
+"""Run-time NUIO (eqs 13, 14) with the detection rule (23); no cvxpy import here.
+
+Discretisation: forward Euler at the control period T,
+    x_hat_k = z_k + N y_k,   z_{k+1} = z_k + T (M xi(x_hat_k) + L (y_k - C x_hat_k)).
+M passes only xi_1 = x2 (M's columns 2-4 are zero; checked at construction), so the
+observer never needs the valve command u.  Started at z_0 = [y1, 0, 0, -y1] (no fault
+at t = 0), the output error stays exactly 0 and x_hat_1 is the dead-reckoned angle
+y1(0) + T sum(y2): the only information on q that a sensor fault with unknown input zeta
+leaves (see nuio_design).  Units: angles rad, x3 = A (P1 - P2) / J [rad/s^2].
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from .nuio_design import NuioDesign
+from .parameters import DEG, PlantParameters, info, validate
+from .plant import SensorSample
+
+
+@dataclass(frozen=True)
+class FdiParameters:
+    threshold_deg: float = info(5.0, 'chi: |f_s_hat| at and above which a sensor fault is flagged [deg]', 0.0,
+                                180.0, exclusive_minimum=True)
+
+    def __post_init__(self):
+        validate(self)
+
+
+class FdiOutput(NamedTuple):
+    time_s: float
+    estimated_angle_rad: float      # x_hat_1
+    fault_estimate_rad: float       # f_s_hat = x_hat_4
+    fault_detected: bool            # |f_s_hat| >= chi
+    selected_angle_rad: float       # x_bar_1 of eq 23
+    sensor_valid: bool              # False while a read-out is NaN/inf (estimates held)
+
+
+class Nuio:
+    """The observer with its fault detector; ``update(measured)`` once per sample."""
+
+    def __init__(self, design: NuioDesign, params: FdiParameters, model: PlantParameters, period_s: float):
+        if any(abs(design.M[i][j]) > 1e-12 for i in range(4) for j in (1, 2, 3)):
+            raise ValueError('NUIO needs M with zero columns 2-4 (it would then need u and f, g)')
+        self.params = params
+        self.period_s = period_s
+        self.threshold_rad = params.threshold_deg * DEG
+        self._m = [[float(v) for v in row] for row in design.M]
+        self._n = [[float(v) for v in row] for row in design.N]
+        self._l = [[float(v) for v in row] for row in design.L]
+        self._c = [[float(v) for v in row] for row in design.C]
+        self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
+        self._z = None
+        self._last = None
+
+    def outputs_y(self, sample: SensorSample) -> tuple[float, float, float]:
+        """y = [q + f_s, q_dot, A (P1 - P2) / J] from a measured sample."""
+        return (sample.angle_rad, sample.velocity_rad_s,
+                self._pressure_to_x3 * (sample.chamber_1_pressure_Pa - sample.chamber_2_pressure_Pa))
+
+    def update(self, sample: SensorSample) -> FdiOutput:
+        y = self.outputs_y(sample)
+        if not all(math.isfinite(v) for v in y):
+            return self._held(sample.time_s)
+        if self._z is None:
+            self._z = [y[0], 0.0, 0.0, -y[0]]
+        z, n_mat, l_mat, c_mat, m_mat = self._z, self._n, self._l, self._c, self._m
+        x_hat = [z[i] + n_mat[i][0] * y[0] + n_mat[i][1] * y[1] + n_mat[i][2] * y[2] for i in range(4)]
+        innovation = [y[r] - sum(c_mat[r][i] * x_hat[i] for i in range(4)) for r in range(3)]
+        xi_1 = x_hat[1]  # the only component of xi that M passes
+        period = self.period_s
+        self._z = [z[i] + period * (m_mat[i][0] * xi_1 + l_mat[i][0] * innovation[0] + l_mat[i][1] * innovation[1]
+                                    + l_mat[i][2] * innovation[2]) for i in range(4)]
+        fault = x_hat[3]
+        detected = abs(fault) >= self.threshold_rad
+        out = FdiOutput(sample.time_s, x_hat[0], fault, detected, x_hat[0] if detected else y[0], True)
+        self._last = out
+        return out
+
+    def _held(self, time_s: float) -> FdiOutput:
+        if self._last is None:
+            return FdiOutput(time_s, math.nan, 0.0, False, math.nan, False)
+        return self._last._replace(time_s=time_s, sensor_valid=False)
