@@ -127,7 +127,11 @@ class EhraPlant:
         mid = 0.5 * (params.supply_pressure_Pa + params.return_pressure_Pa)
         # Hydrostatic equilibrium at rest: u = 0, both chambers at the mean pressure.
         self.state = (params.initial_angle_rad, 0.0, mid, mid)
-        self.time_s = 0.0
+        self.step_index = 0  # time is step_index * period: no accumulated rounding
+
+    @property
+    def time_s(self) -> float:
+        return self.step_index * self.control_period_s
 
     def sample(self) -> SensorSample:
         q, w, p1, p2 = self.state
@@ -151,7 +155,7 @@ class EhraPlant:
             self._checked_leakage = faults.leakage_coefficient
         u = self.saturate(command_V)
         self.state = _rk4_period(self.state, u, faults, self.params, self.substeps)
-        self.time_s += self.control_period_s
+        self.step_index += 1
 
     def linearised_eigenvalues(self, state=None, command_V: float = 0.0, faults: ActuatorFaults = NO_FAULTS):
         """Eigenvalues [1/s] of the finite-difference Jacobian at ``state``."""

@@ -49,13 +49,11 @@ def run(config: RigConfig) -> RunResult:
     rig = Rig(config)
     plant, injector, nuio, controller = rig.plant, rig.injector, rig.nuio, rig.controller
     reference = config.scenario.reference
-    period = config.control_period_s
     rows = []
     append = rows.append
     adaptive_estimates = hasattr(controller, 'leakage_estimate')
     for k in range(rig.steps):
         raw = plant.sample()
-        raw = raw._replace(time_s=k * period)  # exact sample times, no accumulated rounding
         measured, actuator, truth = injector.step(raw)
         fdi = nuio.update(measured)
         ref = reference(raw.time_s)

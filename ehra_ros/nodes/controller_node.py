@@ -1,0 +1,84 @@
+"""controller node: ABTSMC (default), TSMC, PIDC or PID from ehra_ros.core.controllers.
+
+Pairs each measured sample with the FDI's flag and estimated angle for that sample (FIFO
+queues: exactly one of each per step, reliable QoS), forms x_bar_1 of eq 23 and
+publishes the valve command [V] and its internal estimates.
+"""
+from __future__ import annotations
+
+import collections
+import sys
+
+from rclpy.node import Node
+from std_msgs.msg import Bool, Float64, Float64MultiArray
+
+from .. import topics
+from ..core.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, PidParameters, \
+    make_controller
+from ..core.observer import FdiOutput
+from ..core.parameters import PlantParameters
+from ..core.plant import SensorSample
+from ..ros_common import STEP_QOS, ParameterSpec, declare_parameters, run_node
+from .graph_support import Announcer, LayoutPublisher, declare_dataclass, declare_rig_parameters, subscriber_need
+
+
+class Controller(Node):
+    def __init__(self):
+        super().__init__('controller')
+        self.rig = declare_rig_parameters(self)
+        kind = declare_parameters(self, [ParameterSpec(
+            'controller_type', 'abtsmc', f'one of {", ".join(CONTROLLER_TYPES)}')])['controller_type']
+        config = ControllerConfig(
+            controller_type=kind,
+            backstepping=declare_dataclass(self, BacksteppingParameters, 'backstepping.'),
+            pid=declare_dataclass(self, PidParameters, 'pid.'),
+            model=declare_dataclass(self, PlantParameters, 'model.'))
+        self.controller = make_controller(config, self.rig.control_period_s)
+        self.reference = self.rig.scenario.reference
+        self.measured = collections.deque()
+        self.flags = collections.deque()
+        self.angles = collections.deque()
+        self.command_pub = self.create_publisher(Float64, topics.VALVE_COMMAND, STEP_QOS)
+        self.state_pub = LayoutPublisher(self, topics.CONTROLLER_STATE, STEP_QOS)
+        self.create_subscription(Float64MultiArray, topics.MEASURED_SENSORS, self.on_measured, STEP_QOS)
+        self.create_subscription(Bool, topics.FAULT_FLAG, self.on_flag, STEP_QOS)
+        self.create_subscription(Float64, topics.ESTIMATED_ANGLE, self.on_angle, STEP_QOS)
+        self.command = Float64()
+        recording = self.rig.recording
+        self.announcer = Announcer(self, [
+            (self.command_pub, subscriber_need(1, recording)),
+            (self.state_pub.publisher, subscriber_need(0, recording)),
+        ], {'controller': config})
+
+    def on_measured(self, msg: Float64MultiArray) -> None:
+        self.measured.append(SensorSample(*msg.data))
+        self.try_compute()
+
+    def on_flag(self, msg: Bool) -> None:
+        self.flags.append(msg.data)
+        self.try_compute()
+
+    def on_angle(self, msg: Float64) -> None:
+        self.angles.append(msg.data)
+        self.try_compute()
+
+    def try_compute(self) -> None:
+        while self.measured and self.flags and self.angles:
+            sample, detected, estimate = self.measured.popleft(), self.flags.popleft(), self.angles.popleft()
+            fdi = FdiOutput(sample.time_s, estimate, float('nan'), detected,
+                            estimate if detected else sample.angle_rad, True)
+            reference = self.reference(sample.time_s)
+            u = self.controller.compute(sample, fdi, reference)
+            self.command.data = u
+            self.command_pub.publish(self.command)
+            self.state_pub.publish([sample.time_s, fdi.selected_angle_rad, reference[0],
+                                    getattr(self.controller, 'last_disturbance_estimate', 0.0),
+                                    getattr(self.controller, 'leakage_estimate', 0.0), float(detected)])
+
+
+def main(args=None):
+    sys.exit(run_node(Controller, args))
+
+
+if __name__ == '__main__':
+    main()
