@@ -3,6 +3,7 @@
     ehra sim --case 3 --controller abtsmc [--control-period 0.001] [--json]
     ehra sim --table [--json]
     ehra nuio [--json]
+    ehra analyze BAG... [--json]
 """
 from __future__ import annotations
 
@@ -89,6 +90,31 @@ def cmd_nuio(args) -> int:
     return 0
 
 
+def cmd_analyze(args) -> int:
+    from .bag_analysis import BagError, read_bag, run_metrics
+    from .core.metrics import format_table
+
+    rows, failed = [], 0
+    for path in args.bags:
+        try:
+            run = read_bag(path)
+            metrics = run_metrics(run)
+        except BagError as exc:
+            print(f'ehra analyze: error: {exc}', file=sys.stderr)
+            failed += 1
+            continue
+        for note in run.notes:
+            print(f'ehra analyze: {path}: {note}', file=sys.stderr)
+        rows.append((str(path), metrics))
+    if args.json:
+        print(json.dumps([dict(m.to_dict(), bag=p) for p, m in rows], indent=1))
+    elif rows:
+        for path, _ in rows:
+            print(f'bag: {path}')
+        print(format_table([m for _, m in rows]))
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='ehra', description=__doc__.split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
@@ -104,6 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
     nuio = sub.add_parser('nuio', help='design the NUIO (rank test, LMIs) and compare with the paper')
     nuio.add_argument('--json', action='store_true')
     nuio.set_defaults(func=cmd_nuio)
+    analyze = sub.add_parser('analyze', help='metrics of recorded bags')
+    analyze.add_argument('bags', nargs='+', metavar='BAG')
+    analyze.add_argument('--json', action='store_true')
+    analyze.set_defaults(func=cmd_analyze)
     return parser
 
 

@@ -210,12 +210,14 @@ def _make_derivative(p: PlantParameters, u: float, faults: ActuatorFaults):
         if v2 < v2_min:
             v2 = v2_min
         load = p1 - p2
+        # Valve pressure drops sit far above the laminar band in normal operation: take the
+        # plain sqrt there and call the regularised form only near zero drop.
         if opening:
-            q1 = valve_flow_gain * rsqrt(ps - p1, lam)
-            q2 = valve_flow_gain * rsqrt(p2 - pr, lam)
+            drop_1, drop_2 = ps - p1, p2 - pr
         else:
-            q1 = valve_flow_gain * rsqrt(p1 - pr, lam)
-            q2 = valve_flow_gain * rsqrt(ps - p2, lam)
+            drop_1, drop_2 = p1 - pr, ps - p2
+        q1 = valve_flow_gain * (sqrt(drop_1) if drop_1 >= lam else rsqrt(drop_1, lam))
+        q2 = valve_flow_gain * (sqrt(drop_2) if drop_2 >= lam else rsqrt(drop_2, lam))
         leakage = c0 * load
         if ct:
             leakage += ct * rsqrt(load, lam_leak)
