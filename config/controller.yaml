@@ -2,6 +2,7 @@
 /**:
   ros__parameters:
     controller_type: abtsmc
+    invalid_input_hold_s: 0.02            # NaN/inf input: hold last command this long, then 0 V
     backstepping:
       position_error_gain_per_s: 15.0       # k1
       velocity_error_gain_per_s: 50.0       # k2

@@ -30,7 +30,7 @@ TRUTH_STATE_FIELDS = ('sample_time_s', 'angle_rad', 'velocity_rad_s', 'chamber_1
                       'chamber_2_pressure_Pa', 'reference_rad')
 TRUTH_FAULT_FIELDS = ('sample_time_s', 'sensor_fault_rad', 'leakage_coefficient_m4_sqrtN_s', 'disturbance_rad_s2')
 CONTROLLER_STATE_FIELDS = ('sample_time_s', 'selected_angle_rad', 'reference_rad', 'disturbance_estimate_rad_s2',
-                           'leakage_estimate_rad_s3', 'sensor_fault_flagged')
+                           'leakage_estimate_rad_s3', 'sensor_fault_flagged', 'input_valid')
 
 LAYOUTS = {RAW_SENSORS: SENSOR_FIELDS, MEASURED_SENSORS: SENSOR_FIELDS, ACTUATOR_FAULTS: ACTUATOR_FAULT_FIELDS,
            TRUTH_STATE: TRUTH_STATE_FIELDS, TRUTH_FAULTS: TRUTH_FAULT_FIELDS,

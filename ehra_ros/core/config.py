@@ -17,7 +17,7 @@ from typing import Any, Mapping
 from .controllers import BacksteppingParameters, ControllerConfig, PidParameters
 from .nuio_design import NuioDesignParameters
 from .observer import FdiParameters
-from .parameters import ConfigError, PlantParameters, dataclass_subset, read_ros_parameter_file
+from .parameters import ConfigError, PlantParameters, dataclass_subset, read_ros_parameter_file, reject_unknown
 from .scenario import Scenario, load_scenario
 
 
@@ -62,14 +62,11 @@ def section(flat: Mapping[str, Any], prefix: str) -> dict[str, Any]:
     return {k[len(start):]: v for k, v in flat.items() if k.startswith(start)}
 
 
-def _tupled(values: dict) -> dict:
-    return {k: tuple(float(x) for x in v) if isinstance(v, list) else v for k, v in values.items()}
-
-
 def controller_config_from(flat: Mapping[str, Any], source: str = '') -> ControllerConfig:
     return ControllerConfig(
         controller_type=str(flat.get('controller_type', 'abtsmc')),
-        backstepping=dataclass_subset(BacksteppingParameters, _tupled(section(flat, 'backstepping')), source),
+        invalid_input_hold_s=float(flat.get('invalid_input_hold_s', 0.02)),
+        backstepping=dataclass_subset(BacksteppingParameters, section(flat, 'backstepping'), source),
         pid=dataclass_subset(PidParameters, section(flat, 'pid'), source),
         model=dataclass_subset(PlantParameters, section(flat, 'model'), source))
 
@@ -96,6 +93,13 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
     plant = read_flat('plant', directory)
     fdi = read_flat('fdi', directory)
     controller = read_flat('controller', directory)
+    names = lambda cls, prefix='': {prefix + f.name for f in fields(cls)}  # noqa: E731
+    reject_unknown(rig, {'use_sim_time', 'control_period_s', 'scenario', 'recording'}, 'rig.yaml')
+    reject_unknown(plant, names(PlantParameters), 'plant.yaml')
+    reject_unknown(fdi, names(FdiParameters) | names(NuioDesignParameters) | names(PlantParameters, 'model.'),
+                   'fdi.yaml')
+    reject_unknown(controller, {'controller_type', 'invalid_input_hold_s'} | names(BacksteppingParameters, 'backstepping.')
+                   | names(PidParameters, 'pid.') | names(PlantParameters, 'model.'), 'controller.yaml')
     if controller_type is not None:
         controller['controller_type'] = controller_type
     period = float(control_period_s if control_period_s is not None else rig['control_period_s'])

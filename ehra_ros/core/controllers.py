@@ -198,20 +198,58 @@ class Pid:
         return min(max(u, -self.saturation_V), self.saturation_V)
 
 
+class SafeController:
+    """Guards a controller against non-finite inputs (a NaN/inf sensor read-out).
+
+    On such a sample the inner controller is not called (its states stay clean), the last
+    good command is held for ``hold_s`` and then the valve is centred (0 V);
+    ``input_valid`` is False meanwhile.  Good samples pass straight through.
+    """
+
+    def __init__(self, inner, period_s: float, hold_s: float):
+        self.inner = inner
+        self.hold_steps = round(hold_s / period_s)
+        self.last_command_V = 0.0
+        self.invalid_steps = 0
+        self.input_valid = True
+
+    def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
+        finite = math.isfinite
+        if (finite(fdi.selected_angle_rad) and finite(sample.angle_rad) and finite(sample.velocity_rad_s)
+                and finite(sample.chamber_1_pressure_Pa) and finite(sample.chamber_2_pressure_Pa)):
+            self.input_valid = True
+            self.invalid_steps = 0
+            self.last_command_V = self.inner.compute(sample, fdi, reference)
+            return self.last_command_V
+        self.input_valid = False
+        self.invalid_steps += 1
+        return self.last_command_V if self.invalid_steps <= self.hold_steps else 0.0
+
+    def estimates(self) -> tuple[float, float]:
+        """(d_hat [rad/s^2], f_a_hat [rad/s^3]) of the ABTSMC; zeros for the others."""
+        return (getattr(self.inner, 'last_disturbance_estimate', 0.0), getattr(self.inner, 'leakage_estimate', 0.0))
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Everything a controller is built from (controller.yaml)."""
 
     controller_type: str = 'abtsmc'
+    invalid_input_hold_s: float = 0.02  # [s] hold the last command this long on a bad sample, then 0 V
     backstepping: BacksteppingParameters = field(default_factory=BacksteppingParameters)
     pid: PidParameters = field(default_factory=PidParameters)
     model: PlantParameters = field(default_factory=PlantParameters)
 
 
-def make_controller(config: ControllerConfig, period_s: float):
+def make_controller(config: ControllerConfig, period_s: float) -> SafeController:
     kind = config.controller_type
     if kind in ('abtsmc', 'tsmc'):
-        return BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=(kind == 'abtsmc'))
-    if kind in ('pidc', 'pid'):
-        return Pid(config.pid, config.model, period_s, use_observer=(kind == 'pidc'))
-    raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')
+        inner = BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=(kind == 'abtsmc'))
+    elif kind in ('pidc', 'pid'):
+        inner = Pid(config.pid, config.model, period_s, use_observer=(kind == 'pidc'))
+    else:
+        raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')
+    if not 0.0 <= config.invalid_input_hold_s <= 10.0:
+        raise ConfigError(f'parameter invalid_input_hold_s = {config.invalid_input_hold_s!r} is out of range; '
+                          'allowed [0, 10] s')
+    return SafeController(inner, period_s, config.invalid_input_hold_s)

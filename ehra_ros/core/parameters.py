@@ -70,17 +70,20 @@ def from_mapping(cls, values: Mapping[str, Any], source: str = ''):
     unknown = sorted(set(values) - set(known))
     if unknown:
         raise ConfigError(f'unknown parameter(s) {", ".join(unknown)}{where}; known: {", ".join(sorted(known))}')
+    defaults = cls()
     kwargs = {}
     for name, value in values.items():
-        default = getattr(cls(), name) if not callable(getattr(cls, name, None)) else None
+        default = getattr(defaults, name)
         if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
-        if default is not None and type(value) is not type(default):
+        if isinstance(default, tuple) and isinstance(value, list):
+            value = tuple(value)
+        if type(value) is not type(default):
             raise ConfigError(f'parameter {name}{where} must be {type(default).__name__}, got {value!r}')
         kwargs[name] = value
-    obj = cls(**kwargs)
     try:
-        validate(obj)
+        obj = cls(**kwargs)
+        validate(obj)  # dataclasses without __post_init__ are validated here
     except ConfigError as exc:
         raise ConfigError(f'{exc}{where}') from None
     return obj
@@ -110,6 +113,13 @@ def dataclass_subset(cls, values: Mapping[str, Any], source: str = ''):
     """Build ``cls`` from the keys of ``values`` that belong to it (others ignored)."""
     names = {f.name for f in fields(cls)}
     return from_mapping(cls, {k: v for k, v in values.items() if k in names}, source)
+
+
+def reject_unknown(values: Mapping[str, Any], known: set[str], source: str) -> None:
+    """ConfigError naming any key of ``values`` outside ``known`` (catches typos in files)."""
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ConfigError(f'{source}: unknown parameter(s) {", ".join(unknown)}')
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,6 @@ def run(config: RigConfig) -> RunResult:
     reference = config.scenario.reference
     rows = []
     append = rows.append
-    adaptive_estimates = hasattr(controller, 'leakage_estimate')
     for k in range(rig.steps):
         raw = plant.sample()
         measured, actuator, truth = injector.step(raw)
@@ -61,8 +60,7 @@ def run(config: RigConfig) -> RunResult:
         append((raw.time_s, raw.angle_rad, raw.velocity_rad_s, raw.chamber_1_pressure_Pa, raw.chamber_2_pressure_Pa,
                 ref[0], measured.angle_rad, u, fdi.fault_detected, fdi.estimated_angle_rad, fdi.fault_estimate_rad,
                 truth.sensor_fault_rad, truth.leakage_coefficient, truth.disturbance_rad_s2,
-                controller.last_disturbance_estimate if adaptive_estimates else 0.0,
-                controller.leakage_estimate if adaptive_estimates else 0.0))
+                *controller.estimates()))
         plant.advance(u, actuator)
     columns = np.array(rows, dtype=float).T if rows else np.zeros((len(TRACE_FIELDS), 0))
     trace = dict(zip(TRACE_FIELDS, columns))

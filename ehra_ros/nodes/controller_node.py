@@ -26,10 +26,12 @@ class Controller(Node):
     def __init__(self):
         super().__init__('controller')
         self.rig = declare_rig_parameters(self)
-        kind = declare_parameters(self, [ParameterSpec(
-            'controller_type', 'abtsmc', f'one of {", ".join(CONTROLLER_TYPES)}')])['controller_type']
+        values = declare_parameters(self, [
+            ParameterSpec('controller_type', 'abtsmc', f'one of {", ".join(CONTROLLER_TYPES)}'),
+            ParameterSpec('invalid_input_hold_s', 0.02, 'on a NaN/inf input hold the last command this long, '
+                          'then 0 V [s]', 0.0, 10.0)])
         config = ControllerConfig(
-            controller_type=kind,
+            controller_type=values['controller_type'], invalid_input_hold_s=values['invalid_input_hold_s'],
             backstepping=declare_dataclass(self, BacksteppingParameters, 'backstepping.'),
             pid=declare_dataclass(self, PidParameters, 'pid.'),
             model=declare_dataclass(self, PlantParameters, 'model.'))
@@ -72,8 +74,8 @@ class Controller(Node):
             self.command.data = u
             self.command_pub.publish(self.command)
             self.state_pub.publish([sample.time_s, fdi.selected_angle_rad, reference[0],
-                                    getattr(self.controller, 'last_disturbance_estimate', 0.0),
-                                    getattr(self.controller, 'leakage_estimate', 0.0), float(detected)])
+                                    *self.controller.estimates(), float(detected),
+                                    float(self.controller.input_valid)])
 
 
 def main(args=None):
