@@ -1,0 +1,1 @@
+"""Micro-benchmarks of the ROS 2 transport (no simulation numerics)."""

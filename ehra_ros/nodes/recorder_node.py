@@ -1,0 +1,360 @@
+"""Recorder node: every ``/ehra/**`` topic plus ``/clock`` and ``/diagnostics``
+into one rosbag2 bag (MCAP storage, format version 9), written with rosbags.
+
+* Topics are discovered by polling the ROS graph (at start, then every
+  ``discovery_period_s`` of wall time) and subscribed with ``raw=True``: the
+  serialized CDR bytes go to the bag untouched (no deserialization).
+* The subscription QoS follows the publishers (reliable unless one is
+  best-effort, transient_local if all are, so latched ``/ehra/run_info`` is
+  received even by a late recorder). The bag's ``offered_qos_profiles`` are the
+  publishers' profiles with every field DDS discovery does not carry (history,
+  depth) or leaves unknown filled in, so the metadata never says ``unknown``.
+* Message timestamp = sim time at receipt (latest ``/clock`` seen, ns) when
+  ``use_sim_time`` is true and a ``/clock`` message has been received (sim time
+  0 included), otherwise wall time. The clock is parsed from the raw ``/clock``
+  bytes in this node's own callback, so a message is always stamped with the
+  last ``/clock`` this node processed before it, independent of the order in
+  which the executor serves rclpy's TimeSource subscription.
+* ``stop_after_clock_s`` > 0: once ``/clock`` reaches it, keep recording for
+  ``stop_grace_s`` of wall time (the last step's messages) and then finalize
+  and exit 0 by itself.
+* On finalize (SIGINT, SIGTERM or the stop above) the writer is closed, which
+  writes the MCAP summary and ``metadata.yaml``; per-topic counts are logged.
+* Crash safety: rosbags' MCAP writer keeps the current chunk in memory until
+  it exceeds 1 MiB and never flushes the file, so a SIGKILL would lose up to
+  1 MiB of messages and the file has no summary. Every ``chunk_flush_period_s``
+  this node closes the pending chunk and flushes the file, so a killed
+  recorder leaves a file readable (by a streaming MCAP reader) up to the last
+  flushed chunk. ``metadata.yaml`` only exists after a clean finalize.
+
+Run: ``ros2 run ehra_ros recorder --ros-args -p use_sim_time:=true -p run_label:=demo``
+or ``python -m ehra_ros.nodes.recorder_node --ros-args -p bag_path:=/tmp/bag``.
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib
+import json
+import struct
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Dict, List, Optional
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
+                                QosTime)
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from ehra_ros.ros_common import ParameterSpec, declare_parameters, request_shutdown, run_node
+
+#: Everything under this namespace is recorded ...
+RECORDED_NAMESPACE = '/ehra'
+#: ... plus these topics.
+RECORDED_EXTRA_TOPICS = ('/clock', '/diagnostics')
+CLOCK_TOPIC = '/clock'
+
+ROSBAG2_VERSION = 9
+#: QosTime for an infinite duration, as rosbag2 writes it (2**63 - 1 ns).
+_INFINITE_QOS_TIME = QosTime(9223372036, 854775807)
+_INFINITE_NS = 2**63 - 1
+#: rosgraph_msgs/Clock in CDR: 4-byte encapsulation header, int32 sec, uint32 nanosec.
+_CLOCK_LITTLE_ENDIAN = struct.Struct('<iI')
+_CLOCK_BIG_ENDIAN = struct.Struct('>iI')
+
+PARAMETERS = (
+    ParameterSpec('bag_path', '', 'Bag directory to create (must not exist). '
+                  'Empty: bags/<YYYYmmdd-HHMMSS>_<run_label> relative to the working directory.'),
+    ParameterSpec('run_label', 'run', 'Label used in the default bag directory name and '
+                  'stored in the bag custom_data.'),
+    ParameterSpec('stop_after_clock_s', 0.0, 'Finalize and exit 0 once /clock reaches this '
+                  'time [s]; 0 = record until SIGINT/SIGTERM.', min=0.0),
+    ParameterSpec('stop_grace_s', 0.2, 'Wall time [s] to keep recording after '
+                  'stop_after_clock_s was reached (messages of the last step).', min=0.0, max=10.0),
+    ParameterSpec('discovery_period_s', 0.2, 'Wall-time period [s] of the topic discovery poll.',
+                  min=0.01, max=10.0),
+    ParameterSpec('subscription_depth', 1000, 'Keep-last depth [messages] of every recording '
+                  'subscription (large: a briefly busy recorder must not drop).', min=1,
+                  max=1_000_000),
+    ParameterSpec('chunk_flush_period_s', 1.0, 'Wall-time period [s] at which the pending MCAP '
+                  'chunk is closed and flushed to disk (bounds data lost on SIGKILL); '
+                  '0 = only when a chunk exceeds 1 MiB.', min=0.0, max=3600.0),
+)
+
+
+def is_recorded_topic(topic: str) -> bool:
+    """True for ``/ehra``, ``/ehra/...``, ``/clock`` and ``/diagnostics``."""
+    return (topic == RECORDED_NAMESPACE or topic.startswith(RECORDED_NAMESPACE + '/')
+            or topic in RECORDED_EXTRA_TOPICS)
+
+
+def import_message_class(msgtype: str):
+    """``'std_msgs/msg/Float64'`` -> the generated Python class."""
+    package, interface, name = msgtype.split('/')
+    return getattr(importlib.import_module(f'{package}.{interface}'), name)
+
+
+def _qos_time(duration) -> QosTime:
+    nanoseconds = duration.nanoseconds
+    if nanoseconds >= _INFINITE_NS or nanoseconds <= 0:
+        return _INFINITE_QOS_TIME  # 0 = "default" = infinite for deadline/lifespan/lease
+    seconds, remainder = divmod(nanoseconds, 1_000_000_000)
+    return QosTime(int(seconds), int(remainder))
+
+
+def bag_qos(profile: QoSProfile, depth: int) -> Qos:
+    """Publisher QoS (from graph discovery) -> rosbags Qos with no 'unknown' field.
+
+    DDS discovery does not carry history/depth (rmw reports UNKNOWN/0), so the
+    profile is stored as keep_last with the recorder's subscription ``depth``.
+    """
+    reliability = (QosReliability.BEST_EFFORT
+                   if profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                   else QosReliability.RELIABLE)
+    durability = (QosDurability.TRANSIENT_LOCAL
+                  if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                  else QosDurability.VOLATILE)
+    liveliness = {LivelinessPolicy.MANUAL_BY_TOPIC: QosLiveliness.MANUAL_BY_TOPIC}.get(
+        profile.liveliness, QosLiveliness.AUTOMATIC)
+    if profile.history == HistoryPolicy.KEEP_ALL:
+        history, depth = QosHistory.KEEP_ALL, 0
+    else:
+        history = QosHistory.KEEP_LAST
+        depth = profile.depth if profile.depth > 0 else depth
+    return Qos(history=history, depth=depth, reliability=reliability, durability=durability,
+               deadline=_qos_time(profile.deadline), lifespan=_qos_time(profile.lifespan),
+               liveliness=liveliness,
+               liveliness_lease_duration=_qos_time(profile.liveliness_lease_duration),
+               avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+
+
+def subscription_qos(publisher_profiles: List[QoSProfile], depth: int) -> QoSProfile:
+    """A subscription QoS compatible with every publisher and as strong as they allow."""
+    reliable = all(p.reliability != ReliabilityPolicy.BEST_EFFORT for p in publisher_profiles)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publisher_profiles)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def default_bag_path(run_label: str, now: Optional[datetime.datetime] = None) -> Path:
+    stamp = (now or datetime.datetime.now()).strftime('%Y%m%d-%H%M%S')
+    return Path('bags') / f'{stamp}_{run_label}'
+
+
+class Recorder(Node):
+    """Records the ehra graph's topics from raw bytes into a rosbag2/MCAP bag."""
+
+    NODE_NAME = 'recorder'
+
+    def __init__(self):
+        super().__init__(self.NODE_NAME)
+        self.params = declare_parameters(self, PARAMETERS)
+        self.use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        self.bag_path = (Path(self.params['bag_path']) if self.params['bag_path']
+                         else default_bag_path(self.params['run_label']))
+        if self.bag_path.exists():
+            raise FileExistsError(f'bag directory {self.bag_path} already exists; '
+                                  'refusing to overwrite it (choose another bag_path)')
+
+        self.typestore = get_typestore(Stores.ROS2_JAZZY)
+        self.writer = Writer(self.bag_path, version=ROSBAG2_VERSION,
+                             storage_plugin=StoragePlugin.MCAP)
+        self.writer.set_custom_data('ehra.run_label', self.params['run_label'])
+        self.writer.open()
+        self._storage = self.writer.storage
+        self._finalized = False
+
+        self.message_counts: Dict[str, int] = {}
+        # Not "_subscriptions": that name belongs to rclpy.node.Node.
+        self._recording_subscriptions: Dict[str, object] = {}
+        self._connections: Dict[str, object] = {}  # topic -> rosbags Connection
+        self._skipped_topics: Dict[str, str] = {}  # topic -> reason (logged once)
+        self._latest_clock_ns = 0
+        self._clock_received = False  # sim time 0 is a valid time: track receipt explicitly
+        self._stop_clock_ns = int(round(self.params['stop_after_clock_s'] * 1e9))
+        self._stop_timer = None
+
+        wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.params['discovery_period_s'], self.discover_topics,
+                          clock=wall_clock)
+        self._can_flush_chunks = all(hasattr(self._storage, name)
+                                     for name in ('close_chunk', 'chunk', 'bio'))
+        if self.params['chunk_flush_period_s'] > 0:
+            if self._can_flush_chunks:
+                self.create_timer(self.params['chunk_flush_period_s'], self.flush_chunk,
+                                  clock=wall_clock)
+            else:
+                self.get_logger().warning('this rosbags version has no McapWriter.close_chunk; '
+                                          'chunks are flushed only when they exceed 1 MiB')
+        self.get_logger().info(f'recording into {self.bag_path} '
+                               f"(use_sim_time={self.use_sim_time}, "
+                               f"stop_after_clock_s={self.params['stop_after_clock_s']})")
+        self.discover_topics()
+
+    # ----------------------------------------------------------------- discovery
+    def discover_topics(self) -> None:
+        """Subscribe to every recorded topic that has a publisher and no subscription yet."""
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recording_subscriptions or not is_recorded_topic(topic):
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue  # only subscribers so far: wait for a publisher (and its QoS)
+            msgtype = types[0]
+            if len(types) > 1:
+                self._skip_once(topic, f'has several types {types}; recording {msgtype} only')
+            try:
+                self._subscribe(topic, msgtype, publishers)
+            except Exception as error:  # noqa: BLE001 - unknown type etc.: keep recording the rest
+                self._skip_once(topic, f'cannot be recorded: {error}')
+
+    def _skip_once(self, topic: str, reason: str) -> None:
+        if self._skipped_topics.get(topic) != reason:
+            self._skipped_topics[topic] = reason
+            self.get_logger().warning(f'topic {topic} {reason}')
+
+    def _subscribe(self, topic: str, msgtype: str, publishers) -> None:
+        depth = self.params['subscription_depth']
+        profiles = [info.qos_profile for info in publishers]
+        msgdef, rihs01 = self._message_definition(msgtype)
+        advertised_hash = str(getattr(publishers[0], 'topic_type_hash', '') or '')
+        if advertised_hash.startswith('RIHS01_') and advertised_hash != rihs01:
+            self.get_logger().warning(f'{topic}: type hash of {msgtype} in the graph '
+                                      f'({advertised_hash}) differs from the recorded '
+                                      f'definition ({rihs01})')
+        connection = self._connections.get(topic)
+        if connection is None:  # (kept if create_subscription below failed: retry reuses it)
+            connection = self.writer.add_connection(
+                topic, msgtype, msgdef=msgdef, rihs01=rihs01, serialization_format='cdr',
+                offered_qos_profiles=[bag_qos(profile, depth) for profile in profiles])
+            self._connections[topic] = connection
+            self.message_counts[topic] = 0
+        qos = subscription_qos(profiles, depth)
+        callback = (self._make_clock_callback(connection) if topic == CLOCK_TOPIC
+                    else self._make_callback(topic, connection))
+        self._recording_subscriptions[topic] = self.create_subscription(
+            import_message_class(msgtype), topic, callback, qos, raw=True)
+        self.get_logger().info(
+            f'recording {topic} [{msgtype}] ({qos.reliability.name.lower()}, '
+            f'{qos.durability.name.lower()}, {len(publishers)} publisher(s))')
+
+    def _message_definition(self, msgtype: str):
+        """(msgdef text in ros2msg form incl. dependencies, RIHS01 hash) of ``msgtype``."""
+        if msgtype not in self.typestore.fielddefs:
+            self._register_from_share(msgtype)
+        msgdef, _ = self.typestore.generate_msgdef(msgtype, ros_version=2)
+        return msgdef, self.typestore.hash_rihs01(msgtype)
+
+    def _register_from_share(self, msgtype: str) -> None:
+        """Teach the typestore a type it lacks from ``share/<pkg>/msg/<Name>.msg``."""
+        from ament_index_python.packages import get_package_share_directory
+        pending, seen = [msgtype], set()
+        while pending:
+            name = pending.pop()
+            if name in seen or name in self.typestore.fielddefs:
+                continue
+            seen.add(name)
+            package, interface, short = name.split('/')
+            path = Path(get_package_share_directory(package)) / interface / f'{short}.msg'
+            types = get_types_from_msg(path.read_text(encoding='utf-8'), name)
+            self.typestore.register(types)
+            for _, fields in types.values():
+                for _, field_type in fields:
+                    pending.extend(_referenced_types(field_type))
+
+    # ----------------------------------------------------------------- callbacks
+    def _timestamp_ns(self) -> int:
+        if self.use_sim_time and self._clock_received:
+            return self._latest_clock_ns
+        return time.time_ns()
+
+    def _make_callback(self, topic: str, connection) -> Callable[[bytes], None]:
+        write = self.writer.write
+        counts = self.message_counts
+        stamp = self._timestamp_ns
+
+        def on_message(raw: bytes) -> None:
+            write(connection, stamp(), raw)
+            counts[topic] += 1
+        return on_message
+
+    def _make_clock_callback(self, connection) -> Callable[[bytes], None]:
+        write = self.writer.write
+        counts = self.message_counts
+
+        def on_clock(raw: bytes) -> None:
+            layout = _CLOCK_LITTLE_ENDIAN if raw[1] == 1 else _CLOCK_BIG_ENDIAN
+            seconds, nanoseconds = layout.unpack_from(raw, 4)
+            clock_ns = seconds * 1_000_000_000 + nanoseconds
+            self._latest_clock_ns = clock_ns
+            self._clock_received = True
+            write(connection, self._timestamp_ns(), raw)
+            counts[CLOCK_TOPIC] += 1
+            if self._stop_clock_ns and clock_ns >= self._stop_clock_ns and self._stop_timer is None:
+                self._begin_stop()
+        return on_clock
+
+    def _begin_stop(self) -> None:
+        grace_s = self.params['stop_grace_s']
+        self.get_logger().info(f"/clock reached stop_after_clock_s="
+                               f"{self.params['stop_after_clock_s']} s; stopping in {grace_s} s")
+        if grace_s <= 0:
+            self._stop_timer = True
+            request_shutdown(self, 0)
+            return
+
+        def stop() -> None:
+            self._stop_timer.cancel()
+            request_shutdown(self, 0)
+        self._stop_timer = self.create_timer(grace_s, stop,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def flush_chunk(self) -> None:
+        """Close the pending MCAP chunk (if it holds messages) and flush the file."""
+        storage = self._storage
+        if self._finalized or storage is None or not storage.chunk.msgs:
+            return
+        storage.close_chunk()
+        storage.bio.flush()
+
+    # ------------------------------------------------------------------ shutdown
+    def finalize(self) -> None:
+        """Close the bag (MCAP summary + metadata.yaml) and log the counts. Idempotent."""
+        if self._finalized:
+            return
+        self._finalized = True
+        for subscription in self._recording_subscriptions.values():
+            self.destroy_subscription(subscription)
+        self._recording_subscriptions.clear()
+        self.writer.set_custom_data('ehra.message_counts', json.dumps(self.message_counts))
+        self.writer.close()
+        self._storage = None
+        total = sum(self.message_counts.values())
+        lines = '\n'.join(f'  {topic}: {count}' for topic, count in sorted(
+            self.message_counts.items()))
+        self.get_logger().info(f'closed {self.bag_path}: {total} messages\n{lines}')
+
+
+def _referenced_types(field_type) -> List[str]:
+    """Message type names a rosbags field type refers to (recursing into sequences)."""
+    kind, detail = field_type
+    if getattr(kind, 'name', '') == 'NAME':
+        return [detail]
+    if isinstance(detail, tuple) and detail and isinstance(detail[0], tuple):
+        return _referenced_types(detail[0])
+    return []
+
+
+def main(args=None) -> int:
+    return run_node(Recorder, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,361 @@
+"""Shared ROS 2 plumbing for every ehra_ros node.
+
+What lives here (and nothing numerical):
+
+* :func:`make_executor` -- the fastest executor available (rclpy's
+  ``EventsExecutor`` when importable, else ``SingleThreadedExecutor``).
+* :class:`ParameterSpec` / :func:`declare_parameters` -- declare a node's
+  parameters with descriptors (description, numeric range) and validate the
+  values, raising :class:`ParameterError` with one readable message.
+* :func:`run_node` -- the body of every node's ``main()``: init, create,
+  spin, clean shutdown on SIGINT *and* SIGTERM, ``finalize()`` once, exit code.
+* QoS profiles used across the graph (:data:`SENSOR_QOS`, :data:`STEP_QOS`,
+  :data:`LATCHED_QOS`).
+
+Node protocol understood by :func:`run_node` (all optional attributes):
+
+``finalize()``
+    called exactly once after spinning stops (signal, self-requested stop or
+    context shutdown), while the ROS context is still valid, so a node may
+    still publish a last message or close files.
+``shutdown_requested`` (bool)
+    a node sets it to ``True`` (e.g. from a callback) to stop spinning by itself;
+    :func:`request_shutdown` does that and sets the exit code.
+``exit_code`` (int)
+    process exit code returned by :func:`run_node` (default 0).
+
+Works with rclpy 7.1.x (ROS 2 Jazzy) from apt (Python 3.12) and from the PyPI
+wheels (``ros-jazzy-rclpy``).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import traceback
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Optional, Sequence
+
+import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+try:  # rclpy >= 7.1 (Jazzy) ships the C++ events executor as "experimental".
+    from rclpy.experimental.events_executor import EventsExecutor as _EventsExecutor
+except ImportError:  # pragma: no cover - older rclpy
+    _EventsExecutor = None
+
+__all__ = [
+    'EVENTS_EXECUTOR_AVAILABLE',
+    'LATCHED_QOS',
+    'ParameterError',
+    'ParameterSpec',
+    'SENSOR_QOS',
+    'STEP_QOS',
+    'declare_parameters',
+    'make_executor',
+    'request_shutdown',
+    'run_node',
+]
+
+EVENTS_EXECUTOR_AVAILABLE = _EventsExecutor is not None
+
+# --------------------------------------------------------------------------- QoS
+#: Sensor / state streams. Reliable keep-last 10: the lockstep simulation must
+#: never drop a sample (best-effort would), 10 leaves slack for a slow reader.
+SENSOR_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Lockstep step / command topics: same guarantees as :data:`SENSOR_QOS`.
+STEP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: "Latched" topics (e.g. ``/ehra/run_info``): a late-joining subscriber that
+#: also asks for transient_local gets the last message.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+# --------------------------------------------------------------------- executor
+
+
+def make_executor(kind: str = 'auto', context=None):
+    """Return an executor.
+
+    Args:
+        kind: ``'auto'`` (events executor if importable, else single-threaded),
+            ``'events'`` (raise if unavailable) or ``'default'``
+            (``SingleThreadedExecutor``).
+        context: rclpy context, default context if ``None``.
+    """
+    if kind not in ('auto', 'events', 'default'):
+        raise ValueError(f"executor kind must be 'auto', 'events' or 'default', not {kind!r}")
+    if kind in ('auto', 'events') and _EventsExecutor is not None:
+        return _EventsExecutor(context=context)
+    if kind == 'events':
+        raise RuntimeError('rclpy.experimental.events_executor is not available in this rclpy')
+    return SingleThreadedExecutor(context=context)
+
+
+# ------------------------------------------------------------------- parameters
+
+
+class ParameterError(ValueError):
+    """A parameter value is of the wrong type or out of its allowed range."""
+
+    def __init__(self, node_name: str, parameter: str, value: Any, allowed: str):
+        self.node_name = node_name
+        self.parameter = parameter
+        self.value = value
+        self.allowed = allowed
+        super().__init__(
+            f"node '{node_name}': parameter '{parameter}' = {value!r} is invalid; "
+            f'allowed: {allowed}')
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One node parameter.
+
+    Attributes:
+        name: parameter name.
+        default: default value (its Python type is the parameter type unless
+            ``type`` is given). ``float`` parameters accept integer overrides
+            (``-p x:=5`` means 5.0).
+        description: human-readable text incl. unit, shown by ``ros2 param describe``.
+        min: inclusive lower bound (numeric parameters only), ``None`` = unbounded.
+        max: inclusive upper bound (numeric parameters only), ``None`` = unbounded.
+        type: ``float``, ``int``, ``bool``, ``str`` or ``list``; inferred from
+            ``default`` when ``None``.
+    """
+
+    name: str
+    default: Any
+    description: str = ''
+    min: Optional[float] = None
+    max: Optional[float] = None
+    type: Optional[type] = None
+
+    @property
+    def value_type(self) -> type:
+        return self.type if self.type is not None else type(self.default)
+
+    def allowed_text(self) -> str:
+        """Describe the allowed values, e.g. ``float in [0.0, 10.0]``."""
+        kind = self.value_type.__name__
+        if self.min is None and self.max is None:
+            return f'any {kind}'
+        low = '-inf' if self.min is None else repr(self.value_type(self.min))
+        high = 'inf' if self.max is None else repr(self.value_type(self.max))
+        return f'{kind} in [{low}, {high}]'
+
+
+_INT64_MAX = 2**63 - 1
+
+
+def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(name=spec.name, description=spec.description)
+    kind = spec.value_type
+    if spec.min is not None or spec.max is not None:
+        if kind is float:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=-sys.float_info.max if spec.min is None else float(spec.min),
+                to_value=sys.float_info.max if spec.max is None else float(spec.max),
+                step=0.0)]
+        elif kind is int:
+            descriptor.integer_range = [IntegerRange(
+                from_value=-_INT64_MAX if spec.min is None else int(spec.min),
+                to_value=_INT64_MAX if spec.max is None else int(spec.max),
+                step=0)]
+        else:
+            raise ValueError(f'parameter {spec.name!r}: min/max given for non-numeric type {kind}')
+    return descriptor
+
+
+def _value_is_valid(spec: ParameterSpec, value: Any) -> bool:
+    kind = spec.value_type
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return False
+        if math.isnan(value):
+            return False
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            return False
+    elif kind is list:
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
+            return False  # rclpy returns array parameters as list or array.array
+    elif not isinstance(value, kind):
+        return False
+    if spec.min is not None and value < spec.min:
+        return False
+    if spec.max is not None and value > spec.max:
+        return False
+    return True
+
+
+def _widen_integer_override(node: Node, spec: ParameterSpec) -> None:
+    """Turn an integer override of a float parameter (``-p x:=5``) into 5.0.
+
+    rclpy would otherwise reject it with InvalidParameterTypeException.
+    ``Node._parameter_overrides`` is the (private, but stable since Foxy)
+    dict rclpy reads overrides from at declare time.
+    """
+    overrides = getattr(node, '_parameter_overrides', None)
+    if spec.value_type is not float or not isinstance(overrides, dict):
+        return
+    override = overrides.get(spec.name)
+    if override is not None and override.type_ == Parameter.Type.INTEGER:
+        overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE, float(override.value))
+
+
+def _override_value(node: Node, name: str) -> Any:
+    overrides = getattr(node, '_parameter_overrides', None) or {}
+    override = overrides.get(name)
+    return None if override is None else override.value
+
+
+def declare_parameters(node: Node, specs: Iterable[ParameterSpec]) -> dict:
+    """Declare ``specs`` on ``node`` and return ``{name: value}``.
+
+    Each parameter gets a ``ParameterDescriptor`` with its description and, for
+    numeric parameters with ``min``/``max``, a ``FloatingPointRange`` /
+    ``IntegerRange`` (so rclpy also enforces the range on later ``set``).
+
+    Raises:
+        ParameterError: a value (override from ``--ros-args -p`` or a params
+            file) has the wrong type or is out of range. The message names the
+            node, the parameter, the value and the allowed range.
+    """
+    node_name = node.get_name()
+    values = {}
+    for spec in specs:
+        if spec.value_type is float and isinstance(spec.default, int) and not isinstance(
+                spec.default, bool):
+            spec = ParameterSpec(spec.name, float(spec.default), spec.description, spec.min,
+                                 spec.max, float)
+        if not _value_is_valid(spec, spec.default):
+            raise ValueError(f'{node_name}: default of parameter {spec.name!r} '
+                             f'({spec.default!r}) violates its own spec ({spec.allowed_text()})')
+        _widen_integer_override(node, spec)
+        try:
+            # rclpy infers the parameter type from the default (lists -> arrays).
+            parameter = node.declare_parameter(spec.name, spec.default, _descriptor(spec))
+        except (InvalidParameterValueException, InvalidParameterTypeException) as error:
+            raise ParameterError(node_name, spec.name, _override_value(node, spec.name),
+                                 spec.allowed_text()) from error
+        value = parameter.value
+        if not _value_is_valid(spec, value):
+            raise ParameterError(node_name, spec.name, value, spec.allowed_text())
+        if spec.value_type is float:
+            value = float(value)
+        values[spec.name] = value
+    return values
+
+
+# --------------------------------------------------------------------- run_node
+
+
+def request_shutdown(node: Node, exit_code: int = 0) -> None:
+    """Ask :func:`run_node` to stop spinning ``node`` and exit with ``exit_code``."""
+    node.exit_code = exit_code
+    node.shutdown_requested = True
+
+
+#: How often (s) the spin loop comes back to Python to look at the stop flags.
+#: Only bounds the reaction time to a signal; callbacks are served immediately.
+_SPIN_POLL_PERIOD_S = 0.1
+
+
+def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = None, *,
+             executor_kind: str = 'auto') -> int:
+    """Run one node until SIGINT/SIGTERM, its own request, or context shutdown.
+
+    Use as ``def main(args=None): sys.exit(run_node(MyNode, args))``.
+
+    Steps: ``rclpy.init`` (with rclpy's own signal handlers *off*), create the
+    node, spin it with :func:`make_executor`, and on SIGINT or SIGTERM (same
+    path) stop spinning, call ``node.finalize()`` exactly once (if defined),
+    destroy the node and ``rclpy.try_shutdown()``.
+
+    rclpy's own handlers are not used because, with rclpy 7.1.6, a SIGINT or
+    SIGTERM delivered while ``EventsExecutor.spin()`` runs shuts the context
+    down but leaves ``spin()`` busy-looping forever (measured); and they
+    shut the context down before ``finalize()`` could publish anything.
+
+    Returns:
+        Process exit code: 2 if the node could not be created (bad parameter,
+        missing file, ...), 1 if a callback raised, else ``node.exit_code``
+        (default 0).
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    factory_name = getattr(node_factory, 'NODE_NAME', None) or getattr(
+        node_factory, '__name__', 'node')
+    try:
+        node = node_factory()
+    except ParameterError as error:
+        print(f'{error.node_name}: error: {error}', file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+    except (ValueError, FileNotFoundError, FileExistsError) as error:
+        print(f'{factory_name}: error: {error}', file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 2
+
+    stop_signal = threading.Event()
+
+    def on_signal(signum, _frame):
+        if stop_signal.is_set():
+            return  # already shutting down; finalize() must be allowed to finish
+        stop_signal.set()
+
+    previous_handlers = {sig: signal.signal(sig, on_signal)
+                         for sig in (signal.SIGINT, signal.SIGTERM)}
+    executor = make_executor(executor_kind)
+    exit_code = 0
+    try:
+        executor.add_node(node)
+        context = node.context
+        while (not stop_signal.is_set() and not getattr(node, 'shutdown_requested', False)
+               and context.ok()):
+            executor.spin_once(timeout_sec=_SPIN_POLL_PERIOD_S)
+    except Exception:  # noqa: BLE001 - a callback raised: report, still finalize
+        traceback.print_exc()
+        exit_code = 1
+    finally:
+        finalize = getattr(node, 'finalize', None)
+        if callable(finalize):
+            try:
+                finalize()
+            except Exception:  # noqa: BLE001
+                traceback.print_exc()
+                exit_code = 1
+        try:
+            executor.shutdown()
+        except Exception:  # noqa: BLE001 - already shut down
+            pass
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)
+    if exit_code == 0:
+        exit_code = int(getattr(node, 'exit_code', 0) or 0)
+    return exit_code

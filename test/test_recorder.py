@@ -1,0 +1,229 @@
+"""Recorder node end-to-end: a publisher in this process, the recorder as a subprocess."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+
+from rclpy.qos import QoSProfile  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_msgs.msg import Bool, Float64MultiArray, String  # noqa: E402
+
+from ehra_ros.ros_common import LATCHED_QOS  # noqa: E402
+
+ARRAY_TOPIC = '/ehra/test/array'
+FLAG_TOPIC = '/ehra/test/flag'
+RUN_INFO_TOPIC = '/ehra/run_info'
+IGNORED_TOPIC = '/not_ehra/ignored'
+#: Publisher depth large enough that no reliable sample is overwritten unacked.
+PUBLISH_QOS = QoSProfile(depth=200)
+STEPS = 20
+STOP_AFTER_CLOCK_S = 1.0
+
+
+class TopicSource:
+    """In-process publisher node on its own rclpy context (the test's domain)."""
+
+    def __init__(self, domain_id: int):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node('recorder_test_source', context=self.context)
+        self.clock = self.node.create_publisher(Clock, '/clock', PUBLISH_QOS)
+        self.array = self.node.create_publisher(Float64MultiArray, ARRAY_TOPIC, PUBLISH_QOS)
+        self.flag = self.node.create_publisher(Bool, FLAG_TOPIC, PUBLISH_QOS)
+        self.run_info = self.node.create_publisher(String, RUN_INFO_TOPIC, LATCHED_QOS)
+        self.ignored = self.node.create_publisher(Bool, IGNORED_TOPIC, PUBLISH_QOS)
+        # Latched before the recorder exists: it must still get it (transient_local).
+        self.run_info.publish(String(data='{"node": "recorder_test_source"}'))
+
+    def wait_for_recorder(self, timeout_s: float = 15.0) -> None:
+        """Until the recorder subscribed to every topic (/clock also has its TimeSource)."""
+        expected = ((self.array, 1), (self.flag, 1), (self.run_info, 1), (self.clock, 1))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if all(pub.get_subscription_count() >= n for pub, n in expected):
+                time.sleep(0.1)  # let the reliable/transient_local handshake settle
+                return
+            time.sleep(0.02)
+        raise TimeoutError('recorder did not subscribe to all topics')
+
+    def publish_steps(self, steps: int, period_s: float = 0.002) -> None:
+        for step in range(steps):
+            sim_time_ns = step * 10_000_000  # 10 ms steps
+            self.clock.publish(_clock(sim_time_ns))
+            self.array.publish(Float64MultiArray(data=[step * 0.01, float(step), -1.5]))
+            self.flag.publish(Bool(data=step % 2 == 0))
+            self.ignored.publish(Bool(data=True))
+            time.sleep(period_s)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _clock(nanoseconds: int) -> Clock:
+    message = Clock()
+    message.clock.sec, message.clock.nanosec = divmod(nanoseconds, 1_000_000_000)
+    return message
+
+
+def start_recorder(bag_path: Path, *parameters: str) -> subprocess.Popen:
+    command = [sys.executable, '-m', 'ehra_ros.nodes.recorder_node', '--ros-args',
+               '-p', f'bag_path:={bag_path}', '-p', 'use_sim_time:=true',
+               '-p', 'discovery_period_s:=0.05']
+    for parameter in parameters:
+        command += ['-p', parameter]
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ))
+
+
+@pytest.fixture
+def source(ros_domain_id):
+    topic_source = TopicSource(ros_domain_id)
+    yield topic_source
+    topic_source.close()
+
+
+def read_with_rosbags(bag_path: Path) -> dict:
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    messages = {}
+    with Reader(bag_path) as reader:
+        for connection, timestamp, raw in reader.messages():
+            decoded = typestore.deserialize_cdr(raw, connection.msgtype)
+            messages.setdefault(connection.topic, []).append((timestamp, decoded))
+    return messages
+
+
+def test_records_counts_qos_and_decodes(source, tmp_path):
+    bag_path = tmp_path / 'bag'
+    recorder = start_recorder(bag_path, f'stop_after_clock_s:={STOP_AFTER_CLOCK_S}',
+                              'stop_grace_s:=0.3')
+    try:
+        source.wait_for_recorder()
+        source.publish_steps(STEPS)
+        source.clock.publish(_clock(int(STOP_AFTER_CLOCK_S * 1e9)))  # -> recorder stops itself
+        _, stderr = recorder.communicate(timeout=15)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+    assert recorder.returncode == 0, stderr
+
+    metadata_text = (bag_path / 'metadata.yaml').read_text()
+    assert 'unknown' not in metadata_text.lower()
+    assert 'storage_identifier: mcap' in metadata_text
+
+    messages = read_with_rosbags(bag_path)
+    assert len(messages['/clock']) == STEPS + 1
+    assert len(messages[ARRAY_TOPIC]) == STEPS
+    assert len(messages[FLAG_TOPIC]) == STEPS
+    assert len(messages[RUN_INFO_TOPIC]) == 1
+    assert IGNORED_TOPIC not in messages
+    assert messages[RUN_INFO_TOPIC][0][1].data == '{"node": "recorder_test_source"}'
+    assert [m.data[1] for _, m in messages[ARRAY_TOPIC]] == [float(s) for s in range(STEPS)]
+    # Stamps of step messages are sim time (latest /clock), never below the step's clock.
+    array_stamps = [stamp for stamp, _ in messages[ARRAY_TOPIC]]
+    assert all(stamp < 10**12 for stamp in array_stamps)  # sim time, not wall-clock epoch ns
+    assert array_stamps == sorted(array_stamps)
+
+    from rosbags.rosbag2 import Reader
+    with Reader(bag_path) as reader:
+        qos_by_topic = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    run_info_qos = qos_by_topic[RUN_INFO_TOPIC][0]
+    assert run_info_qos.durability.name == 'TRANSIENT_LOCAL'
+    assert run_info_qos.reliability.name == 'RELIABLE'
+    assert qos_by_topic[ARRAY_TOPIC][0].history.name == 'KEEP_LAST'
+
+    # The independent mcap + mcap_ros2 reader decodes the same file.
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    mcap_file = next(bag_path.glob('*.mcap'))
+    independent_counts = {}
+    with open(mcap_file, 'rb') as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        assert reader.get_summary() is not None
+        for _, channel, _, decoded in reader.iter_decoded_messages():
+            independent_counts[channel.topic] = independent_counts.get(channel.topic, 0) + 1
+            if channel.topic == FLAG_TOPIC:
+                assert isinstance(decoded.data, bool)
+    assert independent_counts == {topic: len(items) for topic, items in messages.items()}
+
+
+def test_sigterm_finalizes_bag(source, tmp_path):
+    bag_path = tmp_path / 'bag'
+    recorder = start_recorder(bag_path)
+    try:
+        source.wait_for_recorder()
+        source.publish_steps(5)
+        time.sleep(0.2)
+        recorder.send_signal(signal.SIGTERM)
+        _, stderr = recorder.communicate(timeout=10)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+    assert recorder.returncode == 0, stderr
+    assert (bag_path / 'metadata.yaml').exists()
+    from mcap.reader import make_reader
+    with open(next(bag_path.glob('*.mcap')), 'rb') as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None and summary.statistics.message_count >= 5 * 3 + 1
+    assert len(read_with_rosbags(bag_path)[ARRAY_TOPIC]) == 5
+
+
+def test_sigkill_leaves_flushed_chunks_readable(source, tmp_path):
+    bag_path = tmp_path / 'bag'
+    recorder = start_recorder(bag_path, 'chunk_flush_period_s:=0.1')
+    try:
+        source.wait_for_recorder()
+        source.publish_steps(5)
+        time.sleep(0.5)  # > chunk_flush_period_s: the chunk is on disk
+        recorder.kill()
+        recorder.communicate(timeout=10)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+    assert not (bag_path / 'metadata.yaml').exists()
+    from mcap.stream_reader import StreamReader
+    from mcap.records import Message
+    from mcap.exceptions import McapError
+
+    recovered = 0
+    with open(next(bag_path.glob('*.mcap')), 'rb') as handle:
+        try:
+            for record in StreamReader(handle, skip_magic=False).records:
+                recovered += isinstance(record, Message)
+        except (McapError, EOFError):
+            pass  # truncated after the last complete record: expected
+    assert recovered >= 5 * 3
+
+
+def test_refuses_existing_bag_directory(ros_domain_id, tmp_path):
+    bag_path = tmp_path / 'existing'
+    bag_path.mkdir()
+    (bag_path / 'keep.txt').write_text('do not overwrite')
+    recorder = start_recorder(bag_path)
+    _, stderr = recorder.communicate(timeout=15)
+    assert recorder.returncode == 2
+    assert 'recorder: error:' in stderr and 'already exists' in stderr
+    assert (bag_path / 'keep.txt').read_text() == 'do not overwrite'
+    assert sorted(p.name for p in bag_path.iterdir()) == ['keep.txt']
+
+
+def test_out_of_range_parameter_is_a_clear_error(ros_domain_id, tmp_path):
+    recorder = start_recorder(tmp_path / 'bag', 'discovery_period_s:=100.0')
+    _, stderr = recorder.communicate(timeout=15)
+    assert recorder.returncode == 2
+    error_lines = [line for line in stderr.splitlines() if 'error:' in line]
+    assert len(error_lines) == 1, stderr
+    assert "recorder: error: node 'recorder': parameter 'discovery_period_s' = 100.0" in stderr
+    assert '[0.01, 10.0]' in stderr
+    assert not (tmp_path / 'bag').exists()
