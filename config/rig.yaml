@@ -7,3 +7,7 @@
     control_period_s: 0.001
     # Scenario: a name in config/scenarios/ (case1, case2, case3) or a path to a YAML file.
     scenario: case3
+    # Run length [s]; 0 = the scenario's duration_s.
+    duration_s: 0.0
+    # A recorder is part of the graph: every node waits until it subscribes before stepping.
+    recording: true

@@ -39,8 +39,10 @@ class RecordedRun:
 
     @property
     def control_period_s(self) -> float:
-        times = self.series[topics.TRUTH_STATE][:, 0]
-        return float(np.median(np.diff(times))) if len(times) > 1 else float('nan')
+        for info in self.run_info.values():
+            if 'rig' in info:
+                return float(info['rig']['control_period_s'])
+        raise BagError(f'bag {self.path} holds no run info with the control period')
 
 
 _SCALAR_TYPES = {'std_msgs/msg/Float64', 'std_msgs/msg/Bool'}

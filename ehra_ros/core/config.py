@@ -9,6 +9,7 @@ Layout (ROS 2 parameter files, nested keys become dotted parameter names):
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -94,7 +95,7 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
     fdi = read_flat('fdi', directory)
     controller = read_flat('controller', directory)
     names = lambda cls, prefix='': {prefix + f.name for f in fields(cls)}  # noqa: E731
-    reject_unknown(rig, {'use_sim_time', 'control_period_s', 'scenario', 'recording'}, 'rig.yaml')
+    reject_unknown(rig, {'use_sim_time', 'control_period_s', 'scenario', 'recording', 'duration_s'}, 'rig.yaml')
     reject_unknown(plant, names(PlantParameters), 'plant.yaml')
     reject_unknown(fdi, names(FdiParameters) | names(NuioDesignParameters) | names(PlantParameters, 'model.'),
                    'fdi.yaml')
@@ -103,9 +104,12 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
     if controller_type is not None:
         controller['controller_type'] = controller_type
     period = float(control_period_s if control_period_s is not None else rig['control_period_s'])
+    run_scenario = load_scenario(resolve_scenario(scenario or str(rig['scenario'])))
+    if float(rig.get('duration_s', 0.0)) > 0.0:
+        run_scenario = dataclasses.replace(run_scenario, duration_s=float(rig['duration_s']))
     return RigConfig(
         control_period_s=period,
-        scenario=load_scenario(resolve_scenario(scenario or str(rig['scenario']))),
+        scenario=run_scenario,
         plant=dataclass_subset(PlantParameters, plant, 'plant.yaml'),
         fdi=dataclass_subset(FdiParameters, fdi, 'fdi.yaml'),
         nuio_design=dataclass_subset(NuioDesignParameters, fdi, 'fdi.yaml'),

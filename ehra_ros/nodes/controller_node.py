@@ -47,7 +47,7 @@ class Controller(Node):
         self.create_subscription(Float64, topics.ESTIMATED_ANGLE, self.on_angle, STEP_QOS)
         self.command = Float64()
         recording = self.rig.recording
-        self.announcer = Announcer(self, [
+        self.announcer = Announcer(self, self.rig, [
             (self.command_pub, subscriber_need(1, recording)),
             (self.state_pub.publisher, subscriber_need(0, recording)),
         ], {'controller': config})

@@ -47,7 +47,7 @@ class FaultInjectorNode(Node):
         self.truth_pub = LayoutPublisher(self, topics.TRUTH_FAULTS, STEP_QOS)
         self.create_subscription(Float64MultiArray, topics.RAW_SENSORS, self.on_raw, STEP_QOS)
         recording = self.rig.recording
-        self.announcer = Announcer(self, [
+        self.announcer = Announcer(self, self.rig, [
             (self.measured_pub.publisher, subscriber_need(2, recording)),
             (self.actuator_pub.publisher, subscriber_need(1, recording)),
             (self.truth_pub.publisher, subscriber_need(0, recording)),

@@ -35,7 +35,7 @@ class Fdi(Node):
         self.create_subscription(Float64MultiArray, topics.MEASURED_SENSORS, self.on_measured, STEP_QOS)
         self.detected = False
         recording = self.rig.recording
-        self.announcer = Announcer(self, [
+        self.announcer = Announcer(self, self.rig, [
             (self.estimate_pub, subscriber_need(0, recording)),
             (self.angle_pub, subscriber_need(1, recording)),
             (self.flag_pub, subscriber_need(1, recording)),

@@ -9,6 +9,7 @@ fault injector, the FDI and the controller, and its own publishers are matched t
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, fields
 
@@ -38,9 +39,13 @@ def declare_rig_parameters(node) -> RigSettings:
                       1.0e-5, 0.1),
         ParameterSpec('scenario', 'case3', 'scenario name in config/scenarios/ or path to a scenario YAML'),
         ParameterSpec('recording', True, 'a recorder is part of the graph: wait for it before stepping'),
+        ParameterSpec('duration_s', 0.0, 'run length [s]; 0 = the scenario\'s duration_s', 0.0, 3600.0),
     ])
     path = resolve_scenario(values['scenario'])
-    return RigSettings(values['control_period_s'], str(path), load_scenario(path), values['recording'])
+    scenario = load_scenario(path)
+    if values['duration_s'] > 0.0:
+        scenario = dataclasses.replace(scenario, duration_s=values['duration_s'])
+    return RigSettings(values['control_period_s'], str(path), scenario, values['recording'])
 
 
 def dataclass_specs(cls, prefix: str = '', defaults=None) -> list[ParameterSpec]:
@@ -93,11 +98,13 @@ class LayoutPublisher:
 class Announcer:
     """Publishes this node's run info (latched) once its publishers are matched."""
 
-    def __init__(self, node, requirements: list[tuple], run_info: dict, on_ready=None):
+    def __init__(self, node, rig: RigSettings, requirements: list[tuple], run_info: dict, on_ready=None):
         self.node = node
         self.requirements = requirements  # (publisher, minimum subscriber count)
         self.publisher = node.create_publisher(String, topics.RUN_INFO, LATCHED_QOS)
-        self.run_info = dict(run_info, node=node.get_name())
+        self.run_info = dict(run_info, node=node.get_name(), rig={
+            'control_period_s': rig.control_period_s, 'scenario_file': rig.scenario_path,
+            'duration_s': rig.scenario.duration_s, 'recording': rig.recording})
         self.on_ready = on_ready
         self.ready = False
         self.timer = node.create_timer(0.02, self._check, clock=steady_clock())

@@ -24,7 +24,7 @@ from .. import topics
 from ..core.parameters import PlantParameters
 from ..core.plant import ActuatorFaults, EhraPlant
 from ..ros_common import LATCHED_QOS, STEP_QOS, ParameterSpec, declare_parameters, request_shutdown, run_node
-from .graph_support import SIMULATION_NODES, LayoutPublisher, declare_dataclass, declare_rig_parameters, \
+from .graph_support import SIMULATION_NODES, Announcer, LayoutPublisher, declare_dataclass, declare_rig_parameters, \
     steady_clock, subscriber_need
 
 MODES = ('lockstep', 'realtime')
@@ -62,7 +62,11 @@ class Plant(Node):
         self.announced = set()
         self.create_subscription(String, topics.RUN_INFO, self.on_run_info, LATCHED_QOS)
         recording = self.rig.recording
+        # Every node runs with use_sim_time (the plant included), so /clock is matched when
+        # all of them and the recorder subscribe to it.
+        clock_users = len(SIMULATION_NODES) + 1 if self.get_parameter('use_sim_time').value else 0
         self.own_requirements = [
+            (self.clock_pub, subscriber_need(clock_users, recording)),
             (self.raw_pub.publisher, subscriber_need(1, recording)),
             (self.truth_pub.publisher, subscriber_need(0, recording)),
         ]
@@ -70,6 +74,8 @@ class Plant(Node):
         self._start_wall_deadline = time.monotonic() + settings['startup_timeout_s']
         self.start_timer = self.create_timer(0.02, self.try_start, clock=steady_clock())
         self.real_time_factor = settings['real_time_factor']
+        self.announcer = Announcer(self, self.rig, [], {'plant': params, 'mode': self.mode,
+                                                        'real_time_factor': self.real_time_factor})
         self.get_logger().info(f'plant ready: {self.mode}, T = {period} s, {self.steps} steps, '
                                f'scenario {self.rig.scenario.name}')
 

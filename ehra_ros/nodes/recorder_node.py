@@ -271,8 +271,10 @@ class Recorder(Node):
 
     # ----------------------------------------------------------------- callbacks
     def _timestamp_ns(self) -> int:
-        if self.use_sim_time and self._clock_received:
-            return self._latest_clock_ns
+        # Under sim time, messages before the first /clock (latched run info) belong to the
+        # start of the run: stamp them 0 so they sort first, as a replay needs them.
+        if self.use_sim_time:
+            return self._latest_clock_ns if self._clock_received else 0
         return time.time_ns()
 
     def _make_callback(self, topic: str, connection) -> Callable[[bytes], None]:

@@ -1,0 +1,154 @@
+"""The real node graph (separate processes, started by scripts/run_rig.sh) against the
+in-process runner, the nodes' parameter validation, and clean shutdown on signals."""
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+
+from ehra_ros import topics  # noqa: E402
+from ehra_ros.bag_analysis import read_bag, run_metrics  # noqa: E402
+from ehra_ros.core.config import load_rig_config  # noqa: E402
+from ehra_ros.core.runner import run  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
+CONFIG = ROOT / 'config'
+
+
+def processes_on_domain(domain_id: int) -> list[int]:
+    """PIDs of processes whose environment holds ROS_DOMAIN_ID=<domain_id> (orphan check)."""
+    needle = f'ROS_DOMAIN_ID={domain_id}'.encode()
+    found = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if needle in (entry / 'environ').read_bytes().split(b'\0'):
+                found.append(int(entry.name))
+        except OSError:
+            continue
+    return found
+
+
+def in_process(case: str, controller: str, duration_s: float):
+    config = load_rig_config(case, controller)
+    config = dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=duration_s))
+    return run(config)
+
+
+@pytest.fixture(scope='module')
+def case1_graph_run(tmp_path_factory):
+    """One 5 s case-1 ABTSMC graph run in lockstep (covers the 4 s onset and detection)."""
+    from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
+
+    bag = tmp_path_factory.mktemp('graph') / 'case1_abtsmc'
+    env = localhost_ros_env(pick_free_domain_id())
+    result = subprocess.run(['bash', str(RUN_RIG), '--case', '1', '--controller', 'abtsmc', '--duration', '5',
+                             '--bag', str(bag)], env=env, capture_output=True, text=True, timeout=300)
+    return bag, result
+
+
+def test_graph_run_exits_cleanly_and_prints_the_summary(case1_graph_run):
+    bag, result = case1_graph_run
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert f'bag: {bag}' in result.stdout
+    assert 'abtsmc' in result.stdout and 'L2 [deg]' in result.stdout
+
+
+def test_graph_bag_counts_equal_the_steps(case1_graph_run):
+    bag, _ = case1_graph_run
+    recorded = read_bag(bag)
+    steps = 5000
+    for topic in topics.STEP_TOPICS:
+        assert recorded.counts[topic] == steps, topic
+    assert recorded.counts[topics.CLOCK] == steps + 1  # the final /clock marks the end of the run
+    assert set(recorded.run_info) == {'plant', 'fault_injector', 'fdi', 'controller'}
+    assert recorded.scenario['name'] == 'case1'
+
+
+def test_graph_run_equals_the_in_process_runner(case1_graph_run):
+    bag, _ = case1_graph_run
+    recorded = read_bag(bag)
+    graph = run_metrics(recorded)
+    reference = in_process('case1', 'abtsmc', 5.0)
+    assert graph.l2_error_deg == pytest.approx(reference.metrics.l2_error_deg, abs=1e-6)
+    assert graph.detection_time_s == reference.metrics.detection_time_s
+    assert graph.detection_time_s is not None and 4.0 < graph.detection_time_s < 5.0
+    # Lockstep is deterministic: the recorded trajectories are the runner's, to the bit.
+    truth = recorded.series[topics.TRUTH_STATE]
+    assert np.array_equal(truth[:, 1], reference.trace['true_angle_rad'])
+    assert np.array_equal(recorded.series[topics.VALVE_COMMAND], reference.trace['command_V'])
+    assert np.array_equal(truth[:, 0], reference.trace['time_s'])
+
+
+def test_bag_metadata_has_no_unknown_qos(case1_graph_run):
+    bag, _ = case1_graph_run
+    metadata = (bag / 'metadata.yaml').read_text()
+    assert 'unknown' not in metadata.lower()
+    assert 'storage_identifier: mcap' in metadata
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_to_the_script_stops_every_node_and_finalises_the_bag(tmp_path, ros_domain_id, sig):
+    bag = tmp_path / 'interrupted'
+    script = subprocess.Popen(['bash', str(RUN_RIG), '--case', '1', '--bag', str(bag)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    mcap = bag / f'{bag.name}.mcap'
+    while time.monotonic() < deadline and not (mcap.exists() and mcap.stat().st_size > 200_000):
+        time.sleep(0.1)
+    assert mcap.exists(), 'the run did not start recording'
+    script.send_signal(sig)
+    _, stderr = script.communicate(timeout=60)
+    assert script.returncode == 130, stderr[-2000:]
+    assert (bag / 'metadata.yaml').exists()
+    from mcap.reader import make_reader
+
+    with open(mcap, 'rb') as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None and summary.statistics.message_count > 0
+    recorded = read_bag(bag)
+    assert recorded.counts[topics.TRUTH_STATE] > 100
+    time.sleep(0.5)
+    assert processes_on_domain(ros_domain_id) == []
+
+
+NODE_MODULES = {
+    'plant': 'ehra_ros.nodes.plant_node',
+    'fault_injector': 'ehra_ros.nodes.fault_injector_node',
+    'fdi': 'ehra_ros.nodes.fdi_node',
+    'controller': 'ehra_ros.nodes.controller_node',
+}
+
+
+@pytest.mark.parametrize('node, params_file, override, named', [
+    ('plant', 'plant.yaml', 'inertia_kg_m2:=-0.37', 'inertia_kg_m2'),
+    ('plant', 'plant.yaml', 'integration_step_s:=0.003', 'integration_step_s'),
+    ('plant', 'plant.yaml', 'mode:=fast', 'mode'),
+    ('plant', 'plant.yaml', 'control_period_s:=0.00015', 'control period'),
+    ('fdi', 'fdi.yaml', 'threshold_deg:=0.0', 'threshold_deg'),
+    ('controller', 'controller.yaml', 'backstepping.surface_exponent:=1.5', 'surface_exponent'),
+    ('controller', 'controller.yaml', 'controller_type:=lqr', 'controller_type'),
+    ('controller', 'controller.yaml', 'pid.proportional_gain_V_rad:=-5.0', 'proportional_gain_V_rad'),
+    ('fault_injector', None, 'sensor_fault.onset_s:=-1.0', 'onset_s'),
+    ('fault_injector', None, 'scenario:=no_such_case', 'no_such_case'),
+])
+def test_invalid_parameter_stops_the_node_with_a_message(ros_domain_id, node, params_file, override, named):
+    command = [sys.executable, '-m', NODE_MODULES[node], '--ros-args', '--params-file', str(CONFIG / 'rig.yaml')]
+    if params_file:
+        command += ['--params-file', str(CONFIG / params_file)]
+    command += ['-p', override]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, (result.stdout, result.stderr)
+    error_lines = [line for line in result.stderr.splitlines() if 'error' in line]
+    assert error_lines and named in error_lines[-1], result.stderr
