@@ -34,6 +34,7 @@ setup(
             'fdi = ehra_ros.nodes.fdi_node:main',
             'controller = ehra_ros.nodes.controller_node:main',
             'recorder = ehra_ros.nodes.recorder_node:main',
+            'player = ehra_ros.nodes.player_node:main',
         ],
     },
 )

@@ -114,3 +114,89 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
         fault_estimate_rad=run.series[topics.FAULT_ESTIMATE][:n], true_sensor_fault_rad=faults[:, 1],
         sample_period_s=run.control_period_s, sensor_fault_onset_s=onset,
         scenario_name=str(run.scenario.get('name', '?')), controller=run.controller_type)
+
+
+CONTROLLER_ORDER = ('pid', 'pidc', 'tsmc', 'abtsmc')
+
+
+def table_order(metrics: RunMetrics) -> tuple:
+    """Sort key of the cross-case table: case, then pid, pidc, tsmc, abtsmc (as `ehra sim --table`)."""
+    controller = metrics.controller
+    rank = CONTROLLER_ORDER.index(controller) if controller in CONTROLLER_ORDER else len(CONTROLLER_ORDER)
+    return (metrics.case if metrics.case is not None else 1_000_000, rank, controller)
+
+
+def format_fdi_table(rows: list[RunMetrics]) -> str:
+    """The FDI metrics the main table leaves out: detection, false alarms, f_s estimate RMSE."""
+    header = (f'{"case":>4} {"controller":<10} {"detect [s]":>10} {"false alarms":>12} '
+              f'{"f_s_hat RMSE [deg]":>18} {"duration [s]":>12} {"samples":>8}')
+    lines = [header, '-' * len(header)]
+    for r in rows:
+        detect = 'never' if r.detection_time_s is None else f'{r.detection_time_s:.3f}'
+        rmse = '-' if r.fault_estimate_rmse_deg is None else f'{r.fault_estimate_rmse_deg:.4f}'
+        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {detect:>10} '
+                     f'{r.false_alarms_before_onset:>12d} {rmse:>18} {r.duration_s:>12.3f} {r.samples:>8d}')
+    return '\n'.join(lines)
+
+
+@dataclass
+class StepSeries:
+    """The recorded signals of a run, one entry per control step (for figures).
+
+    Angles in rad, pressures in Pa, command in V; controller estimates as recorded
+    (d_hat [rad/s^2], f_a_hat [rad/s^3]); ``None`` where the bag lacks the topic.
+    """
+    time_s: np.ndarray
+    true_angle_rad: np.ndarray
+    reference_rad: np.ndarray
+    chamber_1_pressure_Pa: np.ndarray
+    chamber_2_pressure_Pa: np.ndarray
+    measured_angle_rad: np.ndarray | None
+    command_V: np.ndarray | None
+    fault_flag: np.ndarray | None
+    estimated_angle_rad: np.ndarray | None
+    fault_estimate_rad: np.ndarray | None
+    true_sensor_fault_rad: np.ndarray | None
+    leakage_coefficient_m4_sqrtN_s: np.ndarray | None
+    true_disturbance_rad_s2: np.ndarray | None
+    disturbance_estimate_rad_s2: np.ndarray | None
+    leakage_estimate_rad_s3: np.ndarray | None
+
+
+def step_series(run: RecordedRun) -> StepSeries:
+    """The step topics of ``run`` cut to their common length (truth state is required)."""
+    if topics.TRUTH_STATE not in run.series:
+        raise BagError(f'bag {run.path} lacks topic {topics.TRUTH_STATE}')
+    present = [t for t in topics.STEP_TOPICS if t in run.series]
+    n = min(len(run.series[t]) for t in present)
+    truth = run.series[topics.TRUTH_STATE][:n]
+
+    def column(topic, index=None):
+        if topic not in run.series:
+            return None
+        values = run.series[topic][:n]
+        return values if index is None else values[:, index]
+
+    return StepSeries(
+        time_s=truth[:, 0], true_angle_rad=truth[:, 1], reference_rad=truth[:, 5],
+        chamber_1_pressure_Pa=truth[:, 3], chamber_2_pressure_Pa=truth[:, 4],
+        measured_angle_rad=column(topics.MEASURED_SENSORS, 1), command_V=column(topics.VALVE_COMMAND),
+        fault_flag=None if topics.FAULT_FLAG not in run.series else column(topics.FAULT_FLAG) > 0.5,
+        estimated_angle_rad=column(topics.ESTIMATED_ANGLE), fault_estimate_rad=column(topics.FAULT_ESTIMATE),
+        true_sensor_fault_rad=column(topics.TRUTH_FAULTS, 1),
+        leakage_coefficient_m4_sqrtN_s=column(topics.TRUTH_FAULTS, 2),
+        true_disturbance_rad_s2=column(topics.TRUTH_FAULTS, 3),
+        disturbance_estimate_rad_s2=column(topics.CONTROLLER_STATE, 3),
+        leakage_estimate_rad_s3=column(topics.CONTROLLER_STATE, 4))
+
+
+def fault_onsets_s(run: RecordedRun) -> dict[str, float]:
+    """Onset time [s] of each fault the run's scenario injects ('sensor_fault', 'leakage', ...)."""
+    return {name: float(spec['onset_s']) for name, spec in run.scenario.items()
+            if isinstance(spec, dict) and 'onset_s' in spec}
+
+
+def detection_threshold_deg(run: RecordedRun) -> float | None:
+    """chi of eq 23 [deg] as the recorded fdi node announced it."""
+    value = run.run_info.get('fdi', {}).get('fdi', {}).get('threshold_deg')
+    return None if value is None else float(value)

@@ -3,7 +3,9 @@
     ehra sim --case 3 --controller abtsmc [--control-period 0.001] [--json]
     ehra sim --table [--json]
     ehra nuio [--json]
-    ehra analyze BAG... [--json]
+    ehra analyze BAG... [--json] [--figures DIR]
+    ehra replay-fdi BAG OUT_BAG [--threshold-deg X] [-p NAME:=VALUE ...]
+    ehra topic list [-t] [-v] | echo TOPIC [--once] | hz TOPIC [--window N] [--clock wall|sim]
 """
 from __future__ import annotations
 
@@ -91,10 +93,10 @@ def cmd_nuio(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    from .bag_analysis import BagError, read_bag, run_metrics
+    from .bag_analysis import BagError, format_fdi_table, read_bag, run_metrics, table_order
     from .core.metrics import format_table
 
-    rows, failed = [], 0
+    runs, failed = [], 0
     for path in args.bags:
         try:
             run = read_bag(path)
@@ -105,14 +107,68 @@ def cmd_analyze(args) -> int:
             continue
         for note in run.notes:
             print(f'ehra analyze: {path}: {note}', file=sys.stderr)
-        rows.append((str(path), metrics))
+        runs.append((str(path), run, metrics))
+    runs.sort(key=lambda entry: table_order(entry[2]))
+    rows = [m for _, _, m in runs]
     if args.json:
-        print(json.dumps([dict(m.to_dict(), bag=p) for p, m in rows], indent=1))
+        print(json.dumps([dict(m.to_dict(), bag=p) for p, _, m in runs], indent=1))
     elif rows:
-        for path, _ in rows:
-            print(f'bag: {path}')
-        print(format_table([m for _, m in rows]))
+        print(format_table(rows))
+        print()
+        print(format_fdi_table(rows))
+        if len(rows) > 1:
+            print()
+            print(TABLE_NOTE)
+        print()
+        for path, _, m in runs:
+            print(f'bag: {path}  (case {m.case}, {m.controller})')
+    if args.figures and runs:
+        try:
+            from .figures import write_figures
+        except ImportError as exc:
+            print(f'ehra analyze: error: --figures needs matplotlib ({exc})', file=sys.stderr)
+            return 1
+        try:
+            written = write_figures([run for _, run, _ in runs], args.figures)
+        except BagError as exc:
+            print(f'ehra analyze: error: {exc}', file=sys.stderr)
+            return 1
+        for figure in written:
+            print(f'figure: {figure}', file=sys.stderr if args.json else sys.stdout)
     return 1 if failed else 0
+
+
+def cmd_topic(args) -> int:
+    from .topic_tools import TopicToolError, topic_echo, topic_hz, topic_list
+
+    try:
+        if args.topic_command == 'list':
+            topic_list(args.discovery_wait, args.show_types, args.verbose)
+        elif args.topic_command == 'echo':
+            topic_echo(args.topic, once=args.once, count=args.count, timeout_s=args.timeout,
+                       duration_s=args.duration)
+        else:
+            topic_hz(args.topic, window=args.window, clock=args.clock, duration_s=args.duration,
+                     timeout_s=args.timeout)
+    except TopicToolError as exc:
+        print(f'ehra topic: error: {exc}', file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_replay_fdi(args) -> int:
+    from .fdi_replay import FdiReplayError, replay_fdi
+
+    overrides = list(args.parameter)
+    if args.threshold_deg is not None:
+        overrides.append(f'threshold_deg:={args.threshold_deg}')
+    try:
+        replay_fdi(args.bag, args.out, overrides, rate=args.rate, log_dir=args.logs)
+    except FdiReplayError as exc:
+        print(f'ehra replay-fdi: error: {exc}', file=sys.stderr)
+        return 1
+    print(f'bag: {args.out}')
+    return cmd_analyze(argparse.Namespace(bags=[args.out], json=False, figures=None))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -132,8 +188,42 @@ def build_parser() -> argparse.ArgumentParser:
     nuio.set_defaults(func=cmd_nuio)
     analyze = sub.add_parser('analyze', help='metrics of recorded bags')
     analyze.add_argument('bags', nargs='+', metavar='BAG')
-    analyze.add_argument('--json', action='store_true')
+    analyze.add_argument('--json', action='store_true', help='JSON list, field names as `ehra sim --json` + bag')
+    analyze.add_argument('--figures', metavar='DIR', default=None,
+                         help='write the paper\'s Figs. 3-7 equivalents as PNG files into DIR')
     analyze.set_defaults(func=cmd_analyze)
+    replay = sub.add_parser('replay-fdi', help='re-run a fresh fdi node on the measured sensors of a bag')
+    replay.add_argument('bag', metavar='BAG', help='recorded run')
+    replay.add_argument('out', metavar='OUT_BAG', help='new bag: the replayed run with the new fdi outputs')
+    replay.add_argument('--threshold-deg', type=float, default=None, help='fdi threshold chi [deg]')
+    replay.add_argument('-p', '--parameter', action='append', default=[], metavar='NAME:=VALUE',
+                        help='any other fdi parameter override (repeatable)')
+    replay.add_argument('--rate', type=float, default=100.0,
+                        help='player rate cap; the replay is paced by the fdi\'s replies (lockstep)')
+    replay.add_argument('--logs', default=None, metavar='DIR', help='node logs (default OUT_BAG.logs)')
+    replay.set_defaults(func=cmd_replay_fdi)
+    topic = sub.add_parser('topic', help='live topics without ros2cli: list, echo, hz')
+    topic_sub = topic.add_subparsers(dest='topic_command', required=True)
+    listing = topic_sub.add_parser('list', help='topics in the graph')
+    listing.add_argument('-t', '--show-types', action='store_true')
+    listing.add_argument('-v', '--verbose', action='store_true', help='types and publisher/subscriber counts')
+    listing.add_argument('--discovery-wait', type=float, default=1.0, metavar='S',
+                         help='wall time [s] to discover the graph before listing')
+    echo = topic_sub.add_parser('echo', help='print the messages of a topic')
+    echo.add_argument('topic')
+    echo.add_argument('--once', action='store_true', help='print one message and exit')
+    echo.add_argument('--count', type=int, default=0, metavar='N', help='print N messages and exit')
+    echo.add_argument('--timeout', type=float, default=10.0, metavar='S',
+                      help='wall time [s] to wait for a publisher (and, with --once/--count, the messages)')
+    echo.add_argument('--duration', type=float, default=0.0, metavar='S', help='stop after S s (0 = Ctrl-C)')
+    hz = topic_sub.add_parser('hz', help='average publishing rate of a topic')
+    hz.add_argument('topic')
+    hz.add_argument('--window', type=int, default=1000, metavar='N', help='messages averaged over')
+    hz.add_argument('--clock', choices=('wall', 'sim'), default='wall',
+                    help='time base: wall (receipt, steady clock) or sim (latest /clock at receipt)')
+    hz.add_argument('--duration', type=float, default=0.0, metavar='S', help='stop after S s (0 = Ctrl-C)')
+    hz.add_argument('--timeout', type=float, default=10.0, metavar='S', help='wall time [s] to wait for a publisher')
+    topic.set_defaults(func=cmd_topic)
     return parser
 
 

@@ -9,7 +9,7 @@ What lives here (and nothing numerical):
   values, raising :class:`ParameterError` with one readable message.
 * :func:`run_node` -- the body of every node's ``main()``: init, create,
   spin, clean shutdown on SIGINT *and* SIGTERM, ``finalize()`` once, exit code.
-* QoS profiles used across the graph (:data:`SENSOR_QOS`, :data:`STEP_QOS`,
+* QoS profiles used across the graph (:data:`STEP_QOS`,
   :data:`LATCHED_QOS`).
 
 Node protocol understood by :func:`run_node` (all optional attributes):
@@ -31,6 +31,7 @@ wheels (``ros-jazzy-rclpy``).
 from __future__ import annotations
 
 import math
+import resource
 import signal
 import sys
 import threading
@@ -55,9 +56,9 @@ except ImportError:  # pragma: no cover - older rclpy
 __all__ = [
     'EVENTS_EXECUTOR_AVAILABLE',
     'LATCHED_QOS',
+    'LATCHED_READER_QOS',
     'ParameterError',
     'ParameterSpec',
-    'SENSOR_QOS',
     'STEP_QOS',
     'declare_parameters',
     'make_executor',
@@ -68,19 +69,14 @@ __all__ = [
 EVENTS_EXECUTOR_AVAILABLE = _EventsExecutor is not None
 
 # --------------------------------------------------------------------------- QoS
-#: Sensor / state streams. Reliable keep-last 10: the lockstep simulation must
-#: never drop a sample (best-effort would), 10 leaves slack for a slow reader.
-SENSOR_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-
-#: Lockstep step / command topics: same guarantees as :data:`SENSOR_QOS`.
+#: Step topics (sensors, commands, estimates, truth): reliable, keep-last 1000.  The
+#: lockstep consumers never hold more than one sample, but the recorder may lag the
+#: graph by hundreds of samples; a reliable keep-last writer overwrites samples a slow
+#: reader has not acknowledged yet, so the depth is what makes "no message lost" true
+#: (1 s of backlog at 1 kHz).
 STEP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=10,
+    depth=1000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
@@ -90,6 +86,16 @@ STEP_QOS = QoSProfile(
 LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: Reader side of a latched topic with several publishers (every node announces on
+#: ``/ehra/run_info``): depth 1 would keep only the last of the samples that arrive
+#: together and drop the others.
+LATCHED_READER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
@@ -285,6 +291,29 @@ def request_shutdown(node: Node, exit_code: int = 0) -> None:
 _SPIN_POLL_PERIOD_S = 0.1
 
 
+#: How long a stopping node waits for its reliable samples to be acknowledged [s].
+ACK_TIMEOUT_S = 2.0
+
+
+def wait_for_acknowledgements(node: Node, timeout_s: float = ACK_TIMEOUT_S) -> bool:
+    """Block until every reliable sample this node published is acknowledged.
+
+    A process that exits right after publishing takes its DDS writer history with it:
+    a subscriber that lags (the recorder) would never receive the last samples.  Returns
+    False if some publisher was still waiting after ``timeout_s`` (a reader died).
+    """
+    from rclpy.duration import Duration
+
+    deadline = Duration(nanoseconds=int(timeout_s * 1e9))
+    acknowledged = True
+    for publisher in list(node.publishers):
+        try:
+            acknowledged &= bool(publisher.wait_for_all_acked(deadline))
+        except Exception:  # noqa: BLE001 - context already shut down
+            return False
+    return acknowledged
+
+
 def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = None, *,
              executor_kind: str = 'auto') -> int:
     """Run one node until SIGINT/SIGTERM, its own request, or context shutdown.
@@ -352,6 +381,10 @@ def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = N
             executor.shutdown()
         except Exception:  # noqa: BLE001 - already shut down
             pass
+        wait_for_acknowledgements(node)
+        # Peak memory, for users and for `ehra bench` (which reads it from the node logs).
+        peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        print(f'[{node.get_name()}] peak RSS {peak_rss_mib:.1f} MiB', file=sys.stderr, flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
         for sig, handler in previous_handlers.items():

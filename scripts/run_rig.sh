@@ -2,19 +2,20 @@
 # Run the EHRA rig as a ROS 2 node graph, record it to an MCAP bag, print its summary.
 #
 #   scripts/run_rig.sh [--case 1|2|3] [--controller abtsmc|tsmc|pidc|pid] [--duration S]
-#                      [--mode lockstep|realtime] [--control-period S] [--bag DIR]
+#                      [--mode lockstep|realtime] [--control-period S] [--bag DIR] [--no-record]
 #
 # Each node is started with `ros2 run ehra_ros <node> --ros-args --params-file ...` where
 # ros2 and a built ehra_ros exist (apt ROS 2 Jazzy + colcon build), else with the same
 # entry points from the project's .venv (created on first use).  DDS stays on loopback
 # (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set) on the caller's ROS_DOMAIN_ID or a
-# free one.  Exit status: 0 if every node finished cleanly, non-zero otherwise.
+# free one.  --no-record runs without the recorder (benchmarks); node logs still go to
+# <bag>.logs/.  Exit status: 0 if every node finished cleanly, non-zero otherwise.
 set -uo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-CASE=3 CONTROLLER=abtsmc DURATION="" MODE=lockstep PERIOD="" BAG=""
+CASE=3 CONTROLLER=abtsmc DURATION="" MODE=lockstep PERIOD="" BAG="" RECORD=1
 
-usage() { sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; }
 die() { echo "run_rig.sh: error: $*" >&2; exit 2; }
 
 while [ $# -gt 0 ]; do
@@ -25,6 +26,7 @@ while [ $# -gt 0 ]; do
         --mode) MODE="${2:-}"; shift 2 ;;
         --control-period) PERIOD="${2:-}"; shift 2 ;;
         --bag) BAG="${2:-}"; shift 2 ;;
+        --no-record) RECORD=0; shift ;;
         -h|--help) usage; exit 0 ;;
         *) usage >&2; die "unknown argument '$1'" ;;
     esac
@@ -61,12 +63,14 @@ LOGS="${BAG}.logs"
 mkdir -p "$LOGS" || die "cannot create $LOGS"
 
 COMMON=(--ros-args --params-file "$CONFIG/rig.yaml" -p "scenario:=case$CASE")
+[ "$RECORD" = 1 ] || COMMON+=(-p "recording:=false")
 [ -z "$PERIOD" ] || COMMON+=(-p "control_period_s:=$PERIOD")
 [ -z "$DURATION" ] || COMMON+=(-p "duration_s:=$DURATION")
 RUN_SECONDS="${DURATION:-$(awk '/^duration_s:/ {print $2}' "$CONFIG/scenarios/case$CASE.yaml")}"
 
 declare -A PIDS=()
-ORDER=(recorder controller fdi fault_injector plant)
+ORDER=(controller fdi fault_injector plant)
+[ "$RECORD" = 1 ] && ORDER=(recorder "${ORDER[@]}")
 
 start_node() {  # name, extra args...; own session so a signal reaches its whole process tree
     local name="$1"; shift
@@ -114,7 +118,8 @@ trap on_signal INT TERM
 trap 'for n in "${!PIDS[@]}"; do kill -KILL -- "-${PIDS[$n]}" 2>/dev/null; done' EXIT
 
 echo "ehra rig: case $CASE, $CONTROLLER, $MODE, ROS_DOMAIN_ID=$ROS_DOMAIN_ID, bag $BAG" >&2
-start_node recorder -p "bag_path:=$BAG" -p "run_label:=$LABEL" -p "stop_after_clock_s:=$RUN_SECONDS"
+[ "$RECORD" = 1 ] && start_node recorder -p "bag_path:=$BAG" -p "run_label:=$LABEL" \
+    -p "stop_after_clock_s:=$RUN_SECONDS"
 start_node controller --params-file "$CONFIG/controller.yaml" -p "controller_type:=$CONTROLLER"
 start_node fdi --params-file "$CONFIG/fdi.yaml"
 start_node fault_injector
@@ -122,7 +127,8 @@ start_node plant --params-file "$CONFIG/plant.yaml" -p "mode:=$MODE"
 
 FAILED=""
 while alive plant; do
-    for name in recorder controller fdi fault_injector; do
+    for name in "${ORDER[@]}"; do
+        [ "$name" = plant ] && continue
         if ! alive "$name"; then
             wait "${PIDS[$name]}"; code=$?
             FAILED="$name"
@@ -134,7 +140,7 @@ while alive plant; do
     sleep 0.1
 done
 
-if [ -z "$FAILED" ]; then
+if [ -z "$FAILED" ] && [ "$RECORD" = 1 ]; then
     # The recorder stops by itself shortly after the final /clock; give it time to close the bag.
     deadline=$((SECONDS + 30))
     while alive recorder && [ "$SECONDS" -lt "$deadline" ]; do sleep 0.05; done
@@ -153,6 +159,10 @@ for name in "${ORDER[@]}"; do
 done
 [ -n "$FAILED" ] && STATUS=1
 
+if [ "$RECORD" = 0 ]; then
+    echo "logs: $LOGS (no bag: --no-record)"
+    exit "$STATUS"
+fi
 echo "bag: $BAG"
 if [ -f "$BAG/metadata.yaml" ]; then
     $EHRA analyze "$BAG" || STATUS=1

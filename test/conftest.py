@@ -33,3 +33,25 @@ def ros_domain_id(monkeypatch) -> int:
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     return domain_id
+
+
+GRAPH_RUN_DURATION_S = 5.0
+
+
+@pytest.fixture(scope='session')
+def case1_abtsmc_graph_bag(tmp_path_factory):
+    """One recorded 5 s case-1 ABTSMC lockstep graph run (scripts/run_rig.sh), shared by the
+    analysis and replay tests: covers the 4 s sensor-fault onset and its detection."""
+    import subprocess
+    from pathlib import Path
+
+    pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+    from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
+
+    bag = tmp_path_factory.mktemp('shared_graph') / 'case1_abtsmc'
+    script = Path(__file__).resolve().parents[1] / 'scripts' / 'run_rig.sh'
+    result = subprocess.run(['bash', str(script), '--case', '1', '--controller', 'abtsmc', '--duration',
+                             str(GRAPH_RUN_DURATION_S), '--bag', str(bag)], env=localhost_ros_env(pick_free_domain_id()),
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    return bag

@@ -23,7 +23,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from .. import topics
 from ..core.parameters import PlantParameters
 from ..core.plant import ActuatorFaults, EhraPlant
-from ..ros_common import LATCHED_QOS, STEP_QOS, ParameterSpec, declare_parameters, request_shutdown, run_node
+from ..ros_common import LATCHED_READER_QOS, STEP_QOS, ParameterSpec, declare_parameters, request_shutdown, run_node
 from .graph_support import SIMULATION_NODES, Announcer, LayoutPublisher, declare_dataclass, declare_rig_parameters, \
     steady_clock, subscriber_need
 
@@ -60,7 +60,7 @@ class Plant(Node):
         self.create_subscription(Float64MultiArray, topics.ACTUATOR_FAULTS, self.on_actuator_faults, STEP_QOS)
 
         self.announced = set()
-        self.create_subscription(String, topics.RUN_INFO, self.on_run_info, LATCHED_QOS)
+        self.create_subscription(String, topics.RUN_INFO, self.on_run_info, LATCHED_READER_QOS)
         recording = self.rig.recording
         # Every node runs with use_sim_time (the plant included), so /clock is matched when
         # all of them and the recorder subscribe to it.
@@ -99,6 +99,7 @@ class Plant(Node):
             return
         self.started = True
         self.start_timer.cancel()
+        self.stepping_since = time.perf_counter()
         self.get_logger().info('all nodes ready: stepping')
         if self.mode == 'lockstep':
             self.publish_sample()
@@ -153,7 +154,10 @@ class Plant(Node):
         self.plant.advance(command_V, faults)
         self.publish_sample()
         if self.plant.step_index >= self.steps:
-            self.get_logger().info(f'run complete: {self.steps} steps, t = {self.plant.time_s:.6g} s')
+            wall = time.perf_counter() - self.stepping_since
+            self.get_logger().info(
+                f'run complete: {self.steps} steps, t = {self.plant.time_s:.6g} s in {wall:.3f} s wall '
+                f'({wall / self.steps * 1e6:.1f} us/step, real-time factor {self.plant.time_s / wall:.2f})')
             self.finish(0)
 
     def finish(self, code: int) -> None:

@@ -304,18 +304,31 @@ class Recorder(Node):
         return on_clock
 
     def _begin_stop(self) -> None:
+        """Drain, then stop: finalize once no message arrived for ``stop_grace_s`` (wall).
+
+        The final /clock may overtake the last step's messages on other topics, and a
+        recorder that lags behind the graph still has queued samples; a quiet period
+        rather than a fixed delay makes sure they are all written.
+        """
         grace_s = self.params['stop_grace_s']
         self.get_logger().info(f"/clock reached stop_after_clock_s="
-                               f"{self.params['stop_after_clock_s']} s; stopping in {grace_s} s")
+                               f"{self.params['stop_after_clock_s']} s; stopping after {grace_s} s "
+                               'without messages')
         if grace_s <= 0:
             self._stop_timer = True
             request_shutdown(self, 0)
             return
+        wall = time.monotonic
+        state = {'count': -1, 'since': wall()}
 
-        def stop() -> None:
-            self._stop_timer.cancel()
-            request_shutdown(self, 0)
-        self._stop_timer = self.create_timer(grace_s, stop,
+        def stop_when_quiet() -> None:
+            total = sum(self.message_counts.values())
+            if total != state['count']:
+                state['count'], state['since'] = total, wall()
+            elif wall() - state['since'] >= grace_s:
+                self._stop_timer.cancel()
+                request_shutdown(self, 0)
+        self._stop_timer = self.create_timer(min(0.05, grace_s / 4), stop_when_quiet,
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def flush_chunk(self) -> None:

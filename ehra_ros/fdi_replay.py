@@ -1,0 +1,174 @@
+"""`ehra replay-fdi`: re-run the FDI on a recorded run's measured sensors, into a new bag.
+
+Three processes on a fresh, loopback-only ROS domain:
+
+* recorder -- records the new bag, stops by itself at the recorded run's last /clock;
+* fdi      -- a fresh node with the recorded fdi's parameters (from the bag's run info,
+              so by default it is the same observer) plus the caller's overrides; run
+              with recording:=false (its outputs then need only the recorder to match);
+* player   -- replays everything but the recorded fdi outputs and the recorded fdi run
+              info, consumer-paced: after each measured sample it waits for the new fdi's
+              f_s_hat (lockstep), so no sample is lost however slow the machine.
+
+The new bag thus holds the original closed-loop run (truth, valve command, controller
+state: the controller reacted to the ORIGINAL fdi) with the new fdi's flag and
+estimates, so `ehra analyze` reports the new detection time, false alarms and f_s_hat
+RMSE (its L2/IAE columns are the recorded closed loop's).
+"""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import fields
+from pathlib import Path
+
+from . import topics
+from .bag_analysis import BagError, read_bag
+
+FDI_OUTPUTS = (topics.FAULT_FLAG, topics.ESTIMATED_ANGLE, topics.FAULT_ESTIMATE)
+
+
+class FdiReplayError(RuntimeError):
+    """The replay could not be run or did not complete."""
+
+
+def recorded_fdi_parameters(run) -> dict:
+    """The recorded fdi node's parameters (name -> value) from its run info."""
+    from .core.nuio_design import NuioDesignParameters
+    from .core.observer import FdiParameters
+    from .core.parameters import PlantParameters
+
+    info = run.run_info.get('fdi')
+    if info is None:
+        raise FdiReplayError(f'bag {run.path} holds no run info of node fdi')
+    parameters = {}
+    for key, cls, prefix in (('fdi', FdiParameters, ''), ('nuio_design', NuioDesignParameters, ''),
+                             ('model', PlantParameters, 'model.')):
+        values = info.get(key, {})
+        for f in fields(cls):
+            if f.name in values:
+                parameters[prefix + f.name] = values[f.name]
+    rig = info.get('rig', {})
+    parameters.update(use_sim_time=True, recording=False, control_period_s=float(rig['control_period_s']),
+                      scenario=str(rig['scenario_file']), duration_s=float(rig['duration_s']))
+    return parameters
+
+
+def last_clock_s(bag: Path) -> float:
+    """The recorded run's final /clock [s] (sim time)."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    latest = None
+    with Reader(bag) as reader:
+        clock = [c for c in reader.connections if c.topic == topics.CLOCK]
+        if not clock:
+            raise FdiReplayError(f'bag {bag} has no /clock: the fdi replay needs the recorded sim time')
+        for connection, _, raw in reader.messages(connections=clock):
+            stamp = typestore.deserialize_cdr(raw, connection.msgtype).clock
+            latest = stamp.sec + stamp.nanosec * 1e-9
+    return latest
+
+
+def _node(module: str) -> list[str]:
+    return [sys.executable, '-m', f'ehra_ros.nodes.{module}']
+
+
+def _list_parameter(values) -> str:
+    return '[' + ','.join(f"'{v}'" for v in values) + ']'
+
+
+def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), rate: float = 100.0,
+               log_dir: str | Path | None = None, timeout_s: float | None = None) -> Path:
+    """Replay ``bag`` into a fresh fdi (parameters as recorded, then ``overrides``) into ``out_bag``."""
+    import yaml
+
+    from .dds_env import localhost_ros_env, pick_free_domain_id
+
+    bag, out_bag = Path(bag), Path(out_bag)
+    if out_bag.exists():
+        raise FdiReplayError(f'{out_bag} already exists (bags are never overwritten)')
+    try:
+        run = read_bag(bag)
+    except BagError as exc:
+        raise FdiReplayError(str(exc)) from None
+    for override in overrides:
+        if ':=' not in override:
+            raise FdiReplayError(f"parameter override {override!r} is not NAME:=VALUE")
+    end_clock_s = last_clock_s(bag)
+    logs = Path(log_dir) if log_dir else out_bag.with_name(out_bag.name + '.logs')
+    logs.mkdir(parents=True, exist_ok=True)
+    params_file = logs / 'fdi_params.yaml'
+    params_file.write_text(yaml.safe_dump({'fdi': {'ros__parameters': recorded_fdi_parameters(run)}}))
+    env = localhost_ros_env(pick_free_domain_id())
+    commands = {
+        'recorder': _node('recorder_node') + [
+            '--ros-args', '-p', 'use_sim_time:=true', '-p', f'bag_path:={out_bag}', '-p', 'run_label:=fdi_replay',
+            '-p', f'stop_after_clock_s:={end_clock_s!r}'],
+        'fdi': _node('fdi_node') + ['--ros-args', '--params-file', str(params_file)]
+        + [arg for override in overrides for arg in ('-p', override)],
+        'player': _node('player_node') + [
+            '--ros-args', '-p', f'bag_path:={bag}', '-p', f'rate:={float(rate)!r}',
+            '-p', f'exclude_topics:={_list_parameter(FDI_OUTPUTS)}',
+            '-p', "exclude_run_info_of:=['fdi']", '-p', "wait_for_nodes:=['fdi']",
+            '-p', 'min_subscribers:=1', '-p', f"min_subscribers_per_topic:=['{topics.MEASURED_SENSORS}:=2']",
+            '-p', f'lockstep_topic:={topics.MEASURED_SENSORS}', '-p', f'lockstep_reply_topic:={topics.FAULT_ESTIMATE}',
+            '-p', 'wait_strict:=true', '-p', 'wait_for_subscribers_s:=60.0'],
+    }
+    (logs / 'commands.txt').write_text(''.join(f'{name}: {" ".join(cmd)}\n' for name, cmd in commands.items()))
+    processes = {}
+    try:
+        for name in ('recorder', 'fdi', 'player'):
+            with open(logs / f'{name}.log', 'w') as log:
+                processes[name] = subprocess.Popen(commands[name], env=env, stdout=log, stderr=subprocess.STDOUT,
+                                                   stdin=subprocess.DEVNULL, start_new_session=True)
+        budget = timeout_s if timeout_s is not None else 120.0 + 20.0 * end_clock_s
+        deadline = time.monotonic() + budget
+        codes = {}
+        for name in ('player', 'recorder'):
+            codes[name] = _wait(processes[name], deadline)
+            if codes[name] != 0:
+                raise FdiReplayError(f'{name} exited with {codes[name]}; see {logs / (name + ".log")}:\n'
+                                     + _tail(logs / f'{name}.log'))
+    finally:
+        for process in processes.values():
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        for process in processes.values():
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+    _check_complete(out_bag)
+    return out_bag
+
+
+def _wait(process, deadline: float):
+    try:
+        return process.wait(timeout=max(deadline - time.monotonic(), 0.1))
+    except subprocess.TimeoutExpired:
+        return 'timeout'
+
+
+def _tail(path: Path, lines: int = 8) -> str:
+    try:
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:])
+    except OSError:
+        return ''
+
+
+def _check_complete(out_bag: Path) -> None:
+    """Every replayed measured sample has the new fdi's three outputs in the new bag."""
+    try:
+        replayed = read_bag(out_bag)
+    except BagError as exc:
+        raise FdiReplayError(str(exc)) from None
+    measured = replayed.counts.get(topics.MEASURED_SENSORS, 0)
+    short = {t: replayed.counts.get(t, 0) for t in FDI_OUTPUTS if replayed.counts.get(t, 0) != measured}
+    if short:
+        raise FdiReplayError(f'{out_bag}: {measured} measured samples but fdi outputs {json.dumps(short)}')

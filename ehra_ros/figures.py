@@ -1,0 +1,239 @@
+"""The paper's Figs. 3-7 from recorded bags, as PNG files (matplotlib, Agg backend).
+
+* Fig. 3 (per bag): NUIO sensor-fault estimate vs the true fault with the threshold chi,
+  the fault flag, and the estimated vs true vs measured angle.
+* Figs. 4-6 (per case, 2+ controllers): tracking, tracking error (full scale and a zoom
+  without the PID) and valve command of the controllers overlaid.
+* Fig. 7 (runs with controller estimates, i.e. ABTSMC): mismatched disturbance d vs its
+  RBF-network estimate d_hat, and the leakage fault f_a of eq 9 vs f_a_hat.
+
+Every axis carries its unit; fault onsets (dashed) and the detection (dotted) are marked.
+matplotlib is imported only when a figure is made.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .bag_analysis import (CONTROLLER_ORDER, BagError, RecordedRun, detection_threshold_deg, fault_onsets_s,
+                           run_metrics, step_series)
+from .core.leakage_truth import plant_parameters_from_run_info, true_leakage_fault_rad_s3
+from .core.parameters import DEG
+
+CONTROLLER_LABELS = {'pid': 'PID', 'pidc': 'PIDC', 'tsmc': 'TSMC', 'abtsmc': 'ABTSMC (proposed)'}
+CONTROLLER_COLOURS = {'pid': 'tab:orange', 'pidc': 'tab:green', 'tsmc': 'tab:purple', 'abtsmc': 'tab:blue'}
+ONSET_STYLE = dict(color='0.35', linestyle='--', linewidth=1.0)
+DETECTION_STYLE = dict(color='tab:red', linestyle=':', linewidth=1.4)
+FIGURE_DPI = 120
+PAPER_FIGURE_OF_CASE = {1: 4, 2: 5, 3: 6}
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _mark_events(axes, onsets: dict[str, float], detection_s: float | None, label: bool) -> None:
+    """Vertical lines at the fault onsets and the detection time on each of ``axes``."""
+    for index, ax in enumerate(axes):
+        for name, onset in onsets.items():
+            ax.axvline(onset, **ONSET_STYLE, label=f'{name.replace("_", " ")} onset ({onset:g} s)'
+                       if label and index == 0 else None)
+        if detection_s is not None:
+            ax.axvline(detection_s, **DETECTION_STYLE,
+                       label=f'detected ({detection_s:.3f} s)' if label and index == 0 else None)
+
+
+def _finish(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=FIGURE_DPI)
+    _pyplot().close(fig)
+    return path
+
+
+def _title_of(run: RecordedRun) -> str:
+    return f'{run.scenario.get("name", "?")}, {CONTROLLER_LABELS.get(run.controller_type, run.controller_type)}'
+
+
+def figure_3(run: RecordedRun, path: Path) -> Path:
+    """Fig. 3: fault estimation (a), fault flag (b), estimated vs true vs measured angle (c)."""
+    s = step_series(run)
+    if s.fault_estimate_rad is None or s.fault_flag is None or s.estimated_angle_rad is None:
+        raise BagError(f'bag {run.path} lacks the fdi topics needed for Fig. 3')
+    metrics = run_metrics(run)
+    onsets = {k: v for k, v in fault_onsets_s(run).items() if k == 'sensor_fault'}
+    threshold = detection_threshold_deg(run)
+    plt = _pyplot()
+    fig, (ax_a, ax_b, ax_c) = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True,
+                                           gridspec_kw={'height_ratios': [3, 1.2, 3]}, layout='constrained')
+    t = s.time_s
+    if s.true_sensor_fault_rad is not None:
+        ax_a.plot(t, s.true_sensor_fault_rad / DEG, color='k', linewidth=2.2, label='true fault $f_s$')
+    ax_a.plot(t, s.fault_estimate_rad / DEG, color='tab:red', linewidth=1.3, label=r'NUIO estimate $\hat f_s$')
+    if threshold is not None:
+        ax_a.axhline(threshold, color='tab:gray', linewidth=0.9, linestyle='-.', label=rf'threshold $\chi$ = {threshold:g} deg')
+        ax_a.axhline(-threshold, color='tab:gray', linewidth=0.9, linestyle='-.')
+    ax_a.set_ylabel('position-sensor fault [deg]')
+    ax_a.set_title('(a) sensor-fault estimation')
+    ax_b.step(t, s.fault_flag.astype(float), where='post', color='tab:red', linewidth=1.5, label='fault flag')
+    ax_b.set_ylim(-0.15, 1.15)
+    ax_b.set_yticks([0, 1], ['0 healthy', '1 faulty'])
+    ax_b.set_ylabel('flag [-]')
+    ax_b.set_title(r'(b) fault flag ($|\hat f_s| \geq \chi$)')
+    if s.measured_angle_rad is not None:
+        ax_c.plot(t, s.measured_angle_rad / DEG, color='tab:orange', linewidth=1.3, label='measured angle $y_1 = q + f_s$')
+    ax_c.plot(t, s.true_angle_rad / DEG, color='k', linewidth=2.2, label='true angle $q$')
+    ax_c.plot(t, s.estimated_angle_rad / DEG, color='tab:cyan', linewidth=1.2, linestyle='--',
+              label=r'estimated angle $\hat x_1$')
+    ax_c.set_ylabel('angle [deg]')
+    ax_c.set_xlabel('time [s]')
+    ax_c.set_title('(c) angular position')
+    _mark_events((ax_a, ax_b, ax_c), onsets, metrics.detection_time_s, label=True)
+    for ax in (ax_a, ax_b, ax_c):
+        ax.grid(True, alpha=0.3)
+    ax_a.legend(loc='upper left', fontsize=9)
+    ax_b.legend(loc='center left', fontsize=9)
+    ax_c.legend(loc='lower left', fontsize=9)
+    ax_c.set_xlim(t[0], t[-1])
+    fig.suptitle(f'Fig. 3 equivalent: fault estimation, fault flag and position ({_title_of(run)})')
+    return _finish(fig, path)
+
+
+def figure_tracking(runs: list[RecordedRun], path: Path) -> Path:
+    """Figs. 4-6: tracking (a), error (b, c = zoom without PID) and valve command (d) overlaid."""
+    runs = sorted(runs, key=lambda r: CONTROLLER_ORDER.index(r.controller_type)
+                  if r.controller_type in CONTROLLER_ORDER else len(CONTROLLER_ORDER))
+    cases = {r.scenario.get('name') for r in runs}
+    if len(cases) != 1:
+        raise BagError(f'a tracking figure needs runs of one case, got {sorted(map(str, cases))}')
+    case = runs[0].scenario.get('name', '?')
+    plt = _pyplot()
+    fig, (ax_a, ax_b, ax_c, ax_d) = plt.subplots(4, 1, figsize=(9, 11), sharex=True, layout='constrained')
+    zoom_limit_deg = 0.0
+    time_range_s = (np.inf, -np.inf)
+    reference_drawn = False
+    for run in runs:
+        s = step_series(run)
+        metrics = run_metrics(run)
+        kind = run.controller_type
+        colour = CONTROLLER_COLOURS.get(kind)
+        label = f'{CONTROLLER_LABELS.get(kind, kind)} (L2 = {metrics.l2_error_deg:.2f} deg)'
+        t = s.time_s
+        time_range_s = (min(time_range_s[0], t[0]), max(time_range_s[1], t[-1]))
+        if not reference_drawn:
+            ax_a.plot(t, s.reference_rad / DEG, color='k', linewidth=2.4, label='reference $x_{1d}$')
+            reference_drawn = True
+        error_deg = (s.true_angle_rad - s.reference_rad) / DEG
+        ax_a.plot(t, s.true_angle_rad / DEG, color=colour, linewidth=1.2, label=label)
+        ax_b.plot(t, error_deg, color=colour, linewidth=1.1, label=label)
+        if kind != 'pid':
+            ax_c.plot(t, error_deg, color=colour, linewidth=1.1, label=label)
+            zoom_limit_deg = max(zoom_limit_deg, float(np.max(np.abs(error_deg))))
+        if s.command_V is not None:
+            ax_d.plot(t, s.command_V, color=colour, linewidth=1.0, label=CONTROLLER_LABELS.get(kind, kind))
+    onsets = fault_onsets_s(runs[0])
+    detections = [run_metrics(r).detection_time_s for r in runs if r.controller_type != 'pid']
+    detection = min((d for d in detections if d is not None), default=None)
+    _mark_events((ax_a, ax_b, ax_c, ax_d), onsets, detection, label=True)
+    if zoom_limit_deg > 0:
+        ax_c.set_ylim(-1.15 * zoom_limit_deg, 1.15 * zoom_limit_deg)
+    ax_a.set_ylabel('true angle [deg]')
+    ax_a.set_title('(a) position tracking')
+    ax_b.set_ylabel('error $q - x_{1d}$ [deg]')
+    ax_b.set_title('(b) tracking error of the true angle')
+    ax_c.set_ylabel('error [deg]')
+    ax_c.set_title('(c) tracking error, zoom (without PID)')
+    ax_d.set_ylabel('valve command $u$ [V]')
+    ax_d.set_title('(d) control input')
+    ax_d.set_xlabel('time [s]')
+    for ax in (ax_a, ax_b, ax_c, ax_d):
+        ax.grid(True, alpha=0.3)
+    ax_a.legend(loc='upper right', fontsize=8, ncol=2)
+    ax_b.legend(loc='upper left', fontsize=8, ncol=2)
+    ax_c.legend(loc='upper left', fontsize=8, ncol=2)
+    ax_d.legend(loc='upper right', fontsize=8, ncol=2)
+    ax_d.set_xlim(time_range_s)
+    number = PAPER_FIGURE_OF_CASE.get(metrics.case)
+    fig.suptitle(f'Fig. {number if number else "4-6"} equivalent: controllers in {case}')
+    return _finish(fig, path)
+
+
+def figure_7(run: RecordedRun, path: Path) -> Path:
+    """Fig. 7: disturbance d vs d_hat (a) and leakage fault f_a (eq 9) vs f_a_hat (b)."""
+    s = step_series(run)
+    if s.disturbance_estimate_rad_s2 is None or s.true_disturbance_rad_s2 is None:
+        raise BagError(f'bag {run.path} lacks the controller state or the truth faults needed for Fig. 7')
+    plant_info = run.run_info.get('plant', {}).get('plant')
+    if plant_info is None:
+        raise BagError(f'bag {run.path} holds no plant parameters (run info of node plant) for f_a of eq 9')
+    true_fa = true_leakage_fault_rad_s3(plant_parameters_from_run_info(plant_info), s.true_angle_rad,
+                                        s.chamber_1_pressure_Pa, s.chamber_2_pressure_Pa,
+                                        s.leakage_coefficient_m4_sqrtN_s)
+    onsets = fault_onsets_s(run)
+    plt = _pyplot()
+    fig, (ax_a, ax_b) = plt.subplots(2, 1, figsize=(9, 7), sharex=True, layout='constrained')
+    t = s.time_s
+    ax_a.plot(t, s.true_disturbance_rad_s2, color='k', linewidth=2.2, label='true disturbance $d$')
+    ax_a.plot(t, s.disturbance_estimate_rad_s2, color='tab:blue', linewidth=1.2, label=r'RBFNN estimate $\hat d$')
+    ax_a.set_ylabel(r'disturbance [rad/s$^2$]')
+    ax_a.set_title('(a) mismatched disturbance estimation')
+    ax_b.plot(t, true_fa, color='k', linewidth=2.2, label='true leakage fault $f_a$ (eq 9)')
+    ax_b.plot(t, s.leakage_estimate_rad_s3, color='tab:blue', linewidth=1.2, label=r'projection estimate $\hat f_a$')
+    ax_b.set_ylabel(r'leakage fault [rad/s$^3$]')
+    ax_b.set_xlabel('time [s]')
+    ax_b.set_title('(b) internal leakage fault estimation')
+    _mark_events((ax_a, ax_b), onsets, _detection_or_none(run), label=True)
+    for ax in (ax_a, ax_b):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc='upper left', fontsize=9)
+    ax_b.set_xlim(t[0], t[-1])
+    fig.suptitle(f'Fig. 7 equivalent: disturbance and leakage estimation ({_title_of(run)})')
+    return _finish(fig, path)
+
+
+def _detection_or_none(run: RecordedRun) -> float | None:
+    try:
+        return run_metrics(run).detection_time_s
+    except BagError:
+        return None
+
+
+def write_figures(runs: list[RecordedRun], directory: str | Path) -> list[Path]:
+    """Every figure the runs allow, into ``directory``; returns the files written.
+
+    Per run: Fig. 3 (if it has the fdi topics) and Fig. 7 (if it has the controller state
+    and an ABTSMC controller or any non-zero estimate).  Per case with 2+ controllers:
+    the Figs. 4-6 overlay.
+    """
+    directory = Path(directory)
+    written, stems = [], set()
+    for run in runs:
+        stem = f'{run.scenario.get("name", "run")}_{run.controller_type}'
+        if stem in stems:  # two bags of the same case and controller: keep both
+            stem = f'{stem}_{run.path.name}'
+        stems.add(stem)
+        written.append(figure_3(run, directory / f'fig3_{stem}.png'))
+        if _has_controller_estimates(run):
+            written.append(figure_7(run, directory / f'fig7_{stem}.png'))
+    by_case: dict[str, list[RecordedRun]] = {}
+    for run in runs:
+        by_case.setdefault(str(run.scenario.get('name', '?')), []).append(run)
+    for case, group in sorted(by_case.items()):
+        if len({r.controller_type for r in group}) >= 2:
+            number = PAPER_FIGURE_OF_CASE.get(run_metrics(group[0]).case, '4-6')
+            written.append(figure_tracking(group, directory / f'fig{number}_{case}_controllers.png'))
+    return written
+
+
+def _has_controller_estimates(run: RecordedRun) -> bool:
+    from . import topics
+
+    state = run.series.get(topics.CONTROLLER_STATE)
+    if state is None or topics.TRUTH_FAULTS not in run.series:
+        return False
+    return run.controller_type == 'abtsmc' or bool(np.any(state[:, 3:5] != 0.0))

@@ -1,0 +1,156 @@
+"""Bags with known content, written with the rosbags Writer (MCAP, rosbag2 v9) as the recorder does."""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from ehra_ros import topics
+from ehra_ros.core.parameters import DEG, PlantParameters
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+_INFINITE = QosTime(9223372036, 854775807)
+
+
+def qos(latched: bool = False) -> Qos:
+    return Qos(history=QosHistory.KEEP_LAST, depth=1 if latched else 1000, reliability=QosReliability.RELIABLE,
+               durability=QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+               deadline=_INFINITE, lifespan=_INFINITE, liveliness=QosLiveliness.AUTOMATIC,
+               liveliness_lease_duration=_INFINITE, avoid_ros_namespace_conventions=False)
+
+
+class BagBuilder:
+    """Adds connections on first use and writes CDR messages stamped with the given ns."""
+
+    def __init__(self, path: Path):
+        self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.open()
+        self.connections = {}
+
+    def write(self, topic: str, msgtype: str, message, stamp_ns: int, latched: bool = False) -> None:
+        if topic not in self.connections:
+            msgdef, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+            self.connections[topic] = self.writer.add_connection(
+                topic, msgtype, msgdef=msgdef, rihs01=TYPESTORE.hash_rihs01(msgtype), serialization_format='cdr',
+                offered_qos_profiles=[qos(latched)])
+        self.writer.write(self.connections[topic], stamp_ns, TYPESTORE.serialize_cdr(message, msgtype))
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def float64(value: float):
+    return TYPESTORE.types['std_msgs/msg/Float64'](data=float(value))
+
+
+def boolean(value: bool):
+    return TYPESTORE.types['std_msgs/msg/Bool'](data=bool(value))
+
+
+def string(text: str):
+    return TYPESTORE.types['std_msgs/msg/String'](data=text)
+
+
+def clock(time_s: float):
+    sec = int(time_s)
+    stamp = TYPESTORE.types['builtin_interfaces/msg/Time'](sec=sec, nanosec=int(round((time_s - sec) * 1e9)))
+    return TYPESTORE.types['rosgraph_msgs/msg/Clock'](clock=stamp)
+
+
+def float64_array(values, labels):
+    types = TYPESTORE.types
+    dim = types['std_msgs/msg/MultiArrayDimension'](label=','.join(labels), size=len(labels), stride=len(labels))
+    layout = types['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0)
+    return types['std_msgs/msg/Float64MultiArray'](layout=layout, data=np.asarray(values, dtype=np.float64))
+
+
+# The known run: T = 10 ms, 300 steps (3 s), case 2, sensor fault from 1 s.
+PERIOD_S = 0.01
+STEPS = 300
+ONSET_S = 1.0
+ERROR_DEG = 1.0                       # true angle - reference, constant
+ESTIMATE_OFFSET_DEG = 0.5             # f_s_hat - f_s after the onset, constant
+FALSE_ALARM_SAMPLES = (10, 11, 12, 40)  # flag true before the onset: 2 rising edges
+DETECTION_SAMPLE = 150                # flag true from t = 1.5 s on
+MAX_COMMAND_V = 3.0
+LOAD_PRESSURE_PA = 2.0e6
+LEAKAGE_COEFFICIENT = 4.5e-10
+
+
+def known_signals(step: int) -> dict:
+    t = step * PERIOD_S
+    reference = 10 * DEG * np.sin(t)
+    true_fault = (t - ONSET_S) * 5 * DEG if t >= ONSET_S else 0.0
+    flagged = step in FALSE_ALARM_SAMPLES or step >= DETECTION_SAMPLE
+    return {
+        't': t, 'reference': reference, 'angle': reference + ERROR_DEG * DEG, 'fault': true_fault,
+        'estimate': true_fault + (ESTIMATE_OFFSET_DEG * DEG if t >= ONSET_S else 0.0), 'flag': flagged,
+        'command': MAX_COMMAND_V * np.cos(2 * np.pi * t / 3.0),  # |u| = 3 V exactly at t = 0
+        'p1': 5.0e6 + 0.5 * LOAD_PRESSURE_PA, 'p2': 5.0e6 - 0.5 * LOAD_PRESSURE_PA,
+        'leakage': LEAKAGE_COEFFICIENT if t >= 2.0 else 0.0, 'disturbance': 1.5 if t >= 0.5 else 0.0,
+        'd_hat': 1.4 if t >= 0.6 else 0.0, 'fa_hat': -100.0 if t >= 2.1 else 0.0,
+    }
+
+
+def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2') -> Path:
+    """A bag as our recorder writes it, with the signals of ``known_signals``."""
+    bag = BagBuilder(path)
+    rig = {'control_period_s': PERIOD_S, 'scenario_file': f'{scenario}.yaml', 'duration_s': STEPS * PERIOD_S,
+           'recording': True}
+    infos = [
+        {'node': 'fault_injector', 'rig': rig, 'scenario': {
+            'name': scenario, 'duration_s': STEPS * PERIOD_S,
+            'sensor_fault': {'onset_s': ONSET_S, 'decay_rate_per_s': 1.0},
+            'disturbance': {'onset_s': 0.5}, 'leakage': {'onset_s': 2.0}}},
+        {'node': 'controller', 'rig': rig, 'controller': {'controller_type': controller}},
+        {'node': 'fdi', 'rig': rig, 'fdi': {'threshold_deg': 5.0}},
+        {'node': 'plant', 'rig': rig, 'plant': asdict(PlantParameters())},
+    ]
+    for info in infos:
+        bag.write(topics.RUN_INFO, 'std_msgs/msg/String', string(json.dumps(info)), 0, latched=True)
+    for k in range(STEPS):
+        s = known_signals(k)
+        if controller != 'abtsmc':  # only the ABTSMC estimates d and f_a
+            s['d_hat'] = s['fa_hat'] = 0.0
+        stamp = int(round(s['t'] * 1e9))
+        bag.write(topics.CLOCK, 'rosgraph_msgs/msg/Clock', clock(s['t']), stamp)
+        sensors = [s['t'], s['angle'], 0.0, s['p1'], s['p2']]
+        bag.write(topics.TRUTH_STATE, 'std_msgs/msg/Float64MultiArray',
+                  float64_array(sensors + [s['reference']], topics.TRUTH_STATE_FIELDS), stamp)
+        measured = [s['t'], s['angle'] + s['fault'], 0.0, s['p1'], s['p2']]
+        bag.write(topics.MEASURED_SENSORS, 'std_msgs/msg/Float64MultiArray',
+                  float64_array(measured, topics.SENSOR_FIELDS), stamp)
+        bag.write(topics.FAULT_ESTIMATE, 'std_msgs/msg/Float64', float64(s['estimate']), stamp)
+        bag.write(topics.ESTIMATED_ANGLE, 'std_msgs/msg/Float64', float64(s['angle'] + s['fault'] - s['estimate']),
+                  stamp)
+        bag.write(topics.FAULT_FLAG, 'std_msgs/msg/Bool', boolean(s['flag']), stamp)
+        bag.write(topics.TRUTH_FAULTS, 'std_msgs/msg/Float64MultiArray',
+                  float64_array([s['t'], s['fault'], s['leakage'], s['disturbance']], topics.TRUTH_FAULT_FIELDS),
+                  stamp)
+        bag.write(topics.VALVE_COMMAND, 'std_msgs/msg/Float64', float64(s['command']), stamp)
+        bag.write(topics.CONTROLLER_STATE, 'std_msgs/msg/Float64MultiArray',
+                  float64_array([s['t'], s['angle'], s['reference'], s['d_hat'], s['fa_hat'], float(s['flag']), 1.0],
+                                topics.CONTROLLER_STATE_FIELDS), stamp)
+    bag.write(topics.CLOCK, 'rosgraph_msgs/msg/Clock', clock(STEPS * PERIOD_S), int(round(STEPS * PERIOD_S * 1e9)))
+    bag.close()
+    return path
+
+
+def write_timing_bag(path: Path, period_s: float = 0.01, count: int = 101) -> Path:
+    """/clock and two Float64 topics (/ehra/test/a = index, /ehra/test/c = -index) every period_s, from t = 0,
+    and one latched /ehra/run_info at 0."""
+    bag = BagBuilder(path)
+    bag.write(topics.RUN_INFO, 'std_msgs/msg/String', string(json.dumps({'node': 'timing'})), 0, latched=True)
+    for k in range(count):
+        t = k * period_s
+        stamp = int(round(t * 1e9))
+        bag.write(topics.CLOCK, 'rosgraph_msgs/msg/Clock', clock(t), stamp)
+        bag.write('/ehra/test/a', 'std_msgs/msg/Float64', float64(k), stamp)
+        bag.write('/ehra/test/c', 'std_msgs/msg/Float64', float64(-k), stamp)
+    bag.close()
+    return path

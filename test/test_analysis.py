@@ -1,0 +1,149 @@
+"""Offline analysis of bags: metrics against a bag of known content, the cross-case table,
+an independent MCAP reader on a project bag, and the figures."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ehra_ros import topics
+from ehra_ros.bag_analysis import read_bag, run_metrics, step_series, table_order
+from ehra_ros.cli import main as ehra_main
+from ehra_ros.core.config import load_rig_config
+from ehra_ros.core.leakage_truth import true_leakage_fault_rad_s3
+from ehra_ros.core.metrics import RunMetrics, format_table
+from ehra_ros.core.parameters import DEG, PlantParameters
+from ehra_ros.core.plant import ActuatorFaults, EhraPlant
+from ehra_ros.core.runner import run
+
+import synthetic_bags as known
+
+
+@pytest.fixture(scope='module')
+def known_bags(tmp_path_factory):
+    directory = tmp_path_factory.mktemp('known')
+    return {controller: known.write_known_run(directory / f'case2_{controller}', controller)
+            for controller in ('abtsmc', 'pidc')}
+
+
+def test_metrics_of_a_bag_with_known_content(known_bags):
+    metrics = run_metrics(read_bag(known_bags['pidc']))
+    assert metrics.case == 2 and metrics.controller == 'pidc'
+    assert metrics.samples == known.STEPS
+    assert metrics.duration_s == pytest.approx(known.STEPS * known.PERIOD_S)
+    assert metrics.l2_error_deg == pytest.approx(known.ERROR_DEG, abs=1e-12)       # constant 1 deg error
+    assert metrics.iae_deg_s == pytest.approx(known.ERROR_DEG * known.STEPS * known.PERIOD_S, abs=1e-9)
+    assert metrics.max_abs_error_deg == pytest.approx(known.ERROR_DEG, abs=1e-12)
+    assert metrics.paper_l2_error_deg == 0.46                                      # paper, case 2, PIDC
+    assert metrics.detection_time_s == pytest.approx(known.DETECTION_SAMPLE * known.PERIOD_S)
+    assert metrics.false_alarms_before_onset == 2                                  # samples 10-12 and 40
+    assert metrics.fault_estimate_rmse_deg == pytest.approx(known.ESTIMATE_OFFSET_DEG, abs=1e-9)
+    assert metrics.max_abs_command_V == pytest.approx(known.MAX_COMMAND_V, abs=1e-12)
+
+
+def test_analyze_json_has_the_sim_field_names_and_the_table_order(known_bags, capsys):
+    assert ehra_main(['analyze', str(known_bags['abtsmc']), str(known_bags['pidc']), '--json']) == 0
+    rows = json.loads(capsys.readouterr().out)
+    sim_fields = {f.name for f in dataclasses.fields(RunMetrics)}
+    assert [set(r) - {'bag'} for r in rows] == [sim_fields, sim_fields]
+    assert [r['controller'] for r in rows] == ['pidc', 'abtsmc']   # case, then pid, pidc, tsmc, abtsmc
+    assert rows[0]['bag'] == str(known_bags['pidc'])
+    assert rows[0]['false_alarms_before_onset'] == 2
+
+
+def test_analyze_text_prints_the_paper_table_and_the_fdi_metrics(known_bags, capsys):
+    assert ehra_main(['analyze', str(known_bags['pidc'])]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(format_table([run_metrics(read_bag(known_bags['pidc']))]))
+    assert 'false alarms' in out and 'f_s_hat RMSE [deg]' in out and f'bag: {known_bags["pidc"]}' in out
+
+
+def test_table_order_is_case_then_pid_pidc_tsmc_abtsmc():
+    def row(case, controller):
+        return RunMetrics(case, controller, 0, None, 0, 0, None, 0, None, 0, 0, 0)
+    rows = [row(2, 'abtsmc'), row(1, 'tsmc'), row(2, 'pid'), row(1, 'pid'), row(1, 'abtsmc'), row(1, 'pidc')]
+    assert [(r.case, r.controller) for r in sorted(rows, key=table_order)] == [
+        (1, 'pid'), (1, 'pidc'), (1, 'tsmc'), (1, 'abtsmc'), (2, 'pid'), (2, 'abtsmc')]
+
+
+def test_true_leakage_fault_equals_the_plants_leakage_term_of_dx3_dt():
+    """f_a (eq 9) = the change of d(A P_L / J)/dt that the fault leakage C_t causes in the plant."""
+    params = PlantParameters()
+    plant = EhraPlant(params, 1e-3)
+    for angle, p1, p2, ct in ((0.1, 6.0e6, 3.0e6, 4.5e-10), (-0.2, 2.0e6, 7.5e6, 2.0e-10), (0.0, 5.0e6, 5.0e6 + 300,
+                                                                                            4.5e-10)):
+        state = (angle, 0.3, p1, p2)
+        healthy = plant.derivative(state, 1.0, ActuatorFaults())
+        faulty = plant.derivative(state, 1.0, ActuatorFaults(leakage_coefficient=ct))
+        scale = params.displacement_m3_rad / params.inertia_kg_m2
+        expected = scale * ((faulty[2] - faulty[3]) - (healthy[2] - healthy[3]))
+        got = float(true_leakage_fault_rad_s3(params, angle, p1, p2, ct))
+        assert got == pytest.approx(expected, rel=1e-9)
+
+
+def test_figures_are_written_for_each_figure(known_bags, tmp_path, capsys):
+    figures = tmp_path / 'figures'
+    assert ehra_main(['analyze', str(known_bags['abtsmc']), str(known_bags['pidc']), '--figures', str(figures)]) == 0
+    names = sorted(p.name for p in figures.iterdir())
+    assert names == ['fig3_case2_abtsmc.png', 'fig3_case2_pidc.png', 'fig5_case2_controllers.png',
+                     'fig7_case2_abtsmc.png']
+    for path in figures.iterdir():
+        assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and path.stat().st_size > 20_000, path
+    assert 'figure: ' in capsys.readouterr().out
+
+
+# --- a bag recorded by the node graph -------------------------------------------------------
+
+def test_project_bag_decodes_with_mcap_and_mcap_ros2_support(case1_abtsmc_graph_bag):
+    """An independent reader (mcap + mcap-ros2-support) sees the same messages as rosbags."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    recorded = read_bag(case1_abtsmc_graph_bag)
+    (mcap_file,) = case1_abtsmc_graph_bag.glob('*.mcap')
+    truth, flags, run_info, counts = [], [], [], {}
+    with open(mcap_file, 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for schema, channel, _message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == topics.TRUTH_STATE:
+                assert schema.name == 'std_msgs/msg/Float64MultiArray'
+                truth.append(list(decoded.data))
+                assert decoded.layout.dim[0].label == ','.join(topics.TRUTH_STATE_FIELDS)
+            elif channel.topic == topics.FAULT_FLAG:
+                flags.append(decoded.data)
+            elif channel.topic == topics.RUN_INFO:
+                run_info.append(json.loads(decoded.data)['node'])
+    assert counts == recorded.counts
+    assert np.array_equal(np.array(truth), recorded.series[topics.TRUTH_STATE])
+    assert np.array_equal(np.array(flags, dtype=float), recorded.series[topics.FAULT_FLAG])
+    assert sorted(run_info) == ['controller', 'fault_injector', 'fdi', 'plant']
+
+
+def test_bag_table_equals_the_sim_table_for_the_same_run(case1_abtsmc_graph_bag, capsys):
+    """Lockstep graph run vs in-process runner, same 5 s: `ehra analyze` prints the table of `ehra sim`."""
+    recorded = read_bag(case1_abtsmc_graph_bag)
+    steps = round(recorded.run_info['plant']['rig']['duration_s'] / recorded.control_period_s)
+    assert {t: recorded.counts[t] for t in topics.STEP_TOPICS} == {t: steps for t in topics.STEP_TOPICS}, \
+        'the recorder lost messages: the bag is incomplete'
+    config = load_rig_config('case1', 'abtsmc')
+    config = dataclasses.replace(config, scenario=dataclasses.replace(
+        config.scenario, duration_s=recorded.run_info['plant']['rig']['duration_s']))
+    sim_table = format_table([run(config).metrics])
+    assert ehra_main(['analyze', str(case1_abtsmc_graph_bag)]) == 0
+    bag_table = capsys.readouterr().out.split('\n\n')[0]
+    assert bag_table == sim_table
+
+
+def test_figures_from_a_graph_bag(case1_abtsmc_graph_bag, tmp_path):
+    from ehra_ros.figures import write_figures
+
+    written = write_figures([read_bag(case1_abtsmc_graph_bag)], tmp_path)
+    assert sorted(p.name for p in written) == ['fig3_case1_abtsmc.png', 'fig7_case1_abtsmc.png']
+    assert all(p.stat().st_size > 20_000 for p in written)
+    series = step_series(read_bag(case1_abtsmc_graph_bag))
+    assert math.isclose(series.time_s[-1], 5.0 - 1e-3) and series.fault_flag[-1]
+    assert abs(series.fault_estimate_rad[-1] - series.true_sensor_fault_rad[-1]) < 0.5 * DEG
