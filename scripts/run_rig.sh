@@ -79,7 +79,7 @@ start_node() {  # name, extra args...; own session so a signal reaches its whole
     PIDS[$name]=$!
 }
 
-alive() { kill -0 "${PIDS[$1]}" 2>/dev/null; }
+alive() { [ -n "${PIDS[$1]:-}" ] && kill -0 "${PIDS[$1]}" 2>/dev/null; }
 
 stop_nodes() {  # SIGINT every running node, wait up to 10 s, then SIGKILL what is left
     local name deadline
@@ -129,8 +129,12 @@ FAILED=""
 while alive plant; do
     for name in "${ORDER[@]}"; do
         [ "$name" = plant ] && continue
+        [ -n "${PIDS[$name]:-}" ] || continue
         if ! alive "$name"; then
             wait "${PIDS[$name]}"; code=$?
+            # The recorder ends by itself (status 0) once the final /clock is recorded,
+            # possibly just before the plant process has exited.
+            if [ "$name" = recorder ] && [ "$code" = 0 ]; then CODES[recorder]=0; unset 'PIDS[recorder]'; continue; fi
             FAILED="$name"
             echo "run_rig.sh: node '$name' died (exit code $code) during the run; see $LOGS/$name.log" >&2
             tail -n 5 "$LOGS/$name.log" >&2

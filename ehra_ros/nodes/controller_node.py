@@ -10,7 +10,7 @@ import collections
 import sys
 
 from rclpy.node import Node
-from std_msgs.msg import Bool, Float64, Float64MultiArray
+from std_msgs.msg import Bool, Float64
 
 from .. import topics
 from ..core.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, PidParameters, \
@@ -19,7 +19,8 @@ from ..core.observer import FdiOutput
 from ..core.parameters import PlantParameters
 from ..core.plant import SensorSample
 from ..ros_common import STEP_QOS, ParameterSpec, declare_parameters, run_node
-from .graph_support import Announcer, LayoutPublisher, declare_dataclass, declare_rig_parameters, subscriber_need
+from .graph_support import Announcer, LayoutPublisher, declare_dataclass, declare_rig_parameters, \
+    subscribe_layout, subscriber_need
 
 
 class Controller(Node):
@@ -42,7 +43,7 @@ class Controller(Node):
         self.angles = collections.deque()
         self.command_pub = self.create_publisher(Float64, topics.VALVE_COMMAND, STEP_QOS)
         self.state_pub = LayoutPublisher(self, topics.CONTROLLER_STATE, STEP_QOS)
-        self.create_subscription(Float64MultiArray, topics.MEASURED_SENSORS, self.on_measured, STEP_QOS)
+        subscribe_layout(self, topics.MEASURED_SENSORS, self.on_measured, STEP_QOS)
         self.create_subscription(Bool, topics.FAULT_FLAG, self.on_flag, STEP_QOS)
         self.create_subscription(Float64, topics.ESTIMATED_ANGLE, self.on_angle, STEP_QOS)
         self.command = Float64()
@@ -52,8 +53,8 @@ class Controller(Node):
             (self.state_pub.publisher, subscriber_need(0, recording)),
         ], {'controller': config})
 
-    def on_measured(self, msg: Float64MultiArray) -> None:
-        self.measured.append(SensorSample(*msg.data))
+    def on_measured(self, values) -> None:
+        self.measured.append(SensorSample(*values))
         self.try_compute()
 
     def on_flag(self, msg: Bool) -> None:

@@ -12,7 +12,6 @@ import sys
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray
 
 from .. import topics
 from ..core.faults import FaultInjector
@@ -21,7 +20,7 @@ from ..core.plant import SensorSample
 from ..core.scenario import DisturbanceSpec, LeakageSpec, SensorFaultSpec, SensorNanSpec
 from ..ros_common import STEP_QOS, ParameterSpec, declare_parameters, run_node
 from .graph_support import Announcer, LayoutPublisher, dataclass_from_parameters, dataclass_specs, \
-    declare_rig_parameters, subscriber_need
+    declare_rig_parameters, subscribe_layout, subscriber_need
 
 FAULT_SECTIONS = {'sensor_fault': SensorFaultSpec, 'disturbance': DisturbanceSpec, 'leakage': LeakageSpec,
                   'sensor_nan': SensorNanSpec}
@@ -45,7 +44,7 @@ class FaultInjectorNode(Node):
         self.measured_pub = LayoutPublisher(self, topics.MEASURED_SENSORS, STEP_QOS)
         self.actuator_pub = LayoutPublisher(self, topics.ACTUATOR_FAULTS, STEP_QOS)
         self.truth_pub = LayoutPublisher(self, topics.TRUTH_FAULTS, STEP_QOS)
-        self.create_subscription(Float64MultiArray, topics.RAW_SENSORS, self.on_raw, STEP_QOS)
+        subscribe_layout(self, topics.RAW_SENSORS, self.on_raw, STEP_QOS)
         recording = self.rig.recording
         self.announcer = Announcer(self, self.rig, [
             (self.measured_pub.publisher, subscriber_need(2, recording)),
@@ -74,8 +73,8 @@ class FaultInjectorNode(Node):
         self.get_logger().info('faults reconfigured: ' + ', '.join(f'{p.name}={p.value}' for p in parameters))
         return SetParametersResult(successful=True)
 
-    def on_raw(self, msg: Float64MultiArray) -> None:
-        measured, actuator, truth = self.injector.step(SensorSample(*msg.data))
+    def on_raw(self, values) -> None:
+        measured, actuator, truth = self.injector.step(SensorSample(*values))
         self.measured_pub.publish(list(measured))
         self.actuator_pub.publish([measured.time_s, *actuator])
         self.truth_pub.publish(list(truth))

@@ -1,7 +1,7 @@
 """fdi node: the nonlinear unknown input observer (eqs 13-14) with fault detection (eq 23).
 
-Per measured sample it publishes the sensor-fault estimate f_s_hat [rad], the estimated
-angle x_hat_1 [rad] and the fault flag |f_s_hat| >= chi (in that order).  The LMI design
+Per measured sample it publishes the estimated angle x_hat_1 [rad], the fault flag
+|f_s_hat| >= chi and the sensor-fault estimate f_s_hat [rad] (in that order).  The LMI design
 is read from the cache (solved with cvxpy on the first run only).
 """
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 
 from rclpy.node import Node
-from std_msgs.msg import Bool, Float64, Float64MultiArray
+from std_msgs.msg import Bool, Float64
 
 from .. import topics
 from ..core.nuio_design import NuioDesignParameters, cached_design
@@ -17,7 +17,7 @@ from ..core.observer import FdiParameters, Nuio
 from ..core.parameters import PlantParameters
 from ..core.plant import SensorSample
 from ..ros_common import STEP_QOS, run_node
-from .graph_support import Announcer, declare_dataclass, declare_rig_parameters, subscriber_need
+from .graph_support import Announcer, declare_dataclass, declare_rig_parameters, subscribe_layout, subscriber_need
 
 
 class Fdi(Node):
@@ -32,8 +32,9 @@ class Fdi(Node):
         self.estimate_pub = self.create_publisher(Float64, topics.FAULT_ESTIMATE, STEP_QOS)
         self.angle_pub = self.create_publisher(Float64, topics.ESTIMATED_ANGLE, STEP_QOS)
         self.flag_pub = self.create_publisher(Bool, topics.FAULT_FLAG, STEP_QOS)
-        self.create_subscription(Float64MultiArray, topics.MEASURED_SENSORS, self.on_measured, STEP_QOS)
+        subscribe_layout(self, topics.MEASURED_SENSORS, self.on_measured, STEP_QOS)
         self.detected = False
+        self.angle, self.flag, self.estimate = Float64(), Bool(), Float64()
         recording = self.rig.recording
         self.announcer = Announcer(self, self.rig, [
             (self.estimate_pub, subscriber_need(0, recording)),
@@ -42,11 +43,15 @@ class Fdi(Node):
         ], {'fdi': fdi_params, 'nuio_design': design_params, 'model': model, 'design_report': design.report,
             'L': design.L.tolist(), 'N': design.N.tolist(), 'M': design.M.tolist()})
 
-    def on_measured(self, msg: Float64MultiArray) -> None:
-        out = self.nuio.update(SensorSample(*msg.data))
-        self.estimate_pub.publish(Float64(data=out.fault_estimate_rad))
-        self.angle_pub.publish(Float64(data=out.estimated_angle_rad))
-        self.flag_pub.publish(Bool(data=out.fault_detected))
+    def on_measured(self, values) -> None:
+        out = self.nuio.update(SensorSample(*values))
+        # The controller waits for the angle and the flag: publish those first.
+        self.angle.data = out.estimated_angle_rad
+        self.angle_pub.publish(self.angle)
+        self.flag.data = out.fault_detected
+        self.flag_pub.publish(self.flag)
+        self.estimate.data = out.fault_estimate_rad
+        self.estimate_pub.publish(self.estimate)
         if out.fault_detected != self.detected:
             self.detected = out.fault_detected
             self.get_logger().info(f'sensor fault {"detected" if out.fault_detected else "cleared"} at '

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import struct
 from dataclasses import dataclass, fields
 
+from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from ..core.config import resolve_scenario
@@ -81,18 +83,62 @@ def dataclass_from_parameters(cls, values: dict, prefix: str, source: str):
 
 
 class LayoutPublisher:
-    """Publishes a Float64MultiArray with a fixed, labelled layout (see ehra_ros.topics)."""
+    """Publishes a Float64MultiArray with a fixed, labelled layout (see ehra_ros.topics).
+
+    The message is serialized here: the CDR bytes of the constant layout are computed
+    once and only the doubles are packed per step (``publish`` accepts serialized bytes),
+    which saves the Python-to-C message conversion on the step path.
+    """
 
     def __init__(self, node, topic: str, qos):
         self.publisher = node.create_publisher(Float64MultiArray, topic, qos)
-        self.message = Float64MultiArray()
         names = topics.LAYOUTS[topic]
-        self.message.layout.dim = [MultiArrayDimension(label=','.join(names), size=len(names), stride=len(names))]
         self.size = len(names)
+        template = Float64MultiArray()
+        template.layout.dim = [MultiArrayDimension(label=','.join(names), size=len(names), stride=len(names))]
+        template.data = [0.0] * self.size
+        self._prefix, self._packer = _cdr_prefix(template, self.size)
 
     def publish(self, values) -> None:
-        self.message.data = values
-        self.publisher.publish(self.message)
+        self.publisher.publish(self._prefix + self._packer.pack(*values))
+
+
+def _cdr_prefix(template, size: int):
+    """Serialized ``template`` without its trailing ``size`` doubles, checked round trip."""
+    raw = serialize_message(template)
+    packer = struct.Struct(f'<{size}d')
+    if raw[:2] != b'\x00\x01':
+        raise RuntimeError('expected little-endian CDR from the rmw')
+    prefix = raw[:-packer.size]
+    probe = [float(i) + 0.5 for i in range(size)]
+    if list(deserialize_message(prefix + packer.pack(*probe), type(template)).data) != probe:
+        raise RuntimeError('Float64MultiArray layout serialization check failed')
+    return prefix, packer
+
+
+def subscribe_layout(node, topic: str, callback, qos):
+    """Subscribe to a layout topic; ``callback`` gets the tuple of its doubles.
+
+    Takes the raw CDR and unpacks the trailing doubles when the message has the
+    expected little-endian form; anything else (another publisher's layout, big-endian)
+    is deserialized in full.
+    """
+    size = len(topics.LAYOUTS[topic])
+    unpacker = struct.Struct(f'<{size}d')
+
+    def on_raw(raw: bytes) -> None:
+        if raw[1] == 1 and len(raw) >= unpacker.size + 8:
+            values = unpacker.unpack_from(raw, len(raw) - unpacker.size)
+            if int.from_bytes(raw[len(raw) - unpacker.size - 4:len(raw) - unpacker.size], 'little') == size:
+                callback(values)
+                return
+        values = tuple(deserialize_message(raw, Float64MultiArray).data)
+        if len(values) != size:
+            node.get_logger().error(f'{topic}: expected {size} values, got {len(values)}; message dropped')
+            return
+        callback(values)
+
+    return node.create_subscription(Float64MultiArray, topic, on_raw, qos, raw=True)
 
 
 class Announcer:

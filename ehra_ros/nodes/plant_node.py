@@ -8,6 +8,23 @@ lockstep (default): sample k is published, and the plant advances to k + 1 only 
     in-process runner bit for bit.
 realtime: a wall-clock timer (period T / real_time_factor) advances the plant with the
     latest command received (zero-order hold), so transport latency acts as on a rig.
+
+Watchdog (fail safe and loud):
+    lockstep: once sample k is published, the plant waits at most ``watchdog_wall_s`` of wall
+    time for the command and actuator faults of sample k.  When it expires the valve is
+    centred (0 V applied, the run does not advance further), an ERROR DiagnosticStatus
+    'ehra/plant/watchdog' naming the silent node is published on /diagnostics, and the node
+    exits with status 5.
+    realtime: when no valve command arrived for ``watchdog_sim_s`` of sim time the plant
+    applies 0 V (instead of holding the stale command) and publishes the ERROR diagnostic; it
+    keeps stepping, and uses commands again (publishing an OK diagnostic) once they resume.
+    The run still ends normally (status 0); the trips are in the bag's /diagnostics.
+    The silent node is the owner of the missing input (controller: valve command,
+    fault_injector: actuator faults), or, if some node's outputs have no publisher left in
+    the ROS graph, that node (the root cause upstream).
+
+Exit status: 0 run complete, 3 start-up timed out, 4 out-of-order actuator faults,
+5 watchdog (lockstep), 128 + signal number when SIGINT/SIGTERM stopped an unfinished run.
 """
 from __future__ import annotations
 
@@ -16,18 +33,35 @@ import json
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64, Float64MultiArray, String
+from std_msgs.msg import Float64, String
 
 from .. import topics
 from ..core.parameters import PlantParameters
 from ..core.plant import ActuatorFaults, EhraPlant
 from ..ros_common import LATCHED_READER_QOS, STEP_QOS, ParameterSpec, declare_parameters, request_shutdown, run_node
 from .graph_support import SIMULATION_NODES, Announcer, LayoutPublisher, declare_dataclass, declare_rig_parameters, \
-    steady_clock, subscriber_need
+    steady_clock, subscribe_layout, subscriber_need
 
 MODES = ('lockstep', 'realtime')
+
+#: Exit status of a lockstep run stopped by the watchdog.
+WATCHDOG_EXIT_CODE = 5
+WATCHDOG_STATUS_NAME = 'ehra/plant/watchdog'
+
+#: /diagnostics: reliable, a few messages deep (rare, must reach the recorder).
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+
+#: Which node publishes each step input, in graph order (upstream first).
+NODE_OUTPUTS = (
+    ('fault_injector', (topics.MEASURED_SENSORS, topics.ACTUATOR_FAULTS)),
+    ('fdi', (topics.ESTIMATED_ANGLE, topics.FAULT_FLAG)),
+    ('controller', (topics.VALVE_COMMAND,)),
+)
 
 
 class Plant(Node):
@@ -38,6 +72,11 @@ class Plant(Node):
             ParameterSpec('mode', 'lockstep', 'lockstep (deterministic) or realtime (wall clock, ZOH)'),
             ParameterSpec('real_time_factor', 1.0, 'realtime mode: sim seconds per wall second', 0.01, 100.0),
             ParameterSpec('startup_timeout_s', 30.0, 'wall time to wait for the other nodes [s]', 0.1, 3600.0),
+            ParameterSpec('watchdog_wall_s', 2.0, 'lockstep: wall time without the command/faults of the '
+                          'published sample before the valve is centred and the run stops [s]; 0 = off',
+                          0.0, 3600.0),
+            ParameterSpec('watchdog_sim_s', 0.05, 'realtime: sim time without a valve command before 0 V is '
+                          'applied [s]; 0 = off', 0.0, 3600.0),
         ])
         if settings['mode'] not in MODES:
             raise ValueError(f'parameter mode = {settings["mode"]!r}: allowed {", ".join(MODES)}')
@@ -48,8 +87,17 @@ class Plant(Node):
         self.reference = self.rig.scenario.reference
         self.steps = round(self.rig.scenario.duration_s / period)
         self.exit_code = None
+        self.watchdog_wall_s = settings['watchdog_wall_s']
+        self.watchdog_sim_s = settings['watchdog_sim_s']
+        self.waiting_since = None          # lockstep: monotonic time sample k was published
+        self.last_command_sim_s = 0.0      # realtime: sim time of the last command received
+        self.watchdog_tripped = False
+        self.watchdog_trips = 0
+        self.complete = False
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
 
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, STEP_QOS)
+        self.clock = Clock()
         self.raw_pub = LayoutPublisher(self, topics.RAW_SENSORS, STEP_QOS)
         self.truth_pub = LayoutPublisher(self, topics.TRUTH_STATE, STEP_QOS)
         self.commands = collections.deque()
@@ -57,7 +105,7 @@ class Plant(Node):
         self.latest_command_V = 0.0
         self.latest_faults = ActuatorFaults()
         self.create_subscription(Float64, topics.VALVE_COMMAND, self.on_command, STEP_QOS)
-        self.create_subscription(Float64MultiArray, topics.ACTUATOR_FAULTS, self.on_actuator_faults, STEP_QOS)
+        subscribe_layout(self, topics.ACTUATOR_FAULTS, self.on_actuator_faults, STEP_QOS)
 
         self.announced = set()
         self.create_subscription(String, topics.RUN_INFO, self.on_run_info, LATCHED_READER_QOS)
@@ -69,6 +117,8 @@ class Plant(Node):
             (self.clock_pub, subscriber_need(clock_users, recording)),
             (self.raw_pub.publisher, subscriber_need(1, recording)),
             (self.truth_pub.publisher, subscriber_need(0, recording)),
+            # Created before stepping so the recorder subscribes to it in time.
+            (self.diagnostics_pub, subscriber_need(0, recording)),
         ]
         self.started = False
         self._start_wall_deadline = time.monotonic() + settings['startup_timeout_s']
@@ -103,6 +153,9 @@ class Plant(Node):
         self.get_logger().info('all nodes ready: stepping')
         if self.mode == 'lockstep':
             self.publish_sample()
+            if self.watchdog_wall_s > 0:
+                self.watchdog_timer = self.create_timer(min(0.05, self.watchdog_wall_s / 4), self.lockstep_watchdog,
+                                                        clock=steady_clock())
         else:
             period = self.rig.control_period_s / self.real_time_factor
             self.publish_sample()
@@ -110,28 +163,28 @@ class Plant(Node):
 
     # --- stepping -------------------------------------------------------------------
     def publish_sample(self) -> None:
+        """Sample k: the raw sensors first (the step's critical path), then /clock and truth."""
         sample = self.plant.sample()
         t = sample.time_s
-        clock = Clock()
-        clock.clock.sec = int(t)
-        clock.clock.nanosec = int(round((t - int(t)) * 1e9))
-        if clock.clock.nanosec >= 1_000_000_000:
-            clock.clock.sec += 1
-            clock.clock.nanosec -= 1_000_000_000
-        self.clock_pub.publish(clock)
-        if self.plant.step_index >= self.steps:
-            return
-        self.raw_pub.publish(list(sample))
-        self.truth_pub.publish([*sample, self.reference(t)[0]])
+        running = self.plant.step_index < self.steps
+        if running:
+            self.raw_pub.publish(list(sample))
+        nanoseconds = round(t * 1e9)
+        self.clock.clock.sec, self.clock.clock.nanosec = divmod(nanoseconds, 1_000_000_000)
+        self.clock_pub.publish(self.clock)
+        if running:
+            self.truth_pub.publish([*sample, self.reference(t)[0]])
+            self.waiting_since = time.monotonic()
 
     def on_command(self, msg: Float64) -> None:
         self.latest_command_V = msg.data
+        self.last_command_sim_s = self.plant.time_s
         if self.mode == 'lockstep':
             self.commands.append(msg.data)
             self.lockstep_advance()
 
-    def on_actuator_faults(self, msg: Float64MultiArray) -> None:
-        time_s, leakage, viscous, coulomb = msg.data
+    def on_actuator_faults(self, values) -> None:
+        time_s, leakage, viscous, coulomb = values
         faults = ActuatorFaults(leakage, viscous, coulomb)
         self.latest_faults = faults
         if self.mode == 'lockstep':
@@ -148,21 +201,92 @@ class Plant(Node):
             self.step(self.commands.popleft(), self.actuator.popleft())
 
     def realtime_step(self) -> None:
-        self.step(self.latest_command_V, self.latest_faults)
+        if self.exit_code is not None:
+            return
+        silence_s = self.plant.time_s - self.last_command_sim_s
+        if self.watchdog_sim_s > 0 and silence_s > self.watchdog_sim_s + 1e-12:
+            if not self.watchdog_tripped:
+                self.trip_watchdog(f'{silence_s:.4g} s sim time', ['valve command'])
+            command_V = 0.0  # valve centred while the command stream is silent
+        else:
+            if self.watchdog_tripped:
+                self.watchdog_tripped = False
+                self.get_logger().warning(f'watchdog: valve commands resumed at t = {self.plant.time_s:.6g} s')
+                self.publish_diagnostic(DiagnosticStatus.OK, 'valve commands resumed', {
+                    'sample_time_s': repr(self.plant.time_s), 'mode': self.mode})
+            command_V = self.latest_command_V
+        self.step(command_V, self.latest_faults)
+
+    # --- watchdog -------------------------------------------------------------------
+    def lockstep_watchdog(self) -> None:
+        if self.exit_code is not None or self.waiting_since is None:
+            return
+        silence_s = time.monotonic() - self.waiting_since
+        if silence_s <= self.watchdog_wall_s:
+            return
+        missing = [name for name, queue in (('valve command', self.commands), ('actuator faults', self.actuator))
+                   if not queue]
+        self.trip_watchdog(f'{silence_s:.3g} s wall time', missing)
+        self.finish(WATCHDOG_EXIT_CODE)
+
+    def silent_nodes(self, missing_inputs) -> tuple[list[str], list[str]]:
+        """(nodes whose outputs have no publisher left in the graph, owners of the missing inputs)."""
+        gone = [node for node, outputs in NODE_OUTPUTS
+                if any(self.count_publishers(topic) == 0 for topic in outputs)]
+        owners = {'valve command': 'controller', 'actuator faults': 'fault_injector'}
+        direct = [owners[name] for name in missing_inputs]
+        return gone, direct
+
+    def trip_watchdog(self, silence: str, missing_inputs) -> None:
+        """Centre the valve, log and publish the ERROR diagnostic."""
+        self.watchdog_tripped = True
+        self.watchdog_trips += 1
+        self.latest_command_V = 0.0
+        gone, direct = self.silent_nodes(missing_inputs)
+        silent = gone or direct or ['?']
+        t = self.plant.time_s
+        message = (f"watchdog: no {' and no '.join(missing_inputs) or 'input'} for {silence} "
+                   f"(waiting at t = {t:.6g} s); silent node: {', '.join(silent)}; valve centred (0 V)")
+        if gone:
+            message += f"; no publisher left in the graph for the outputs of {', '.join(gone)}"
+        self.get_logger().error(message)
+        self.publish_diagnostic(DiagnosticStatus.ERROR, message, {
+            'silent_node': ','.join(silent), 'missing_inputs': ','.join(missing_inputs),
+            'nodes_without_publishers': ','.join(gone), 'sample_time_s': repr(t),
+            'applied_command_V': '0.0', 'mode': self.mode, 'silence': silence})
+
+    def publish_diagnostic(self, level, message: str, values: dict) -> None:
+        status = DiagnosticStatus(level=level, name=WATCHDOG_STATUS_NAME, message=message, hardware_id='ehra_plant',
+                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.clock.clock
+        self.diagnostics_pub.publish(array)
 
     def step(self, command_V: float, faults: ActuatorFaults) -> None:
         self.plant.advance(command_V, faults)
         self.publish_sample()
         if self.plant.step_index >= self.steps:
+            self.complete = True
+            self.waiting_since = None
             wall = time.perf_counter() - self.stepping_since
             self.get_logger().info(
                 f'run complete: {self.steps} steps, t = {self.plant.time_s:.6g} s in {wall:.3f} s wall '
                 f'({wall / self.steps * 1e6:.1f} us/step, real-time factor {self.plant.time_s / wall:.2f})')
+            if self.watchdog_trips:
+                self.get_logger().warning(f'watchdog tripped {self.watchdog_trips} time(s) during the run')
             self.finish(0)
 
     def finish(self, code: int) -> None:
         self.exit_code = code
         request_shutdown(self, code)
+
+    def finalize(self) -> None:
+        """A signal that stopped an unfinished run makes the exit status 128 + signal number."""
+        signum = getattr(self, 'stop_signal', None)
+        if signum is not None and not self.complete and self.exit_code is None:
+            self.exit_code = 128 + int(signum)
+            self.get_logger().warning(f'stopped by signal {int(signum)} at t = {self.plant.time_s:.6g} s '
+                                      f'({self.plant.step_index} of {self.steps} steps): run incomplete')
 
 
 def main(args=None):

@@ -1,0 +1,198 @@
+"""`ehra bench`: the figures of the performance issue, measured in ONE run on this machine.
+
+1. messaging floor: the bare 4-process rclpy ring (ehra_ros.bench.ring), events and
+   default executor;
+2. the node graph (scripts/run_rig.sh) in lockstep at 1 kHz on a 20 s case-3 ABTSMC run,
+   with and without the recorder: wall time, real-time factor, us per control period and
+   its ratio to the ring measured in the same run, messages recorded vs steps;
+3. the in-process runner: one 20 s case at 1 ms and at 0.1 ms control, and `ehra sim --table`;
+4. peak RSS of every node process (each node prints it at exit).
+Ring and graph runs alternate and each figure is the median of the repetitions, so a
+ratio compares runs made under the same load.  Times are wall-clock; the machine is
+noisy: compare the ratios.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
+TARGETS = {'graph_rtf_with_recorder': 1.5, 'ratio_with_recorder': 1.5, 'ratio_without_recorder': 1.3,
+           'in_process_case_s': 1.0, 'sim_table_s': 15.0}
+_STEP = re.compile(r'run complete: (\d+) steps, t = [\d.e+-]+ s in ([\d.]+) s wall \(([\d.]+) us/step')
+_RSS = re.compile(r'^\[(\w+)\] peak RSS ([\d.]+) MiB', re.M)
+
+
+def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 'abtsmc') -> dict:
+    """One lockstep graph run through scripts/run_rig.sh; figures parsed from node logs."""
+    from ..dds_env import localhost_ros_env
+
+    with tempfile.TemporaryDirectory(prefix='ehra_bench_') as tmp:
+        bag = Path(tmp) / 'bag'
+        command = ['bash', str(RUN_RIG), '--case', str(case), '--controller', controller,
+                   '--duration', str(duration_s), '--bag', str(bag)] + ([] if record else ['--no-record'])
+        started = time.perf_counter()
+        result = subprocess.run(command, env=localhost_ros_env(), capture_output=True, text=True, timeout=1800)
+        total_wall = time.perf_counter() - started
+        logs = {p.stem: p.read_text() for p in Path(f'{bag}.logs').glob('*.log')}
+        match = _STEP.search(logs.get('plant', ''))
+        if result.returncode != 0 or match is None:
+            return {'error': f'graph run failed (exit {result.returncode}): {result.stderr[-500:]}'}
+        steps, wall, us_per_step = int(match.group(1)), float(match.group(2)), float(match.group(3))
+        figures = {'steps': steps, 'stepping_wall_s': wall, 'us_per_period': us_per_step,
+                   'real_time_factor': duration_s / wall, 'script_wall_s': total_wall,
+                   'peak_rss_MiB': {m.group(1): float(m.group(2)) for text in logs.values()
+                                    for m in _RSS.finditer(text)}}
+        if record:
+            from ..bag_analysis import read_bag
+
+            counts = read_bag(bag).counts
+            figures['recorded_min_step_count'] = min(counts[t] for t in counts if t.startswith('/ehra/')
+                                                    and t != '/ehra/run_info')
+        return figures
+
+
+def in_process_seconds(control_period_s: float, case: str = 'case3', controller: str = 'abtsmc') -> float:
+    from ..core.runner import run_case
+
+    started = time.perf_counter()
+    run_case(case, controller, control_period_s)
+    return time.perf_counter() - started
+
+
+def sim_table_seconds() -> float:
+    started = time.perf_counter()
+    subprocess.run([sys.executable, '-m', 'ehra_ros.cli', 'sim', '--table'], check=True, capture_output=True)
+    return time.perf_counter() - started
+
+
+def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, ring_cycles: int = 5000,
+              progress=print) -> dict:
+    from .ring import run_ring
+
+    ring_events, ring_default, with_rec, without_rec = [], [], [], []
+    for index in range(max(repeat, graph_repeat)):
+        progress(f'[bench] round {index + 1}: ring')
+        ring_events.append(run_ring(cycles=ring_cycles, executor='events')['us_per_cycle_median_of_blocks'])
+        if index < graph_repeat:
+            progress(f'[bench] round {index + 1}: graph without recorder')
+            without_rec.append(graph_run(False, duration_s))
+            progress(f'[bench] round {index + 1}: graph with recorder')
+            with_rec.append(graph_run(True, duration_s))
+        if index == 0:
+            ring_default.append(run_ring(cycles=ring_cycles // 2, executor='default')
+                                ['us_per_cycle_median_of_blocks'])
+    for runs in (with_rec, without_rec):
+        errors = [r['error'] for r in runs if 'error' in r]
+        if errors:
+            raise RuntimeError(errors[0])
+    from ..core.nuio_design import NuioDesignParameters, cached_design
+
+    cached_design(NuioDesignParameters())
+    progress('[bench] in-process runs')
+    case_1ms = statistics.median(in_process_seconds(1e-3) for _ in range(repeat))
+    case_01ms = in_process_seconds(1e-4)
+    table = sim_table_seconds()
+    ring = statistics.median(ring_events)
+
+    def graph_summary(runs):
+        return {'us_per_period': statistics.median(r['us_per_period'] for r in runs),
+                'real_time_factor': statistics.median(r['real_time_factor'] for r in runs),
+                'stepping_wall_s': statistics.median(r['stepping_wall_s'] for r in runs),
+                'ratio_to_ring': statistics.median(r['us_per_period'] for r in runs) / ring,
+                'peak_rss_MiB': runs[-1]['peak_rss_MiB'],
+                **({'recorded_min_step_count': min(r['recorded_min_step_count'] for r in runs),
+                    'steps': runs[-1]['steps']} if 'recorded_min_step_count' in runs[0] else {})}
+
+    return {
+        'machine': {'cpus': os.cpu_count(), 'processor': platform.processor() or platform.machine(),
+                    'python': platform.python_version(), 'platform': platform.platform(),
+                    'date': time.strftime('%Y-%m-%d')},
+        'ring_us_per_cycle': {'events': ring, 'default': statistics.median(ring_default),
+                              'events_all': ring_events},
+        'graph_duration_s': duration_s,
+        'graph_with_recorder': graph_summary(with_rec),
+        'graph_without_recorder': graph_summary(without_rec),
+        'in_process_case_1ms_s': case_1ms,
+        'in_process_case_0p1ms_s': case_01ms,
+        'sim_table_s': table,
+        'targets': TARGETS,
+    }
+
+
+def markdown(result: dict) -> str:
+    m, g, n = result['machine'], result['graph_with_recorder'], result['graph_without_recorder']
+    ring = result['ring_us_per_cycle']
+    t = result['targets']
+    rows = [
+        ('bare 4-process ring, EventsExecutor', f'{ring["events"]:.0f} us/cycle', '1.00 (reference)', ''),
+        ('bare 4-process ring, default executor', f'{ring["default"]:.0f} us/cycle',
+         f'{ring["default"] / ring["events"]:.2f}', ''),
+        ('graph lockstep 1 kHz, with recorder', f'{g["us_per_period"]:.0f} us/period, RTF {g["real_time_factor"]:.2f}',
+         f'{g["ratio_to_ring"]:.2f}', f'RTF >= {t["graph_rtf_with_recorder"]}, ratio <= {t["ratio_with_recorder"]}'),
+        ('graph lockstep 1 kHz, no recorder', f'{n["us_per_period"]:.0f} us/period, RTF {n["real_time_factor"]:.2f}',
+         f'{n["ratio_to_ring"]:.2f}', f'ratio <= {t["ratio_without_recorder"]}'),
+        ('recorded messages per step topic', f'{g["recorded_min_step_count"]} of {g["steps"]} steps', '',
+         'no loss'),
+        ('in-process 20 s case, 1 ms control', f'{result["in_process_case_1ms_s"]:.2f} s', '',
+         f'<= {t["in_process_case_s"]} s'),
+        ('in-process 20 s case, 0.1 ms control', f'{result["in_process_case_0p1ms_s"]:.2f} s', '', ''),
+        ('`ehra sim --table` (12 runs)', f'{result["sim_table_s"]:.1f} s', '', f'<= {t["sim_table_s"]} s'),
+        ('peak RSS per node (with recorder)', ', '.join(f'{k} {v:.0f} MiB' for k, v in sorted(g['peak_rss_MiB'].items())),
+         '', ''),
+    ]
+    lines = [f'Measured by `ehra bench` on {m["date"]}: {m["cpus"]} cores ({m["processor"]}), Python {m["python"]}, '
+             f'{m["platform"]}; graph runs of {result["graph_duration_s"]:g} s simulated, medians of the repetitions.',
+             '', '| figure | measured | ratio to ring | target |', '|---|---|---|---|']
+    lines += [f'| {a} | {b} | {c} | {d} |' for a, b, c, d in rows]
+    return '\n'.join(lines)
+
+
+README_START, README_END = '<!-- bench:start -->', '<!-- bench:end -->'
+
+
+def update_readme(result: dict, readme: Path = ROOT / 'README.md') -> None:
+    text = readme.read_text()
+    if README_START not in text or README_END not in text:
+        raise RuntimeError(f'{readme} has no {README_START} ... {README_END} section')
+    head, rest = text.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    readme.write_text(f'{head}{README_START}\n{markdown(result)}\n{README_END}{tail}')
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument('--json', action='store_true', help='print the figures as JSON')
+    parser.add_argument('--repeat', type=int, default=3, help='ring and in-process repetitions')
+    parser.add_argument('--graph-repeat', type=int, default=1, help='graph runs of each kind')
+    parser.add_argument('--duration', type=float, default=20.0, help='simulated seconds per graph run')
+    parser.add_argument('--update-readme', action='store_true', help="rewrite README.md's bench section")
+
+
+def main(args) -> int:
+    progress = (lambda msg: print(msg, file=sys.stderr, flush=True))
+    result = run_suite(repeat=args.repeat, graph_repeat=args.graph_repeat, duration_s=args.duration,
+                       progress=progress)
+    if args.json:
+        print(json.dumps(result, indent=1))
+    else:
+        print(markdown(result))
+    if args.update_readme:
+        update_readme(result)
+    return 0
+
+
+if __name__ == '__main__':
+    import argparse
+
+    cli = argparse.ArgumentParser(prog='ehra bench', description=__doc__.split('\n')[0])
+    add_arguments(cli)
+    sys.exit(main(cli.parse_args()))
