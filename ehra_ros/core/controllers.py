@@ -11,6 +11,7 @@ because the paper's centres and width are given in those units.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field
 
 from .observer import FdiOutput
@@ -112,8 +113,9 @@ class BacksteppingTsmc:
         width_sq = g.rbf_width_deg * g.rbf_width_deg
         in_1, in_2 = x1 / DEG, x2 / DEG
         if self.adaptive:
-            phi = [math.exp(-((in_1 - c) ** 2 + (in_2 - c) ** 2) / (2.0 * width_sq)) for c in g.rbf_centres_deg]
-            d_hat = sum(w * p for w, p in zip(self.weights, phi))
+            exp, scale = math.exp, -0.5 / width_sq
+            phi = [exp(((in_1 - c) ** 2 + (in_2 - c) ** 2) * scale) for c in g.rbf_centres_deg]
+            d_hat = sum(map(operator.mul, self.weights, phi))
         else:
             phi, d_hat = None, 0.0
 
@@ -126,13 +128,12 @@ class BacksteppingTsmc:
         x3d = b_over_j * x2 - k2 * z2 - d_hat + x2d_dot        # eq 29
         x2d_ddot = -k1 * (accel - r_dd) + r_ddd
         if self.adaptive:
-            weight_rates = [g.rbf_learning_rate * (p * z2 - g.rbf_weight_decay * w)   # eq 33
-                            for w, p in zip(self.weights, phi)]
+            rate, decay = g.rbf_learning_rate, g.rbf_weight_decay
+            weight_rates = [rate * (p * z2 - decay * w) for w, p in zip(self.weights, phi)]   # eq 33
             in_rate_1, in_rate_2 = x2 / DEG, accel / DEG
             phi_dot = [-p * ((in_1 - c) * in_rate_1 + (in_2 - c) * in_rate_2) / width_sq
                        for p, c in zip(phi, g.rbf_centres_deg)]
-            d_hat_dot = (sum(wr * p for wr, p in zip(weight_rates, phi))
-                         + sum(w * pd for w, pd in zip(self.weights, phi_dot)))
+            d_hat_dot = sum(map(operator.mul, weight_rates, phi)) + sum(map(operator.mul, self.weights, phi_dot))
         else:
             weight_rates, d_hat_dot = None, 0.0
         x3d_dot = b_over_j * accel - k2 * z2_dot - d_hat_dot + x2d_ddot

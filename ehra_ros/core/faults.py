@@ -98,7 +98,8 @@ class FaultInjector:
     def step(self, raw: SensorSample) -> InjectorOutput:
         t = raw.time_s
         fs = self._sensor_fault.value_at(t) if self._sensor_fault is not None else 0.0
-        measured = raw._replace(angle_rad=raw.angle_rad + fs)
+        measured = SensorSample(t, raw.angle_rad + fs, raw.velocity_rad_s, raw.chamber_1_pressure_Pa,
+                                raw.chamber_2_pressure_Pa)
         nan = self.sensor_nan
         if nan is not None and nan.onset_s <= t < nan.onset_s + nan.duration_s:
             measured = measured._replace(**{f'{nan.channel}_{_UNITS[nan.channel]}': math.nan})

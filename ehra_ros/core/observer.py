@@ -46,10 +46,12 @@ class Nuio:
         self.params = params
         self.period_s = period_s
         self.threshold_rad = params.threshold_deg * DEG
-        self._m = [[float(v) for v in row] for row in design.M]
-        self._n = [[float(v) for v in row] for row in design.N]
-        self._l = [[float(v) for v in row] for row in design.L]
-        self._c = [[float(v) for v in row] for row in design.C]
+        # Sparse (row, column, value) lists: the matrices are mostly zeros, and this loop
+        # runs once per control period.
+        self._m_col1 = [(i, float(design.M[i][0])) for i in range(4) if design.M[i][0] != 0.0]
+        self._n = [(i, j, float(design.N[i][j])) for i in range(4) for j in range(3) if design.N[i][j] != 0.0]
+        self._l = [(i, j, float(design.L[i][j])) for i in range(4) for j in range(3) if design.L[i][j] != 0.0]
+        self._c = [(r, i, float(design.C[r][i])) for r in range(3) for i in range(4) if design.C[r][i] != 0.0]
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
         self._z = None
         self._last = None
@@ -61,17 +63,23 @@ class Nuio:
 
     def update(self, sample: SensorSample) -> FdiOutput:
         y = self.outputs_y(sample)
-        if not all(math.isfinite(v) for v in y):
+        if not (math.isfinite(y[0]) and math.isfinite(y[1]) and math.isfinite(y[2])):
             return self._held(sample.time_s)
         if self._z is None:
             self._z = [y[0], 0.0, 0.0, -y[0]]
-        z, n_mat, l_mat, c_mat, m_mat = self._z, self._n, self._l, self._c, self._m
-        x_hat = [z[i] + n_mat[i][0] * y[0] + n_mat[i][1] * y[1] + n_mat[i][2] * y[2] for i in range(4)]
-        innovation = [y[r] - sum(c_mat[r][i] * x_hat[i] for i in range(4)) for r in range(3)]
-        xi_1 = x_hat[1]  # the only component of xi that M passes
+        z = self._z
+        x_hat = list(z)
+        for i, j, value in self._n:
+            x_hat[i] += value * y[j]
+        innovation = list(y)
+        for r, i, value in self._c:
+            innovation[r] -= value * x_hat[i]
         period = self.period_s
-        self._z = [z[i] + period * (m_mat[i][0] * xi_1 + l_mat[i][0] * innovation[0] + l_mat[i][1] * innovation[1]
-                                    + l_mat[i][2] * innovation[2]) for i in range(4)]
+        xi_1 = x_hat[1]  # the only component of xi that M passes
+        for i, value in self._m_col1:
+            z[i] += period * value * xi_1
+        for i, j, value in self._l:
+            z[i] += period * value * innovation[j]
         fault = x_hat[3]
         detected = abs(fault) >= self.threshold_rad
         out = FdiOutput(sample.time_s, x_hat[0], fault, detected, x_hat[0] if detected else y[0], True)
