@@ -26,7 +26,7 @@ class RecordedRun:
     run_info: dict[str, dict]                    # node name -> its announced run info
     series: dict[str, np.ndarray]                # topic -> (messages x fields) or (messages,)
     counts: dict[str, int]
-    closed: bool = True                          # metadata.yaml present (writer finalised)
+    closed: bool = True                          # writer finalised (False: recovered by reindex)
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -57,8 +57,13 @@ def read_bag(path: str | Path) -> RecordedRun:
         raise BagError(f'bag {path} does not exist')
     closed = (path / 'metadata.yaml').exists()
     if not closed:
+        if not path.is_dir() or not any(path.glob('*.mcap')):
+            raise BagError(f'{path} is not a bag (no metadata.yaml and no .mcap file)')
         raise BagError(f'bag {path} was not closed (no metadata.yaml): the recorder did not finish; '
                        f'run `ehra bag reindex {path}` to recover what was written')
+    from .bag_tools import recovery_note
+
+    recovered = recovery_note(path)
     typestore = get_typestore(Stores.ROS2_JAZZY)
     values: dict[str, list] = {}
     run_info: dict[str, dict] = {}
@@ -82,7 +87,10 @@ def read_bag(path: str | Path) -> RecordedRun:
         raise BagError(f'bag {path} cannot be read: {exc}') from exc
     series = {t: np.array(v, dtype=float) for t, v in values.items() if v and v[0] is not None}
     counts = {t: len(v) for t, v in values.items()}
-    return RecordedRun(path, run_info, series, counts, closed)
+    run = RecordedRun(path, run_info, series, counts, closed=recovered is None)
+    if recovered is not None:
+        run.notes.append(f'bag was NOT closed cleanly: recovered by `ehra bag reindex` ({recovered})')
+    return run
 
 
 def _float64_array(raw: bytes, size: int, typestore, msgtype: str) -> np.ndarray:
@@ -103,6 +111,10 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
     if any(len(run.series[t]) != n for t in required):
         run.notes.append('step topics have unequal counts ' + ', '.join(
             f'{t}={len(run.series[t])}' for t in required) + f'; analysing the first {n} steps')
+    expected = _expected_steps(run)
+    if expected is not None and n < expected:
+        run.notes.append(f'incomplete bag: only {n} of {expected} steps are complete (messages were lost '
+                         f'while recording, or the run was cut short); metrics of the first {n}')
     truth = run.series[topics.TRUTH_STATE][:n]
     faults = run.series[topics.TRUTH_FAULTS][:n]
     if np.abs(truth[:, 0] - faults[:, 0]).max(initial=0.0) > 1e-9:
@@ -114,6 +126,15 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
         fault_estimate_rad=run.series[topics.FAULT_ESTIMATE][:n], true_sensor_fault_rad=faults[:, 1],
         sample_period_s=run.control_period_s, sensor_fault_onset_s=onset,
         scenario_name=str(run.scenario.get('name', '?')), controller=run.controller_type)
+
+
+def _expected_steps(run: RecordedRun) -> int | None:
+    """Steps the run was configured for (rig duration / control period), if the run info says."""
+    for info in run.run_info.values():
+        rig = info.get('rig', {})
+        if rig.get('duration_s') and rig.get('control_period_s'):
+            return round(float(rig['duration_s']) / float(rig['control_period_s']))
+    return None
 
 
 CONTROLLER_ORDER = ('pid', 'pidc', 'tsmc', 'abtsmc')

@@ -198,8 +198,9 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument('--threshold-deg', type=float, default=None, help='fdi threshold chi [deg]')
     replay.add_argument('-p', '--parameter', action='append', default=[], metavar='NAME:=VALUE',
                         help='any other fdi parameter override (repeatable)')
-    replay.add_argument('--rate', type=float, default=100.0,
-                        help='player rate cap; the replay is paced by the fdi\'s replies (lockstep)')
+    replay.add_argument('--rate', type=float, default=0.5,
+                        help='player speed (recorded s per wall s); also paced by the fdi\'s replies (lockstep). '
+                             'Too fast and the recorder drops messages: the replay then fails its completeness check')
     replay.add_argument('--logs', default=None, metavar='DIR', help='node logs (default OUT_BAG.logs)')
     replay.set_defaults(func=cmd_replay_fdi)
     topic = sub.add_parser('topic', help='live topics without ros2cli: list, echo, hz')

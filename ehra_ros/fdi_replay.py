@@ -28,6 +28,10 @@ from pathlib import Path
 from . import topics
 from .bag_analysis import BagError, read_bag
 
+#: Default replay speed: what the recorder keeps up with (it records ~11 messages per step).
+DEFAULT_RATE = 0.5
+#: Wall time [s] the recorder gets to stop by itself after the player ended.
+RECORDER_STOP_WAIT_S = 15.0
 FDI_OUTPUTS = (topics.FAULT_FLAG, topics.ESTIMATED_ANGLE, topics.FAULT_ESTIMATE)
 
 
@@ -82,7 +86,7 @@ def _list_parameter(values) -> str:
     return '[' + ','.join(f"'{v}'" for v in values) + ']'
 
 
-def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), rate: float = 100.0,
+def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), rate: float = DEFAULT_RATE,
                log_dir: str | Path | None = None, timeout_s: float | None = None) -> Path:
     """Replay ``bag`` into a fresh fdi (parameters as recorded, then ``overrides``) into ``out_bag``."""
     import yaml
@@ -126,14 +130,17 @@ def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), 
             with open(logs / f'{name}.log', 'w') as log:
                 processes[name] = subprocess.Popen(commands[name], env=env, stdout=log, stderr=subprocess.STDOUT,
                                                    stdin=subprocess.DEVNULL, start_new_session=True)
-        budget = timeout_s if timeout_s is not None else 120.0 + 20.0 * end_clock_s
-        deadline = time.monotonic() + budget
-        codes = {}
-        for name in ('player', 'recorder'):
-            codes[name] = _wait(processes[name], deadline)
-            if codes[name] != 0:
-                raise FdiReplayError(f'{name} exited with {codes[name]}; see {logs / (name + ".log")}:\n'
-                                     + _tail(logs / f'{name}.log'))
+        budget = timeout_s if timeout_s is not None else 60.0 + 5.0 * end_clock_s / rate
+        code = _wait(processes['player'], time.monotonic() + budget)
+        if code != 0:
+            raise FdiReplayError(f'player exited with {code}; see {logs / "player.log"}:\n'
+                                 + _tail(logs / 'player.log'))
+        # The recorder stops by itself just after the final /clock; if it missed it, stop it.
+        if _wait(processes['recorder'], time.monotonic() + RECORDER_STOP_WAIT_S) != 0:
+            processes['recorder'].send_signal(signal.SIGINT)
+            processes['recorder'].wait(timeout=30)
+            raise FdiReplayError(f'the recorder did not stop at the final /clock ({end_clock_s} s); '
+                                 f'see {logs / "recorder.log"}:\n' + _tail(logs / 'recorder.log'))
     finally:
         for process in processes.values():
             if process.poll() is None:

@@ -23,10 +23,21 @@ from .core.parameters import DEG
 
 CONTROLLER_LABELS = {'pid': 'PID', 'pidc': 'PIDC', 'tsmc': 'TSMC', 'abtsmc': 'ABTSMC (proposed)'}
 CONTROLLER_COLOURS = {'pid': 'tab:orange', 'pidc': 'tab:green', 'tsmc': 'tab:purple', 'abtsmc': 'tab:blue'}
-ONSET_STYLE = dict(color='0.35', linestyle='--', linewidth=1.0)
-DETECTION_STYLE = dict(color='tab:red', linestyle=':', linewidth=1.4)
+ONSET_STYLES = {'sensor_fault': dict(color='0.25', linestyle='--', linewidth=1.1),
+                'disturbance': dict(color='tab:brown', linestyle='--', linewidth=1.1),
+                'leakage': dict(color='tab:pink', linestyle='-.', linewidth=1.3)}
+OTHER_ONSET_STYLE = dict(color='0.5', linestyle='--', linewidth=1.0)
+DETECTION_STYLE = dict(color='tab:red', linestyle=':', linewidth=1.6)
 FIGURE_DPI = 120
 PAPER_FIGURE_OF_CASE = {1: 4, 2: 5, 3: 6}
+COMMAND_MEAN_WINDOW_S = 0.02
+
+
+def moving_mean(values: np.ndarray, window_s: float, sample_period_s: float) -> np.ndarray:
+    """Centred moving mean over ``window_s`` (same length; shorter windows at the ends)."""
+    n = max(1, int(round(window_s / sample_period_s)))
+    kernel = np.ones(n)
+    return np.convolve(values, kernel, mode='same') / np.convolve(np.ones_like(values), kernel, mode='same')
 
 
 def _pyplot():
@@ -38,15 +49,23 @@ def _pyplot():
     return plt
 
 
-def _mark_events(axes, onsets: dict[str, float], detection_s: float | None, label: bool) -> None:
-    """Vertical lines at the fault onsets and the detection time on each of ``axes``."""
-    for index, ax in enumerate(axes):
-        for name, onset in onsets.items():
-            ax.axvline(onset, **ONSET_STYLE, label=f'{name.replace("_", " ")} onset ({onset:g} s)'
-                       if label and index == 0 else None)
-        if detection_s is not None:
-            ax.axvline(detection_s, **DETECTION_STYLE,
-                       label=f'detected ({detection_s:.3f} s)' if label and index == 0 else None)
+def _mark_events(fig, axes, onsets: dict[str, float], detection_s: float | None) -> None:
+    """Vertical lines at the fault onsets and the detection on each of ``axes``, explained in
+    one legend under the figure (keeps the axes' own legends for the signals)."""
+    from matplotlib.lines import Line2D
+
+    handles = []
+    for name, onset in sorted(onsets.items(), key=lambda item: item[1]):
+        style = ONSET_STYLES.get(name, OTHER_ONSET_STYLE)
+        for ax in axes:
+            ax.axvline(onset, **style)
+        handles.append(Line2D([], [], **style, label=f'{name.replace("_", " ")} onset ({onset:g} s)'))
+    if detection_s is not None:
+        for ax in axes:
+            ax.axvline(detection_s, **DETECTION_STYLE)
+        handles.append(Line2D([], [], **DETECTION_STYLE, label=f'sensor fault detected ({detection_s:.3f} s)'))
+    if handles:
+        fig.legend(handles=handles, loc='outside lower center', ncol=len(handles), fontsize=9, frameon=False)
 
 
 def _finish(fig, path: Path) -> Path:
@@ -93,12 +112,12 @@ def figure_3(run: RecordedRun, path: Path) -> Path:
     ax_c.set_ylabel('angle [deg]')
     ax_c.set_xlabel('time [s]')
     ax_c.set_title('(c) angular position')
-    _mark_events((ax_a, ax_b, ax_c), onsets, metrics.detection_time_s, label=True)
+    _mark_events(fig, (ax_a, ax_b, ax_c), onsets, metrics.detection_time_s)
     for ax in (ax_a, ax_b, ax_c):
         ax.grid(True, alpha=0.3)
     ax_a.legend(loc='upper left', fontsize=9)
     ax_b.legend(loc='center left', fontsize=9)
-    ax_c.legend(loc='lower left', fontsize=9)
+    ax_c.legend(loc='upper left', fontsize=9)
     ax_c.set_xlim(t[0], t[-1])
     fig.suptitle(f'Fig. 3 equivalent: fault estimation, fault flag and position ({_title_of(run)})')
     return _finish(fig, path)
@@ -129,17 +148,20 @@ def figure_tracking(runs: list[RecordedRun], path: Path) -> Path:
             ax_a.plot(t, s.reference_rad / DEG, color='k', linewidth=2.4, label='reference $x_{1d}$')
             reference_drawn = True
         error_deg = (s.true_angle_rad - s.reference_rad) / DEG
-        ax_a.plot(t, s.true_angle_rad / DEG, color=colour, linewidth=1.2, label=label)
-        ax_b.plot(t, error_deg, color=colour, linewidth=1.1, label=label)
+        width, alpha, order = (0.6, 0.6, 2) if kind == 'pidc' else (1.2, 1.0, 3 if kind == 'abtsmc' else 2)
+        ax_a.plot(t, s.true_angle_rad / DEG, color=colour, linewidth=width, alpha=alpha, zorder=order, label=label)
+        ax_b.plot(t, error_deg, color=colour, linewidth=width, alpha=alpha, zorder=order, label=label)
         if kind != 'pid':
-            ax_c.plot(t, error_deg, color=colour, linewidth=1.1, label=label)
+            ax_c.plot(t, error_deg, color=colour, linewidth=width, alpha=alpha, zorder=order, label=label)
             zoom_limit_deg = max(zoom_limit_deg, float(np.max(np.abs(error_deg))))
-        if s.command_V is not None:
-            ax_d.plot(t, s.command_V, color=colour, linewidth=1.0, label=CONTROLLER_LABELS.get(kind, kind))
+        if s.command_V is not None:  # PID and PIDC chatter at the control rate: raw faint, mean bold
+            ax_d.plot(t, s.command_V, color=colour, linewidth=0.4, alpha=0.25, zorder=1)
+            ax_d.plot(t, moving_mean(s.command_V, COMMAND_MEAN_WINDOW_S, run.control_period_s), color=colour,
+                      linewidth=1.3, zorder=3 if kind == 'abtsmc' else 2, label=CONTROLLER_LABELS.get(kind, kind))
     onsets = fault_onsets_s(runs[0])
     detections = [run_metrics(r).detection_time_s for r in runs if r.controller_type != 'pid']
     detection = min((d for d in detections if d is not None), default=None)
-    _mark_events((ax_a, ax_b, ax_c, ax_d), onsets, detection, label=True)
+    _mark_events(fig, (ax_a, ax_b, ax_c, ax_d), onsets, detection)
     if zoom_limit_deg > 0:
         ax_c.set_ylim(-1.15 * zoom_limit_deg, 1.15 * zoom_limit_deg)
     ax_a.set_ylabel('true angle [deg]')
@@ -149,14 +171,14 @@ def figure_tracking(runs: list[RecordedRun], path: Path) -> Path:
     ax_c.set_ylabel('error [deg]')
     ax_c.set_title('(c) tracking error, zoom (without PID)')
     ax_d.set_ylabel('valve command $u$ [V]')
-    ax_d.set_title('(d) control input')
+    ax_d.set_title(f'(d) control input (faint: every sample; bold: {COMMAND_MEAN_WINDOW_S * 1e3:g} ms moving mean)')
     ax_d.set_xlabel('time [s]')
     for ax in (ax_a, ax_b, ax_c, ax_d):
         ax.grid(True, alpha=0.3)
-    ax_a.legend(loc='upper right', fontsize=8, ncol=2)
-    ax_b.legend(loc='upper left', fontsize=8, ncol=2)
-    ax_c.legend(loc='upper left', fontsize=8, ncol=2)
-    ax_d.legend(loc='upper right', fontsize=8, ncol=2)
+    ax_a.legend(loc='lower left', fontsize=8, ncol=3)
+    ax_b.legend(loc='lower left', fontsize=8, ncol=2)
+    ax_c.legend(loc='upper right', fontsize=8, ncol=2)
+    ax_d.legend(loc='upper right', fontsize=8, ncol=4)
     ax_d.set_xlim(time_range_s)
     number = PAPER_FIGURE_OF_CASE.get(metrics.case)
     fig.suptitle(f'Fig. {number if number else "4-6"} equivalent: controllers in {case}')
@@ -187,7 +209,7 @@ def figure_7(run: RecordedRun, path: Path) -> Path:
     ax_b.set_ylabel(r'leakage fault [rad/s$^3$]')
     ax_b.set_xlabel('time [s]')
     ax_b.set_title('(b) internal leakage fault estimation')
-    _mark_events((ax_a, ax_b), onsets, _detection_or_none(run), label=True)
+    _mark_events(fig, (ax_a, ax_b), onsets, _detection_or_none(run))
     for ax in (ax_a, ax_b):
         ax.grid(True, alpha=0.3)
         ax.legend(loc='upper left', fontsize=9)

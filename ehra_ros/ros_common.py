@@ -23,6 +23,9 @@ Node protocol understood by :func:`run_node` (all optional attributes):
     :func:`request_shutdown` does that and sets the exit code.
 ``exit_code`` (int)
     process exit code returned by :func:`run_node` (default 0).
+``stop_signal`` (int or None)
+    set by :func:`run_node` to the signal number (SIGINT, SIGTERM) that stopped the
+    node, before ``finalize()`` runs.
 
 Works with rclpy 7.1.x (ROS 2 Jazzy) from apt (Python 3.12) and from the PyPI
 wheels (``ros-jazzy-rclpy``).
@@ -354,6 +357,7 @@ def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = N
     def on_signal(signum, _frame):
         if stop_signal.is_set():
             return  # already shutting down; finalize() must be allowed to finish
+        node.stop_signal = signum  # finalize() may turn it into an exit code (e.g. 128 + signum)
         stop_signal.set()
 
     previous_handlers = {sig: signal.signal(sig, on_signal)

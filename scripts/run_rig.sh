@@ -1,30 +1,38 @@
 #!/usr/bin/env bash
 # Run the EHRA rig as a ROS 2 node graph, record it to an MCAP bag, print its summary.
 #
-#   scripts/run_rig.sh [--case 1|2|3] [--controller abtsmc|tsmc|pidc|pid] [--duration S]
-#                      [--mode lockstep|realtime] [--control-period S] [--bag DIR] [--no-record]
+#   scripts/run_rig.sh [--case 1|2|3 | --scenario NAME|FILE] [--controller abtsmc|tsmc|pidc|pid]
+#                      [--duration S] [--mode lockstep|realtime] [--control-period S]
+#                      [--config DIR] [--bag DIR] [--no-record]
 #
 # Each node is started with `ros2 run ehra_ros <node> --ros-args --params-file ...` where
 # ros2 and a built ehra_ros exist (apt ROS 2 Jazzy + colcon build), else with the same
 # entry points from the project's .venv (created on first use).  DDS stays on loopback
 # (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set) on the caller's ROS_DOMAIN_ID or a
-# free one.  --no-record runs without the recorder (benchmarks); node logs still go to
-# <bag>.logs/.  Exit status: 0 if every node finished cleanly, non-zero otherwise.
+# free one.  --scenario takes a scenario name or YAML file (default case<N>); --config DIR
+# replaces the parameter files of config/ (rig, plant, fdi, controller .yaml).  The bag
+# directory must not exist (its parent is created); node logs go to <bag>.logs/.
+# --no-record runs without the recorder (benchmarks).
+# Exit status: 0 run complete and bag closed; 2 invalid input (one error line, nothing
+# written); 1 a node failed, died or was stopped during the run (named on stderr; the
+# others are stopped cleanly and the bag is closed); 130 the script got SIGINT/SIGTERM.
 set -uo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-CASE=3 CONTROLLER=abtsmc DURATION="" MODE=lockstep PERIOD="" BAG="" RECORD=1
+CASE=3 CONTROLLER=abtsmc DURATION="" MODE=lockstep PERIOD="" BAG="" RECORD=1 SCENARIO="" PARAM_DIR=""
 
-usage() { sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//'; }
 die() { echo "run_rig.sh: error: $*" >&2; exit 2; }
 
 while [ $# -gt 0 ]; do
     case "$1" in
         --case) CASE="${2:-}"; shift 2 ;;
+        --scenario) SCENARIO="${2:-}"; shift 2 ;;
         --controller) CONTROLLER="${2:-}"; shift 2 ;;
         --duration) DURATION="${2:-}"; shift 2 ;;
         --mode) MODE="${2:-}"; shift 2 ;;
         --control-period) PERIOD="${2:-}"; shift 2 ;;
+        --config) PARAM_DIR="${2:-}"; shift 2 ;;
         --bag) BAG="${2:-}"; shift 2 ;;
         --no-record) RECORD=0; shift ;;
         -h|--help) usage; exit 0 ;;
@@ -37,17 +45,35 @@ case "$MODE" in lockstep|realtime) ;; *) die "--mode must be lockstep or realtim
 is_positive() { [[ "$1" =~ ^[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?$ ]] && awk "BEGIN{exit !($1 > 0)}"; }
 [ -z "$DURATION" ] || is_positive "$DURATION" || die "--duration must be a positive number of seconds, got '$DURATION'"
 [ -z "$PERIOD" ] || is_positive "$PERIOD" || die "--control-period must be a positive number of seconds, got '$PERIOD'"
+[ -n "$SCENARIO" ] || SCENARIO="case$CASE"
+case "$SCENARIO" in */*|*.yaml|*.yml) [ -e "$SCENARIO" ] && SCENARIO="$(cd "$(dirname "$SCENARIO")" && pwd)/$(basename "$SCENARIO")" ;; esac
 
 # --- how to start a node -----------------------------------------------------------------
 if command -v ros2 >/dev/null 2>&1 && PREFIX="$(ros2 pkg prefix ehra_ros 2>/dev/null)"; then
     CONFIG="$PREFIX/share/ehra_ros/config"
     node_cmd() { echo ros2 run ehra_ros "$1"; }
+    PY=python3
 else
     bash "$ROOT/scripts/setup_venv.sh" >&2 || die "could not set up the venv (.venv)"
     CONFIG="$ROOT/config"
     node_cmd() { echo "$ROOT/.venv/bin/$1"; }
+    PY="$ROOT/.venv/bin/python"
 fi
 EHRA="$(node_cmd ehra)"
+[ -n "$PARAM_DIR" ] || PARAM_DIR="$CONFIG"
+[ -d "$PARAM_DIR" ] || die "config directory $PARAM_DIR does not exist"
+PARAM_DIR="$(cd "$PARAM_DIR" && pwd)"
+
+LABEL="$(basename "${SCENARIO%.*}")_${CONTROLLER}"
+[ -n "$BAG" ] || BAG="$ROOT/bags/$(date +%Y%m%d-%H%M%S)_${LABEL}"
+case "$BAG" in /*) ;; *) BAG="$PWD/$BAG" ;; esac
+
+# --- validate everything before anything is created (one error line, exit 2) -------------
+CHECK=(--scenario "$SCENARIO" --controller "$CONTROLLER" --mode "$MODE" --config-dir "$PARAM_DIR" --bag "$BAG"
+       --prefix run_rig.sh --print-duration)
+[ -z "$PERIOD" ] || CHECK+=(--control-period "$PERIOD")
+[ -z "$DURATION" ] || CHECK+=(--duration "$DURATION")
+RUN_SECONDS="$("$PY" -m ehra_ros.rig_check "${CHECK[@]}")" || exit 2
 
 export EHRA_NO_VENV=1
 # shellcheck source=ros_env.sh
@@ -55,22 +81,20 @@ export EHRA_NO_VENV=1
 ROS_DOMAIN_ID="$(ehra_pick_domain_id)"
 export ROS_DOMAIN_ID
 
-LABEL="case${CASE}_${CONTROLLER}"
-[ -n "$BAG" ] || BAG="$ROOT/bags/$(date +%Y%m%d-%H%M%S)_${LABEL}"
-[ -e "$BAG" ] && die "bag directory $BAG already exists; choose another --bag (recordings are never overwritten)"
 mkdir -p "$(dirname "$BAG")" || die "cannot create $(dirname "$BAG")"
 LOGS="${BAG}.logs"
+[ -e "$LOGS" ] && die "log directory $LOGS already exists; choose another --bag"
 mkdir -p "$LOGS" || die "cannot create $LOGS"
 
-COMMON=(--ros-args --params-file "$CONFIG/rig.yaml" -p "scenario:=case$CASE")
+COMMON=(--ros-args --params-file "$PARAM_DIR/rig.yaml" -p "scenario:=$SCENARIO")
 [ "$RECORD" = 1 ] || COMMON+=(-p "recording:=false")
 [ -z "$PERIOD" ] || COMMON+=(-p "control_period_s:=$PERIOD")
 [ -z "$DURATION" ] || COMMON+=(-p "duration_s:=$DURATION")
-RUN_SECONDS="${DURATION:-$(awk '/^duration_s:/ {print $2}' "$CONFIG/scenarios/case$CASE.yaml")}"
 
-declare -A PIDS=()
-ORDER=(controller fdi fault_injector plant)
-[ "$RECORD" = 1 ] && ORDER=(recorder "${ORDER[@]}")
+declare -A PIDS=() CODES=()
+SIM_NODES=(controller fdi fault_injector plant)
+ALL_NODES=("${SIM_NODES[@]}")
+[ "$RECORD" = 1 ] && ALL_NODES=(recorder "${SIM_NODES[@]}")
 
 start_node() {  # name, extra args...; own session so a signal reaches its whole process tree
     local name="$1"; shift
@@ -81,97 +105,143 @@ start_node() {  # name, extra args...; own session so a signal reaches its whole
 
 alive() { [ -n "${PIDS[$1]:-}" ] && kill -0 "${PIDS[$1]}" 2>/dev/null; }
 
-stop_nodes() {  # SIGINT every running node, wait up to 10 s, then SIGKILL what is left
-    local name deadline
-    for name in "${ORDER[@]}"; do
-        [ -n "${PIDS[$name]:-}" ] && alive "$name" && kill -INT -- "-${PIDS[$name]}" 2>/dev/null
+reap() {  # name: record the exit code of a node that ended
+    local name="$1"
+    [ -n "${PIDS[$1]:-}" ] || return 0
+    wait "${PIDS[$name]}" 2>/dev/null
+    CODES[$name]=$?
+    unset "PIDS[$name]"
+}
+
+describe_code() {  # exit code -> text (130/143: a node that stopped on SIGINT/SIGTERM by itself)
+    local code="$1"
+    case "$code" in
+        130|143) echo "status $code: stopped by SIG$(kill -l $((code - 128)))" ;;
+        129|13[1-9]|14[0-2]|14[4-9]|15[0-9]) echo "killed by signal $((code - 128)) (SIG$(kill -l $((code - 128)) 2>/dev/null || echo '?'))" ;;
+        *) echo "exit code $code" ;;
+    esac
+}
+
+stop_group() {  # timeout_s names...: SIGINT (and SIGCONT, for a stopped node), wait, then SIGKILL
+    local timeout="$1" name deadline; shift
+    for name in "$@"; do
+        alive "$name" || continue
+        kill -INT -- "-${PIDS[$name]}" 2>/dev/null
+        kill -CONT -- "-${PIDS[$name]}" 2>/dev/null
     done
-    deadline=$((SECONDS + 10))
-    for name in "${ORDER[@]}"; do
-        [ -n "${PIDS[$name]:-}" ] || continue
+    deadline=$((SECONDS + timeout))
+    for name in "$@"; do
         while alive "$name" && [ "$SECONDS" -lt "$deadline" ]; do sleep 0.05; done
         if alive "$name"; then
-            echo "run_rig.sh: $name did not stop on SIGINT; killing it" >&2
+            echo "run_rig.sh: $name did not stop on SIGINT within ${timeout} s; killing it" >&2
             kill -KILL -- "-${PIDS[$name]}" 2>/dev/null
         fi
+        reap "$name"
     done
 }
 
-declare -A CODES=()
-collect() {  # exit codes of all nodes (after they ended)
-    local name
-    for name in "${ORDER[@]}"; do
-        [ -n "${PIDS[$name]:-}" ] || continue
-        wait "${PIDS[$name]}" 2>/dev/null
-        CODES[$name]=$?
-    done
+stop_all() {  # the graph first (each node waits until the recorder acknowledged its samples), recorder last
+    stop_group 10 "${SIM_NODES[@]}"
+    [ "$RECORD" = 1 ] && stop_group 15 recorder
+}
+
+stepped() { grep -q 'all nodes ready: stepping' "$LOGS/plant.log" 2>/dev/null; }
+
+tidy_bag() {  # a run that never stepped leaves no bag behind (only an empty one could exist)
+    [ "$RECORD" = 1 ] || return 0
+    if ! stepped && [ -d "$BAG" ]; then
+        "$PY" -m ehra_ros.bag_tools remove-if-empty "$BAG" >/dev/null 2>&1
+        [ -d "$BAG" ] || echo "run_rig.sh: the run never started stepping; removed the empty bag $BAG (logs kept in $LOGS)" >&2
+    fi
 }
 
 on_signal() {
+    trap '' INT TERM
     echo "run_rig.sh: interrupted; stopping the nodes" >&2
-    stop_nodes
-    collect
-    echo "bag (partial): $BAG" >&2
+    stop_all
+    tidy_bag
+    [ -d "$BAG" ] && echo "bag (partial): $BAG" >&2
     exit 130
 }
 trap on_signal INT TERM
 trap 'for n in "${!PIDS[@]}"; do kill -KILL -- "-${PIDS[$n]}" 2>/dev/null; done' EXIT
 
-echo "ehra rig: case $CASE, $CONTROLLER, $MODE, ROS_DOMAIN_ID=$ROS_DOMAIN_ID, bag $BAG" >&2
+echo "ehra rig: $SCENARIO, $CONTROLLER, $MODE, ROS_DOMAIN_ID=$ROS_DOMAIN_ID, bag $BAG" >&2
 [ "$RECORD" = 1 ] && start_node recorder -p "bag_path:=$BAG" -p "run_label:=$LABEL" \
-    -p "stop_after_clock_s:=$RUN_SECONDS"
-start_node controller --params-file "$CONFIG/controller.yaml" -p "controller_type:=$CONTROLLER"
-start_node fdi --params-file "$CONFIG/fdi.yaml"
+    -p "stop_after_clock_s:=$RUN_SECONDS" -p "stop_wait_for_publishers_s:=20.0"
+start_node controller --params-file "$PARAM_DIR/controller.yaml" -p "controller_type:=$CONTROLLER"
+start_node fdi --params-file "$PARAM_DIR/fdi.yaml"
 start_node fault_injector
-start_node plant --params-file "$CONFIG/plant.yaml" -p "mode:=$MODE"
+start_node plant --params-file "$PARAM_DIR/plant.yaml" -p "mode:=$MODE"
 
-FAILED=""
+# --- supervise: every node is polled each 0.1 s ------------------------------------------
+FAILED="" RECORDER_DONE=0
 while alive plant; do
-    for name in "${ORDER[@]}"; do
+    for name in "${ALL_NODES[@]}"; do
         [ "$name" = plant ] && continue
         [ -n "${PIDS[$name]:-}" ] || continue
-        if ! alive "$name"; then
-            wait "${PIDS[$name]}"; code=$?
-            # The recorder ends by itself (status 0) once the final /clock is recorded,
-            # possibly just before the plant process has exited.
-            if [ "$name" = recorder ] && [ "$code" = 0 ]; then CODES[recorder]=0; unset 'PIDS[recorder]'; continue; fi
-            FAILED="$name"
-            echo "run_rig.sh: node '$name' died (exit code $code) during the run; see $LOGS/$name.log" >&2
-            tail -n 5 "$LOGS/$name.log" >&2
-            break 2
-        fi
+        alive "$name" && continue
+        reap "$name"
+        # The recorder ends by itself (status 0) once the run is recorded, possibly just
+        # before the plant process has exited.
+        if [ "$name" = recorder ] && [ "${CODES[recorder]}" = 0 ]; then RECORDER_DONE=1; continue; fi
+        FAILED="$name"
+        echo "run_rig.sh: node '$name' died during the run ($(describe_code "${CODES[$name]}")); stopping the others; see $LOGS/$name.log" >&2
+        tail -n 5 "$LOGS/$name.log" | sed 's/^/  | /' >&2
+        break 2
     done
     sleep 0.1
 done
 
-if [ -z "$FAILED" ] && [ "$RECORD" = 1 ]; then
-    # The recorder stops by itself shortly after the final /clock; give it time to close the bag.
-    deadline=$((SECONDS + 30))
-    while alive recorder && [ "$SECONDS" -lt "$deadline" ]; do sleep 0.05; done
+if [ -z "$FAILED" ]; then
+    reap plant
+    PLANT_CODE="${CODES[plant]}"
+    if [ "$PLANT_CODE" = 0 ]; then
+        # Run complete: stop the graph (samples acknowledged first), then let the recorder
+        # finish by itself (it waits for the publishers to leave), SIGINT after 30 s.
+        stop_group 10 controller fdi fault_injector
+        if [ "$RECORD" = 1 ] && [ "$RECORDER_DONE" = 0 ]; then
+            deadline=$((SECONDS + 30))
+            while alive recorder && [ "$SECONDS" -lt "$deadline" ]; do sleep 0.05; done
+            stop_group 15 recorder
+        fi
+    else
+        FAILED=plant
+        case "$PLANT_CODE" in
+            5) why="its watchdog stopped the run: $(grep -m1 'watchdog:' "$LOGS/plant.log" | sed 's/^.*\]: //')" ;;
+            3) why="start-up timed out: $(grep -m1 'start-up timed out' "$LOGS/plant.log" | sed 's/^.*\]: //')" ;;
+            2) why="invalid configuration: $(grep -m1 'error' "$LOGS/plant.log")" ;;
+            130|143) why="it was stopped by signal $((PLANT_CODE - 128)) before the run completed" ;;
+            *) why="$(describe_code "$PLANT_CODE") before the run completed" ;;
+        esac
+        echo "run_rig.sh: node 'plant' failed (status $PLANT_CODE): $why; stopping the others; see $LOGS/plant.log" >&2
+    fi
 fi
-stop_nodes
-collect
+stop_all
 trap - EXIT
+tidy_bag
 
 STATUS=0
-for name in "${ORDER[@]}"; do
+[ -n "$FAILED" ] && STATUS=1
+for name in "${ALL_NODES[@]}"; do
     code="${CODES[$name]:-}"
-    if [ "$code" != 0 ]; then
-        echo "run_rig.sh: node '$name' exited with status $code; see $LOGS/$name.log" >&2
+    if [ "$code" != 0 ] && [ "$name" != "$FAILED" ]; then
+        echo "run_rig.sh: node '$name' exited with $(describe_code "$code"); see $LOGS/$name.log" >&2
         STATUS=1
     fi
 done
-[ -n "$FAILED" ] && STATUS=1
 
 if [ "$RECORD" = 0 ]; then
     echo "logs: $LOGS (no bag: --no-record)"
     exit "$STATUS"
 fi
+[ -d "$BAG" ] || exit "$STATUS"
 echo "bag: $BAG"
 if [ -f "$BAG/metadata.yaml" ]; then
     $EHRA analyze "$BAG" || STATUS=1
 else
-    echo "run_rig.sh: the bag was not finalised (no metadata.yaml)" >&2
+    echo "run_rig.sh: the bag was not closed (the recorder did not finish): recover what was written with" \
+         "'ehra bag reindex $BAG' (or: $PY -m ehra_ros.bag_tools reindex $BAG)" >&2
     STATUS=1
 fi
 exit "$STATUS"

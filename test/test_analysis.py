@@ -117,6 +117,7 @@ def test_project_bag_decodes_with_mcap_and_mcap_ros2_support(case1_abtsmc_graph_
                 flags.append(decoded.data)
             elif channel.topic == topics.RUN_INFO:
                 run_info.append(json.loads(decoded.data)['node'])
+    assert counts.pop(topics.RUN_INFO) == len(recorded.run_info) == 4
     assert counts == recorded.counts
     assert np.array_equal(np.array(truth), recorded.series[topics.TRUTH_STATE])
     assert np.array_equal(np.array(flags, dtype=float), recorded.series[topics.FAULT_FLAG])

@@ -3,12 +3,18 @@
 Pairs each measured sample with the FDI's flag and estimated angle for that sample (FIFO
 queues: exactly one of each per step, reliable QoS), forms x_bar_1 of eq 23 and
 publishes the valve command [V] and its internal estimates.
+
+Bad data: a NaN/inf input (sensor read-out, FDI estimate) never reaches the valve: the
+SafeController holds the last good command for ``invalid_input_hold_s``, then 0 V.  The
+controller flags it in its state (input_valid = 0) and, on each change, with a
+DiagnosticStatus 'ehra/controller/input' on /diagnostics (WARN when invalid, OK when valid).
 """
 from __future__ import annotations
 
 import collections
 import sys
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from std_msgs.msg import Bool, Float64
 
@@ -47,10 +53,13 @@ class Controller(Node):
         self.create_subscription(Bool, topics.FAULT_FLAG, self.on_flag, STEP_QOS)
         self.create_subscription(Float64, topics.ESTIMATED_ANGLE, self.on_angle, STEP_QOS)
         self.command = Float64()
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 50)
+        self.input_valid = True
         recording = self.rig.recording
         self.announcer = Announcer(self, self.rig, [
             (self.command_pub, subscriber_need(1, recording)),
             (self.state_pub.publisher, subscriber_need(0, recording)),
+            (self.diagnostics_pub, subscriber_need(0, recording)),
         ], {'controller': config})
 
     def on_measured(self, values) -> None:
@@ -77,6 +86,23 @@ class Controller(Node):
             self.state_pub.publish([sample.time_s, fdi.selected_angle_rad, reference[0],
                                     *self.controller.estimates(), float(detected),
                                     float(self.controller.input_valid)])
+            if self.controller.input_valid != self.input_valid:
+                self.report_input(sample, estimate, u)
+
+    def report_input(self, sample: SensorSample, estimate: float, command_V: float) -> None:
+        self.input_valid = valid = self.controller.input_valid
+        if valid:
+            message = f'inputs valid again at t = {sample.time_s:.6g} s'
+            self.get_logger().info(message)
+        else:
+            message = (f'non-finite input at t = {sample.time_s:.6g} s (sensors {tuple(sample)}, '
+                       f'estimated angle {estimate}): holding {command_V:.6g} V, then 0 V')
+            self.get_logger().warning(message)
+        status = DiagnosticStatus(level=DiagnosticStatus.OK if valid else DiagnosticStatus.WARN,
+                                  name='ehra/controller/input', message=message, hardware_id='ehra_controller',
+                                  values=[KeyValue(key='sample_time_s', value=repr(sample.time_s)),
+                                          KeyValue(key='command_V', value=repr(command_V))])
+        self.diagnostics_pub.publish(DiagnosticArray(status=[status]))
 
 
 def main(args=None):

@@ -33,26 +33,31 @@ QoS: as recorded in the bag metadata (reliability, durability); keep-last depth 
 recorded depth but at least 1000 for volatile topics, and every recorded message for
 transient_local ones (all latched run info messages stay available to late joiners).
 
-Re-running the FDI on recorded data (another threshold, say): the fresh fdi replaces the
-recorded one, fed with the recorded measured sensors; everything else except the recorded
-fdi outputs is replayed so the new bag can be analysed like the original::
+Re-running the FDI on recorded data (another threshold, say): a fresh fdi replaces the
+recorded one and is fed the recorded measured sensors; everything else except the recorded
+fdi outputs and the recorded fdi run info is replayed, so the new bag is analysed like the
+original.  ``ehra replay-fdi BAG OUT [--threshold-deg 3.0]`` runs exactly this (domain,
+recorder stop time and the fdi parameters taken from BAG's run info)::
 
-    B=bags/case1_abtsmc; export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=42
-    recorder --ros-args -p use_sim_time:=true -p bag_path:=$B.fdi_chi3 \\
-        -p stop_after_clock_s:=<duration of B> &
-    fdi --ros-args --params-file config/rig.yaml --params-file config/fdi.yaml \\
+    export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=42
+    B=bags/case1_abtsmc        # T_END = the bag's last /clock [s], e.g. 20.0
+    recorder --ros-args -p use_sim_time:=true -p bag_path:=$B.chi3 -p stop_after_clock_s:=$T_END &
+    fdi --ros-args --params-file config/rig.yaml --params-file config/fdi.yaml \
         -p scenario:=case1 -p recording:=false -p threshold_deg:=3.0 &
-    player --ros-args -p bag_path:=$B \\
-        -p exclude_topics:="['/ehra/fdi/fault_flag','/ehra/fdi/estimated_angle','/ehra/fdi/fault_estimate']" \\
-        -p exclude_run_info_of:="['fdi']" -p wait_for_nodes:="['fdi']" \\
-        -p min_subscribers:=1 -p min_subscribers_per_topic:="['/ehra/sensors/measured:=2']" \\
-        -p lockstep_topic:=/ehra/sensors/measured -p lockstep_reply_topic:=/ehra/fdi/fault_flag \\
-        -p rate:=100.0 -p wait_strict:=true -p wait_for_subscribers_s:=30.0
-    wait; ehra analyze $B.fdi_chi3
+    player --ros-args -p bag_path:=$B -p rate:=0.5 \
+        -p exclude_topics:="['/ehra/fdi/fault_flag','/ehra/fdi/estimated_angle','/ehra/fdi/fault_estimate']" \
+        -p exclude_run_info_of:="['fdi']" -p wait_for_nodes:="['fdi']" \
+        -p min_subscribers:=1 -p min_subscribers_per_topic:="['/ehra/sensors/measured:=2']" \
+        -p lockstep_topic:=/ehra/sensors/measured -p lockstep_reply_topic:=/ehra/fdi/fault_estimate \
+        -p wait_strict:=true -p wait_for_subscribers_s:=60.0
+    wait %1; kill -INT %2; ehra analyze $B.chi3
 
-(``ehra replay-fdi`` does exactly this.)  fdi runs with recording:=false because its
-announcement then needs one subscriber per output (the recorder) instead of the recorder
-plus a controller.
+Why each piece: fdi runs with recording:=false, so it announces its run info once the
+recorder (alone) matches its outputs; the player starts only after that announcement and
+once the fdi and the recorder match the measured sensors (2 subscribers), so no sample
+precedes a subscriber; lockstep on f_s_hat means the player never outruns the fdi; rate 0.5
+keeps the ~11 messages per step within what the recorder writes (faster and it drops
+messages under load -- `ehra replay-fdi` then fails its completeness check).
 """
 from __future__ import annotations
 
@@ -140,6 +145,9 @@ class Player(Node):
             raise ValueError(f'lockstep_topic {self.lockstep_topic} is not among the played topics')
         if bool(self.lockstep_topic) != bool(p['lockstep_reply_topic']):
             raise ValueError('lockstep_topic and lockstep_reply_topic go together')
+        if p['lockstep_reply_topic'] in {t.published_name for t in self.source.topics}:
+            raise ValueError(f'lockstep_reply_topic {p["lockstep_reply_topic"]} is also played from the bag: '
+                             'exclude it (exclude_topics) so that only the live replies count')
 
         self.publishers_by_topic = {}
         for topic in self.source.topics:

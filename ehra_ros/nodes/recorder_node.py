@@ -18,14 +18,20 @@ into one rosbag2 bag (MCAP storage, format version 9), written with rosbags.
 * ``stop_after_clock_s`` > 0: once ``/clock`` reaches it, keep recording for
   ``stop_grace_s`` of wall time (the last step's messages) and then finalize
   and exit 0 by itself.
-* On finalize (SIGINT, SIGTERM or the stop above) the writer is closed, which
-  writes the MCAP summary and ``metadata.yaml``; per-topic counts are logged.
+  With ``stop_wait_for_publishers_s`` > 0 it also waits (up to that long) until
+  the recorded topics have no publisher left: a node exits only after its reliable
+  samples were acknowledged, so a sample DDS had to repair is not cut off.
+* On finalize (SIGINT, SIGTERM or the stop above) every subscription is drained
+  (messages already in the DDS reader caches are taken and written, so none is
+  lost to a missed executor event), then the writer is closed, which writes the
+  MCAP summary and ``metadata.yaml``; per-topic counts are logged.
 * Crash safety: rosbags' MCAP writer keeps the current chunk in memory until
   it exceeds 1 MiB and never flushes the file, so a SIGKILL would lose up to
   1 MiB of messages and the file has no summary. Every ``chunk_flush_period_s``
   this node closes the pending chunk and flushes the file, so a killed
   recorder leaves a file readable (by a streaming MCAP reader) up to the last
-  flushed chunk. ``metadata.yaml`` only exists after a clean finalize.
+  flushed chunk. ``metadata.yaml`` only exists after a clean finalize;
+  ``ehra bag reindex BAG`` (ehra_ros.bag_tools) rebuilds a complete bag from it.
 
 Run: ``ros2 run ehra_ros recorder --ros-args -p use_sim_time:=true -p run_label:=demo``
 or ``python -m ehra_ros.nodes.recorder_node --ros-args -p bag_path:=/tmp/bag``.
@@ -76,6 +82,9 @@ PARAMETERS = (
                   'time [s]; 0 = record until SIGINT/SIGTERM.', min=0.0),
     ParameterSpec('stop_grace_s', 0.2, 'Wall time [s] to keep recording after '
                   'stop_after_clock_s was reached (messages of the last step).', min=0.0, max=10.0),
+    ParameterSpec('stop_wait_for_publishers_s', 0.0, 'After stop_after_clock_s: also wait up to this '
+                  'wall time [s] until no recorded topic has a publisher (the graph has exited and '
+                  'its samples were acknowledged); 0 = do not wait.', min=0.0, max=600.0),
     ParameterSpec('discovery_period_s', 0.2, 'Wall-time period [s] of the topic discovery poll.',
                   min=0.01, max=10.0),
     ParameterSpec('subscription_depth', 1000, 'Keep-last depth [messages] of every recording '
@@ -320,12 +329,25 @@ class Recorder(Node):
             return
         wall = time.monotonic
         state = {'count': -1, 'since': wall()}
+        publisher_wait_s = self.params['stop_wait_for_publishers_s']
+        give_up_at = wall() + publisher_wait_s
+
+        def publishers_left() -> list:
+            return [topic for topic in self._connections if self.count_publishers(topic) > 0]
 
         def stop_when_quiet() -> None:
             total = sum(self.message_counts.values())
             if total != state['count']:
                 state['count'], state['since'] = total, wall()
             elif wall() - state['since'] >= grace_s:
+                if publisher_wait_s > 0:
+                    left = publishers_left()
+                    if left and wall() < give_up_at:
+                        return
+                    if left:
+                        self.get_logger().warning(
+                            f'stopping although {len(left)} recorded topic(s) still have publishers '
+                            f'after {publisher_wait_s} s: {", ".join(sorted(left))}')
                 self._stop_timer.cancel()
                 request_shutdown(self, 0)
         self._stop_timer = self.create_timer(min(0.05, grace_s / 4), stop_when_quiet,
@@ -340,11 +362,32 @@ class Recorder(Node):
         storage.bio.flush()
 
     # ------------------------------------------------------------------ shutdown
+    def drain_subscriptions(self) -> int:
+        """Take and write every message still waiting in a recording subscription."""
+        drained = 0
+        for topic, subscription in list(self._recording_subscriptions.items()):
+            callback = subscription.callback
+            for _ in range(1_000_000):
+                try:
+                    with subscription.handle:
+                        taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                except Exception as error:  # noqa: BLE001 - context gone: nothing more to take
+                    self.get_logger().warning(f'{topic}: cannot drain: {error}')
+                    break
+                if taken is None:
+                    break
+                callback(taken[0])
+                drained += 1
+        return drained
+
     def finalize(self) -> None:
         """Close the bag (MCAP summary + metadata.yaml) and log the counts. Idempotent."""
         if self._finalized:
             return
         self._finalized = True
+        drained = self.drain_subscriptions()
+        if drained:
+            self.get_logger().info(f'drained {drained} message(s) still queued in the subscriptions')
         for subscription in self._recording_subscriptions.values():
             self.destroy_subscription(subscription)
         self._recording_subscriptions.clear()
