@@ -6,6 +6,7 @@
     ehra analyze BAG... [--json] [--figures DIR]
     ehra replay-fdi BAG OUT_BAG [--threshold-deg X] [-p NAME:=VALUE ...]
     ehra topic list [-t] [-v] | echo TOPIC [--once] | hz TOPIC [--window N] [--clock wall|sim]
+    ehra bench [--json] [--repeat N] [--graph-repeat N] [--duration S] [--update-readme]
 """
 from __future__ import annotations
 
@@ -225,6 +226,11 @@ def build_parser() -> argparse.ArgumentParser:
     hz.add_argument('--duration', type=float, default=0.0, metavar='S', help='stop after S s (0 = Ctrl-C)')
     hz.add_argument('--timeout', type=float, default=10.0, metavar='S', help='wall time [s] to wait for a publisher')
     topic.set_defaults(func=cmd_topic)
+    from .bench import suite
+
+    bench = sub.add_parser('bench', help='speed and memory figures (ring, graph, in-process) in one run')
+    suite.add_arguments(bench)
+    bench.set_defaults(func=suite.main)
     return parser
 
 

@@ -1,0 +1,146 @@
+"""The player: replay timing at rate 1 and 2, recorded order, topic selection and remapping,
+and a fresh fdi fed from a recorded run reproducing the recorded flag and estimate."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+
+from ehra_ros import topics  # noqa: E402
+from ehra_ros.bag_analysis import read_bag  # noqa: E402
+from ehra_ros.playback import PlaybackError, parse_remaps, wall_offset_s  # noqa: E402
+
+import synthetic_bags  # noqa: E402
+
+PERIOD_S, COUNT = 0.01, 101   # the timing bag: 1.0 s of messages every 10 ms
+
+
+@pytest.fixture(scope='module')
+def timing_bag(tmp_path_factory):
+    return synthetic_bags.write_timing_bag(tmp_path_factory.mktemp('timing') / 'timing', PERIOD_S, COUNT)
+
+
+class Listener:
+    """Subscribes in this process (own rclpy context) and keeps (wall time, value) per topic."""
+
+    def __init__(self, float_topics):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import Float64, String
+
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('player_test_listener', context=self.context)
+        self.received = {}
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        for topic in float_topics:
+            self.node.create_subscription(Float64, topic, self._keep(topic, lambda m: m.data), reliable)
+        self.node.create_subscription(Clock, topics.CLOCK, self._keep(
+            topics.CLOCK, lambda m: m.clock.sec + m.clock.nanosec * 1e-9), reliable)
+        self.node.create_subscription(String, topics.RUN_INFO, self._keep(topics.RUN_INFO, lambda m: m.data),
+                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                                 durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.running = True
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _keep(self, topic, value_of):
+        def callback(message):
+            self.received.setdefault(topic, []).append((time.monotonic(), value_of(message)))
+        return callback
+
+    def _spin(self):
+        while self.running:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def values(self, topic):
+        return [v for _, v in self.received.get(topic, [])]
+
+    def span_s(self, topic):
+        stamps = [t for t, _ in self.received[topic]]
+        return stamps[-1] - stamps[0]
+
+    def close(self):
+        time.sleep(0.2)
+        self.running = False
+        self.thread.join()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def play(bag, *parameters, timeout_s=60):
+    command = [sys.executable, '-m', 'ehra_ros.nodes.player_node', '--ros-args', '-p', f'bag_path:={bag}',
+               '-p', 'min_subscribers:=1', '-p', 'wait_strict:=true', '-p', 'wait_for_subscribers_s:=20.0']
+    for parameter in parameters:
+        command += ['-p', parameter]
+    return subprocess.run(command, capture_output=True, text=True, timeout=timeout_s)
+
+
+@pytest.mark.parametrize('rate', [1.0, 2.0])
+def test_replay_timing_and_order(ros_domain_id, timing_bag, rate):
+    listener = Listener(['/ehra/test/a', '/ehra/test/c'])
+    try:
+        result = play(timing_bag, f'rate:={rate}')
+    finally:
+        listener.close()
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert listener.values('/ehra/test/a') == [float(k) for k in range(COUNT)]      # all, in recorded order
+    assert listener.values('/ehra/test/c') == [-float(k) for k in range(COUNT)]
+    assert listener.values(topics.CLOCK) == pytest.approx([k * PERIOD_S for k in range(COUNT)])  # recorded /clock
+    assert len(listener.values(topics.RUN_INFO)) == 1
+    expected_s = (COUNT - 1) * PERIOD_S / rate
+    assert listener.span_s('/ehra/test/a') == pytest.approx(expected_s, abs=0.1)
+    gaps = np.diff([t for t, _ in listener.received['/ehra/test/a']])
+    assert np.median(gaps) == pytest.approx(PERIOD_S / rate, abs=0.003)
+
+
+def test_topic_selection_and_remapping(ros_domain_id, timing_bag):
+    listener = Listener(['/ehra/test/a', '/ehra/test/b', '/ehra/test/c'])
+    try:
+        result = play(timing_bag, 'rate:=4.0', "topics:=['/ehra/test/c','/clock']",
+                      "remap:=['/ehra/test/c:=/ehra/test/b']")
+    finally:
+        listener.close()
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert listener.values('/ehra/test/b') == [-float(k) for k in range(COUNT)]
+    assert listener.values('/ehra/test/a') == [] and listener.values('/ehra/test/c') == []
+    assert listener.values(topics.RUN_INFO) == []
+    assert len(listener.values(topics.CLOCK)) == COUNT
+
+
+def test_player_rejects_topics_not_in_the_bag(ros_domain_id, timing_bag):
+    result = play(timing_bag, "topics:=['/no/such/topic']", timeout_s=30)
+    assert result.returncode == 2 and '/no/such/topic' in result.stderr
+
+
+def test_playback_helpers():
+    assert parse_remaps(['/a:=/b', '/c:=/d/e']) == {'/a': '/b', '/c': '/d/e'}
+    with pytest.raises(PlaybackError):
+        parse_remaps(['/a=/b'])
+    assert wall_offset_s(3_000_000_000, 1_000_000_000, 2.0) == pytest.approx(1.0)
+
+
+def test_fdi_replay_reproduces_the_recorded_flag_and_estimate(case1_abtsmc_graph_bag, tmp_path, capsys):
+    """Recorded measured sensors -> fresh fdi with the recorded parameters -> new bag: identical outputs."""
+    from ehra_ros.cli import main as ehra_main
+
+    out = tmp_path / 'fdi_replay'
+    assert ehra_main(['replay-fdi', str(case1_abtsmc_graph_bag), str(out)]) == 0, capsys.readouterr().err
+    original, replayed = read_bag(case1_abtsmc_graph_bag), read_bag(out)
+    for topic in (topics.FAULT_FLAG, topics.FAULT_ESTIMATE, topics.ESTIMATED_ANGLE, topics.TRUTH_STATE):
+        assert np.array_equal(replayed.series[topic], original.series[topic]), topic
+    assert replayed.run_info['fdi']['rig']['recording'] is False    # the new fdi, not the recorded one
+    assert sorted(replayed.run_info) == ['controller', 'fault_injector', 'fdi', 'plant']
+    assert 'detect [s]' in capsys.readouterr().out
