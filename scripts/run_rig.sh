@@ -122,16 +122,27 @@ describe_code() {  # exit code -> text (130/143: a node that stopped on SIGINT/S
     esac
 }
 
-stop_group() {  # timeout_s names...: SIGINT (and SIGCONT, for a stopped node), wait, then SIGKILL
-    local timeout="$1" name deadline; shift
+interrupt() {  # names...: SIGINT (and SIGCONT, for a stopped node) to each running node
+    local name
     for name in "$@"; do
         alive "$name" || continue
         kill -INT -- "-${PIDS[$name]}" 2>/dev/null
         kill -CONT -- "-${PIDS[$name]}" 2>/dev/null
     done
+}
+
+stop_group() {  # timeout_s names...: SIGINT, wait, then SIGKILL
+    local timeout="$1" name deadline resend; shift
+    interrupt "$@"
     deadline=$((SECONDS + timeout))
+    resend=$((SECONDS + 2))
     for name in "$@"; do
-        while alive "$name" && [ "$SECONDS" -lt "$deadline" ]; do sleep 0.05; done
+        while alive "$name" && [ "$SECONDS" -lt "$deadline" ]; do
+            # A node still starting up may have got the first SIGINT before its handler was
+            # installed (and lost it): repeat it; a stopping node ignores repeats.
+            if [ "$SECONDS" -ge "$resend" ]; then interrupt "$name"; resend=$((SECONDS + 2)); fi
+            sleep 0.05
+        done
         if alive "$name"; then
             echo "run_rig.sh: $name did not stop on SIGINT within ${timeout} s; killing it" >&2
             kill -KILL -- "-${PIDS[$name]}" 2>/dev/null
