@@ -220,7 +220,12 @@ def _make_derivative(p: PlantParameters, u: float, faults: ActuatorFaults):
         q2 = valve_flow_gain * (sqrt(drop_2) if drop_2 >= lam else rsqrt(drop_2, lam))
         leakage = c0 * load
         if ct:
-            leakage += ct * rsqrt(load, lam_leak)
+            if load >= lam_leak:
+                leakage += ct * sqrt(load)
+            elif load <= -lam_leak:
+                leakage -= ct * sqrt(-load)
+            else:
+                leakage += ct * rsqrt(load, lam_leak)
         accel = load * area * inv_j - b_over_j * w
         if w > 0.0:
             accel += dist_a * w + dist_b
