@@ -1,0 +1,31 @@
+"""The benchmark's report (not its timings: speed belongs to `ehra bench`, not to tests)."""
+from ehra_ros.bench import suite
+
+
+def synthetic_result():
+    graph = {'us_per_period': 900.0, 'real_time_factor': 1.11, 'stepping_wall_s': 18.0, 'ratio_to_ring': 2.0,
+             'peak_rss_MiB': {'plant': 70.0, 'recorder': 85.0}}
+    return {'machine': {'cpus': 2, 'processor': 'x86_64', 'python': '3.11.7', 'platform': 'Linux', 'date': 'today'},
+            'ring_us_per_cycle': {'events': 450.0, 'default': 1000.0, 'events_all': [450.0]},
+            'graph_duration_s': 20.0,
+            'graph_with_recorder': dict(graph, recorded_min_step_count=20000, steps=20000),
+            'graph_without_recorder': dict(graph, us_per_period=800.0, ratio_to_ring=1.78),
+            'in_process_case_1ms_s': 0.9, 'in_process_case_0p1ms_s': 6.0, 'sim_table_s': 6.5,
+            'targets': suite.TARGETS}
+
+
+def test_markdown_reports_every_figure_with_its_ratio_and_target():
+    text = suite.markdown(synthetic_result())
+    assert '| graph lockstep 1 kHz, with recorder | 900 us/period, RTF 1.11 | 2.00 | RTF >= 1.5, ratio <= 1.5 |' in text
+    assert '| graph lockstep 1 kHz, no recorder | 800 us/period, RTF 1.11 | 1.78 | ratio <= 1.3 |' in text
+    assert '20000 of 20000 steps' in text and 'recorder 85 MiB' in text
+    assert '2 cores' in text
+
+
+def test_update_readme_replaces_only_the_marked_section(tmp_path):
+    readme = tmp_path / 'README.md'
+    readme.write_text(f'intro\n{suite.README_START}\nold figures\n{suite.README_END}\nafter\n')
+    suite.update_readme(synthetic_result(), readme)
+    text = readme.read_text()
+    assert text.startswith('intro\n') and text.endswith('\nafter\n')
+    assert 'old figures' not in text and '900 us/period' in text
