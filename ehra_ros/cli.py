@@ -6,6 +6,7 @@
     ehra analyze BAG... [--json] [--figures DIR]
     ehra replay-fdi BAG OUT_BAG [--threshold-deg X] [-p NAME:=VALUE ...]
     ehra topic list [-t] [-v] | echo TOPIC [--once] | hz TOPIC [--window N] [--clock wall|sim]
+    ehra bag reindex BAG
     ehra bench [--json] [--repeat N] [--graph-repeat N] [--duration S] [--update-readme]
 """
 from __future__ import annotations
@@ -172,6 +173,17 @@ def cmd_replay_fdi(args) -> int:
     return cmd_analyze(argparse.Namespace(bags=[args.out], json=False, figures=None))
 
 
+def cmd_bag_reindex(args) -> int:
+    from .bag_tools import BagToolError, reindex_bag
+
+    try:
+        print(reindex_bag(args.bag).format())
+    except BagToolError as exc:
+        print(f'ehra bag reindex: error: {exc}', file=sys.stderr)
+        return 1
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='ehra', description=__doc__.split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
@@ -226,6 +238,11 @@ def build_parser() -> argparse.ArgumentParser:
     hz.add_argument('--duration', type=float, default=0.0, metavar='S', help='stop after S s (0 = Ctrl-C)')
     hz.add_argument('--timeout', type=float, default=10.0, metavar='S', help='wall time [s] to wait for a publisher')
     topic.set_defaults(func=cmd_topic)
+    bag = sub.add_parser('bag', help='bag maintenance')
+    bag_sub = bag.add_subparsers(dest='bag_command', required=True)
+    reindex = bag_sub.add_parser('reindex', help='rebuild a bag whose recorder was killed (keeps the original)')
+    reindex.add_argument('bag', metavar='BAG')
+    reindex.set_defaults(func=cmd_bag_reindex)
     from .bench import suite
 
     bench = sub.add_parser('bench', help='speed and memory figures (ring, graph, in-process) in one run')

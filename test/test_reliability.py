@@ -1,0 +1,548 @@
+"""Reliability of the emulator (issue 6): bad input, watchdog, dead and signalled nodes, a killed
+recorder, NaN sensor data, isolation between domains, and a 10-run soak.
+
+Every graph run is scripts/run_rig.sh on its own ROS_DOMAIN_ID with LOCALHOST discovery;
+runs are short (1-3 s of sim time) to keep the module around two minutes.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehra_ros import topics
+from ehra_ros.bag_analysis import BagError, read_bag
+from ehra_ros.dds_env import domain_port_range, localhost_ros_env, pick_free_domain_id
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
+CONFIG = ROOT / 'config'
+
+# ------------------------------------------------------------------------------ helpers
+def processes_on_domain(domain_id: int) -> list[int]:
+    needle = f'ROS_DOMAIN_ID={domain_id}'.encode()
+    found = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if needle in (entry / 'environ').read_bytes().split(b'\0'):
+                found.append(int(entry.name))
+        except OSError:
+            continue
+    return found
+
+
+def node_pid(domain_id: int, node: str) -> int:
+    """PID of the python process running ``node`` on ``domain_id``."""
+    for pid in processes_on_domain(domain_id):
+        try:
+            argv = Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        if any(arg.endswith(f'/bin/{node}'.encode()) or arg == f'ehra_ros.nodes.{node}_node'.encode()
+               for arg in argv[:3]):
+            return pid
+    raise LookupError(f'no {node} process on domain {domain_id}')
+
+
+class Rig:
+    """run_rig.sh in the background; stderr lines are timestamped as they arrive."""
+
+    def __init__(self, bag: Path, domain_id: int, *args: str):
+        self.bag, self.domain_id = bag, domain_id
+        self.logs = Path(f'{bag}.logs')
+        self.process = subprocess.Popen(['bash', str(RUN_RIG), '--bag', str(bag), *args],
+                                        env=localhost_ros_env(domain_id), stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, text=True)
+        self.lines: list[tuple[float, str]] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.process.stderr:
+            self.lines.append((time.monotonic(), line.rstrip('\n')))
+
+    def wait_stepping(self, timeout_s: float = 60.0, after_s: float = 0.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        plant_log = self.logs / 'plant.log'
+        while time.monotonic() < deadline:
+            if plant_log.exists() and 'all nodes ready: stepping' in plant_log.read_text():
+                time.sleep(after_s)
+                return
+            if self.process.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise AssertionError('the graph did not start stepping:\n' + self.stderr)
+
+    def finish(self, timeout_s: float = 90.0) -> int:
+        # Not communicate(): it would also read stderr, racing the reader thread for lines.
+        self.stdout = self.process.stdout.read()
+        self.process.wait(timeout=timeout_s)
+        self._reader.join(timeout=5)
+        return self.process.returncode
+
+    @property
+    def stderr(self) -> str:
+        return '\n'.join(line for _, line in self.lines)
+
+    def first_line_time(self, text: str) -> float:
+        for stamp, line in self.lines:
+            if text in line:
+                return stamp
+        raise AssertionError(f'{text!r} not in the script output:\n{self.stderr}')
+
+
+def run_rig(bag: Path, *args: str, domain_id: int | None = None, timeout_s: float = 120.0):
+    env = localhost_ros_env(domain_id if domain_id is not None else pick_free_domain_id())
+    return subprocess.run(['bash', str(RUN_RIG), '--bag', str(bag), *args], env=env, capture_output=True,
+                          text=True, timeout=timeout_s)
+
+
+def in_process(scenario: str, controller: str, duration_s: float):
+    from ehra_ros.core.config import load_rig_config
+    from ehra_ros.core.runner import run
+
+    config = load_rig_config(scenario, controller)
+    config = dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=duration_s))
+    return run(config)
+
+
+def assert_no_orphans(domain_id: int) -> None:
+    deadline = time.monotonic() + 5
+    while processes_on_domain(domain_id) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert processes_on_domain(domain_id) == []
+
+
+def listing(directory: Path) -> list[str]:
+    return sorted(str(p.relative_to(directory)) for p in directory.rglob('*'))
+
+
+# --------------------------------------------------------------------------- bad input
+def _config_copy(tmp_path: Path, file: str, old: str, new: str) -> Path:
+    directory = tmp_path / 'config'
+    directory.mkdir()
+    for name in ('rig', 'plant', 'fdi', 'controller'):
+        text = (CONFIG / f'{name}.yaml').read_text()
+        if f'{name}.yaml' == file:
+            assert old in text
+            text = text.replace(old, new)
+        (directory / f'{name}.yaml').write_text(text)
+    return directory
+
+
+BAD_SCENARIOS = {
+    'malformed': 'name: broken\nduration_s: [1.0\n',
+    'unknown_key': (CONFIG / 'scenarios' / 'case1.yaml').read_text() + 'sensor_fualt: {onset_s: 1.0}\n',
+}
+
+
+@pytest.mark.parametrize('case, named', [
+    ('scenario_malformed', 'not valid YAML'),
+    ('scenario_unknown_key', 'sensor_fualt'),
+    ('negative_inertia', 'inertia_kg_m2'),
+    ('zero_threshold', 'threshold_deg'),
+    ('period_not_multiple', 'not a positive whole multiple'),
+    ('period_above_stability_bound', 'RK4 stability bound'),
+    ('unknown_controller', 'lqr'),
+    ('unknown_controller_in_file', 'lqr'),
+    ('existing_bag', 'already exists'),
+    ('missing_scenario', 'does not exist'),
+])
+def test_bad_input_is_one_error_line_and_writes_nothing(tmp_path, case, named):
+    args = ['--case', '1', '--duration', '1']
+    bag = tmp_path / 'out' / 'bag'
+    if case.startswith('scenario_'):
+        scenario = tmp_path / f'{case}.yaml'
+        scenario.write_text(BAD_SCENARIOS[case[len('scenario_'):]])
+        args += ['--scenario', str(scenario)]
+    elif case == 'negative_inertia':
+        args += ['--config', str(_config_copy(tmp_path, 'plant.yaml', 'inertia_kg_m2: 0.37', 'inertia_kg_m2: -0.37'))]
+    elif case == 'zero_threshold':
+        args += ['--config', str(_config_copy(tmp_path, 'fdi.yaml', 'threshold_deg: 5.0', 'threshold_deg: 0.0'))]
+    elif case == 'period_not_multiple':
+        args += ['--control-period', '0.00015']
+    elif case == 'period_above_stability_bound':
+        # A 1 ms RK4 step (in range, period a whole multiple) far above the stiffness bound.
+        args += ['--control-period', '0.001', '--config',
+                 str(_config_copy(tmp_path, 'plant.yaml', 'integration_step_s: 1.0e-4', 'integration_step_s: 1.0e-3'))]
+    elif case == 'unknown_controller':
+        args += ['--controller', 'lqr']
+    elif case == 'unknown_controller_in_file':
+        # The file's type is overridden by --controller, so check the core path directly too.
+        from ehra_ros.rig_check import main as rig_check
+
+        directory = _config_copy(tmp_path, 'controller.yaml', 'controller_type: abtsmc', 'controller_type: lqr')
+        assert rig_check(['--scenario', 'case1', '--config-dir', str(directory)]) == 2
+        args += ['--controller', 'lqr']
+    elif case == 'existing_bag':
+        bag.mkdir(parents=True)
+        (bag / 'keep.txt').write_text('an earlier recording')
+    elif case == 'missing_scenario':
+        args += ['--scenario', str(tmp_path / 'no_such_scenario.yaml')]
+    before = listing(tmp_path)
+    result = run_rig(bag, *args, timeout_s=60)
+    assert result.returncode == 2, result.stderr
+    errors = [line for line in result.stderr.splitlines() if 'error' in line.lower()]
+    assert len(errors) == 1 and named in errors[0], result.stderr
+    assert errors[0].startswith('run_rig.sh: error: ')
+    assert listing(tmp_path) == before  # nothing written: no bag, no logs, no parent directory
+    if case == 'existing_bag':
+        assert (bag / 'keep.txt').read_text() == 'an earlier recording'
+
+
+def test_analyze_of_a_missing_bag_is_a_clear_error(tmp_path, capsys):
+    from ehra_ros.cli import main
+
+    assert main(['analyze', str(tmp_path / 'nothing_here')]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'does not exist' in err[0] and 'nothing_here' in err[0]
+
+
+def test_startup_failure_removes_the_empty_bag_and_keeps_the_logs(tmp_path):
+    """A node that dies during start-up (before stepping): exit non-zero, no bag left, logs kept."""
+    pytest.importorskip('rclpy')
+    domain_id = pick_free_domain_id()
+    bag = tmp_path / 'bag'
+    rig = Rig(bag, domain_id, '--case', '1', '--duration', '1')
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            os.kill(node_pid(domain_id, 'fdi'), signal.SIGKILL)  # long before it can announce itself
+            break
+        except LookupError:
+            time.sleep(0.01)
+    assert rig.finish() == 1, rig.stderr
+    assert "node 'fdi' died during the run" in rig.stderr
+    assert 'removed the empty bag' in rig.stderr, rig.stderr
+    assert not bag.exists()
+    assert (tmp_path / 'bag.logs' / 'plant.log').exists()
+    assert_no_orphans(domain_id)
+
+
+# ------------------------------------------------------------------ watchdog and signals
+def _diagnostics(bag: Path) -> list:
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        return [typestore.deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages()
+                if c.topic == topics.DIAGNOSTICS]
+
+
+def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp_path):
+    pytest.importorskip('rclpy')
+    domain_id = pick_free_domain_id()
+    rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
+    rig.wait_stepping(after_s=0.3)
+    controller = node_pid(domain_id, 'controller')
+    os.kill(controller, signal.SIGSTOP)  # frozen: alive for the script, silent for the plant
+    frozen_at = time.monotonic()
+    assert rig.finish() == 1, rig.stderr
+    assert 'watchdog' in rig.stderr and "silent node: controller" in rig.stderr
+    fired = rig.first_line_time("node 'plant' failed (status 5)")
+    # default 2 s wall in lockstep, then up to 2 s waiting for the frozen reader's acknowledgements
+    assert 2.0 <= fired - frozen_at < 6.5
+    statuses = [s for array in _diagnostics(rig.bag) for s in array.status]
+    errors = [s for s in statuses if s.name == 'ehra/plant/watchdog']
+    assert len(errors) == 1 and errors[0].level == 2  # ERROR
+    values = {kv.key: kv.value for kv in errors[0].values}
+    assert values['silent_node'] == 'controller' and values['applied_command_V'] == '0.0'
+    recorded = read_bag(rig.bag)  # finalized
+    assert 0 < recorded.counts[topics.TRUTH_STATE] < 3000
+    assert_no_orphans(domain_id)
+
+
+def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
+    pytest.importorskip('rclpy')
+    domain_id = pick_free_domain_id()
+    rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '2',
+              '--mode', 'realtime')
+    rig.wait_stepping(after_s=0.4)
+    controller = node_pid(domain_id, 'controller')
+    os.kill(controller, signal.SIGSTOP)
+    time.sleep(0.3)
+    os.kill(controller, signal.SIGCONT)
+    assert rig.finish() == 0, rig.stderr  # realtime keeps running: the trips are in the bag
+    statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']
+    assert [s.level for s in statuses][:2] == [2, 0]  # ERROR on the trip, OK when commands resumed
+    values = {kv.key: kv.value for kv in statuses[0].values}
+    assert values['silent_node'] == 'controller' and values['mode'] == 'realtime'
+    assert read_bag(rig.bag).counts[topics.TRUTH_STATE] == 2000
+
+
+@pytest.mark.parametrize('node', ['controller', 'fdi', 'fault_injector'])
+def test_sigkill_of_a_node_is_noticed_named_and_the_bag_closed(tmp_path, node):
+    pytest.importorskip('rclpy')
+    domain_id = pick_free_domain_id()
+    rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
+    rig.wait_stepping(after_s=0.5)
+    os.kill(node_pid(domain_id, node), signal.SIGKILL)
+    killed_at = time.monotonic()
+    assert rig.finish() == 1, rig.stderr
+    noticed = rig.first_line_time(f"node '{node}' died during the run (killed by signal 9 (SIGKILL))")
+    assert noticed - killed_at < 2.0
+    recorded = read_bag(rig.bag)  # metadata written, readable
+    assert recorded.counts[topics.TRUTH_STATE] > 100
+    assert set(recorded.run_info) == {'plant', 'fault_injector', 'fdi', 'controller'}
+    print(f'{node}: noticed {noticed - killed_at:.3f} s after SIGKILL, script exit '
+          f'{time.monotonic() - killed_at:.2f} s after')
+    assert_no_orphans(domain_id)
+
+
+@pytest.mark.parametrize('node, sig', [('controller', signal.SIGTERM), ('plant', signal.SIGINT)])
+def test_signal_to_a_node_stops_the_run_cleanly(tmp_path, node, sig):
+    pytest.importorskip('rclpy')
+    domain_id = pick_free_domain_id()
+    rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
+    rig.wait_stepping(after_s=0.5)
+    os.kill(node_pid(domain_id, node), sig)
+    assert rig.finish() == 1, rig.stderr
+    if node == 'plant':
+        assert "node 'plant' failed (status 130)" in rig.stderr
+    else:
+        assert f"node '{node}' died during the run (exit code 0)" in rig.stderr
+    recorded = read_bag(rig.bag)
+    assert 100 < recorded.counts[topics.TRUTH_STATE] < 3000
+    assert_no_orphans(domain_id)
+
+
+def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
+    pytest.importorskip('rclpy')
+    from ehra_ros.bag_tools import reindex_bag
+
+    domain_id = pick_free_domain_id()
+    rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
+    rig.wait_stepping(after_s=1.6)  # > chunk_flush_period_s (1 s): at least one chunk on disk
+    os.kill(node_pid(domain_id, 'recorder'), signal.SIGKILL)
+    assert rig.finish() == 1, rig.stderr
+    assert "node 'recorder' died during the run" in rig.stderr, rig.stderr
+    assert 'ehra bag reindex' in rig.stderr
+    with pytest.raises(BagError, match='was not closed.*ehra bag reindex'):
+        read_bag(rig.bag)
+    summary = reindex_bag(rig.bag)
+    assert summary.unclosed_path.exists() and summary.mcap_path.exists()
+    recorded = read_bag(rig.bag)
+    assert not recorded.closed and any('NOT closed cleanly' in note for note in recorded.notes)
+    truth = recorded.series[topics.TRUTH_STATE]
+    n = len(truth)
+    assert n > 100
+    # All step topics hold the steps up to the last flushed chunk (a chunk ends mid-step).
+    for topic in topics.STEP_TOPICS:
+        assert abs(recorded.counts[topic] - n) <= 10, (topic, recorded.counts[topic], n)
+    reference = in_process('case1', 'pid', 3.0)
+    assert np.array_equal(truth[:, 1], reference.trace['true_angle_rad'][:n])
+    from ehra_ros.cli import main
+
+    assert main(['analyze', str(rig.bag)]) == 0
+    assert 'NOT closed cleanly' in capsys.readouterr().err
+    with pytest.raises(Exception, match='already closed'):
+        reindex_bag(rig.bag)
+
+
+# ------------------------------------------------------------------------------ bad data
+def test_sensor_nan_never_reaches_the_valve(tmp_path):
+    pytest.importorskip('rclpy')
+    scenario = tmp_path / 'nan_case.yaml'
+    scenario.write_text((CONFIG / 'scenarios' / 'case1.yaml').read_text().replace('name: case1', 'name: nan_case')
+                        + 'sensor_nan:\n  onset_s: 0.5\n  duration_s: 0.05\n  channel: angle\n')
+    bag = tmp_path / 'bag'
+    result = run_rig(bag, '--scenario', str(scenario), '--controller', 'abtsmc', '--duration', '1.5')
+    assert result.returncode == 0, result.stderr[-3000:]
+    recorded = read_bag(bag)
+    steps = 1500
+    for topic in topics.STEP_TOPICS:
+        assert recorded.counts[topic] == steps, topic
+    measured = recorded.series[topics.MEASURED_SENSORS]
+    assert np.isnan(measured[:, 1]).sum() == 50  # the fault injector did inject
+    command = recorded.series[topics.VALVE_COMMAND]
+    assert np.isfinite(command).all()
+    state = recorded.series[topics.CONTROLLER_STATE]
+    invalid = state[:, 6] == 0.0
+    window = (state[:, 0] >= 0.5 - 1e-9) & (state[:, 0] < 0.55 - 1e-9)
+    assert invalid[window].all() and np.all(state[invalid, 0] >= 0.5 - 1e-9)
+    statuses = [s for array in _diagnostics(bag) for s in array.status if s.name == 'ehra/controller/input']
+    assert [s.level for s in statuses] == [1, 0]  # WARN at the first NaN, OK when valid again
+    reference = in_process(str(scenario), 'abtsmc', 1.5)
+    assert np.array_equal(command, reference.trace['command_V'])
+
+
+# ----------------------------------------------------------------------------- isolation
+class UdpCapture:
+    """UDP frames on a non-loopback interface, from a raw AF_PACKET socket (needs root/CAP_NET_RAW)."""
+
+    def __init__(self, interface: str):
+        self.interface = interface
+        self.sock = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.ntohs(0x0003))
+        self.sock.bind((interface, 0))
+        self.sock.settimeout(0.2)
+        self.packets: list[tuple[str, int, str, int]] = []  # (source, port, destination, port)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self.stop.is_set():
+            try:
+                frame = self.sock.recv(65535)
+            except (socket.timeout, OSError):
+                continue
+            ethertype = struct.unpack('!H', frame[12:14])[0]
+            if ethertype == 0x0800 and frame[23] == 17:
+                offset = 14 + (frame[14] & 0x0F) * 4
+                source, destination = socket.inet_ntoa(frame[26:30]), socket.inet_ntoa(frame[30:34])
+            elif ethertype == 0x86DD and frame[20] == 17:
+                offset = 14 + 40
+                source = socket.inet_ntop(socket.AF_INET6, frame[22:38])
+                destination = socket.inet_ntop(socket.AF_INET6, frame[38:54])
+            else:
+                continue
+            sport, dport = struct.unpack('!HH', frame[offset:offset + 4])
+            self.packets.append((source, sport, destination, dport))
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=2)
+        self.sock.close()
+
+
+def _capture_interface() -> tuple[str, str] | None:
+    """(name, IPv4 address) of an up, non-loopback interface with an address, if any."""
+    import fcntl
+
+    for _, name in socket.if_nameindex():
+        if name == 'lo':
+            continue
+        try:
+            if Path(f'/sys/class/net/{name}/operstate').read_text().strip() != 'up':
+                continue
+            probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            request = struct.pack('256s', name.encode()[:15])
+            address = socket.inet_ntoa(fcntl.ioctl(probe.fileno(), 0x8915, request)[20:24])  # SIOCGIFADDR
+            probe.close()
+            return name, address
+        except OSError:
+            continue
+    return None
+
+
+def _node_sockets(pids: list[int]) -> set[tuple[str, str, int]]:
+    """(table, local address hex, local port) of every UDP/TCP socket the processes hold."""
+    inodes = set()
+    for pid in pids:
+        try:
+            for fd in Path(f'/proc/{pid}/fd').iterdir():
+                target = os.readlink(fd)
+                if target.startswith('socket:['):
+                    inodes.add(target[8:-1])
+        except OSError:
+            continue
+    found = set()
+    for table in ('udp', 'udp6', 'tcp', 'tcp6'):
+        try:
+            lines = Path(f'/proc/net/{table}').read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            parts = line.split()
+            if parts[9] in inodes:
+                address, port = parts[1].rsplit(':', 1)
+                found.add((table, address, int(port, 16)))
+    return found
+
+
+LOOPBACK_OR_ANY = {'0100007F', '00000000', '00000000000000000000000001000000', '00000000000000000000000000000000'}
+
+
+def test_two_graphs_on_two_domains_match_the_runner_and_stay_on_loopback(tmp_path):
+    """No cross-talk: both concurrent runs equal the in-process runner bit for bit.
+
+    Loopback: a raw capture on the machine's non-loopback interface (where permitted)
+    must see none of the nodes' UDP traffic; a multicast datagram sent on that interface
+    by the test itself proves the capture works.  Without a capture only the socket
+    inventory is checked (the nodes hold no TCP socket and no UDP socket connected
+    to a remote host); it is reported, not asserted, which sockets are bound to a
+    non-loopback address.
+    """
+    pytest.importorskip('rclpy')
+    first = pick_free_domain_id()
+    second = pick_free_domain_id(exclude=[first])
+    capture, interface = None, _capture_interface()
+    if interface is not None:
+        try:
+            capture = UdpCapture(interface[0])
+        except OSError:  # no CAP_NET_RAW
+            capture = None
+    try:
+        rigs = [Rig(tmp_path / f'bag{i}', domain, '--case', '1', '--controller', 'pid', '--duration', '2')
+                for i, domain in enumerate((first, second))]
+        for rig in rigs:
+            rig.wait_stepping(after_s=0.3)
+        sockets = _node_sockets(processes_on_domain(first) + processes_on_domain(second))
+        codes = [rig.finish() for rig in rigs]
+        if capture is not None:  # positive control: a datagram that does leave on the interface
+            control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            control.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(interface[1]))
+            control.sendto(b'ehra capture control', ('239.255.0.1', 9))
+            control.close()
+            time.sleep(0.3)
+    finally:
+        if capture is not None:
+            capture.close()
+    assert codes == [0, 0], [rig.stderr[-2000:] for rig in rigs]
+    reference = in_process('case1', 'pid', 2.0)
+    for rig in rigs:
+        recorded = read_bag(rig.bag)
+        assert recorded.counts[topics.TRUTH_STATE] == 2000
+        assert np.array_equal(recorded.series[topics.TRUTH_STATE][:, 1], reference.trace['true_angle_rad'])
+        assert np.array_equal(recorded.series[topics.VALVE_COMMAND], reference.trace['command_V'])
+        assert len(recorded.run_info) == 4  # no run info from the other graph
+    assert sockets and not any(table.startswith('tcp') for table, _, _ in sockets), sockets
+    node_ports = {port for _, _, port in sockets} | set(domain_port_range(first)) | set(domain_port_range(second))
+    non_loopback = sorted((address, port) for _, address, port in sockets if address not in LOOPBACK_OR_ANY)
+    if capture is not None:
+        assert ('239.255.0.1', 9) in {(dst, dport) for _, _, dst, dport in capture.packets}, 'capture saw nothing'
+        leaked = [p for p in capture.packets if p[1] in node_ports or p[3] in node_ports]
+        assert leaked == [], f'DDS packets on {interface[0]}: {leaked[:5]}'
+    print(f'loopback check: {len(sockets)} node sockets, bound to a non-loopback address: {non_loopback}; '
+          f'capture on {interface[0] if capture else "(unavailable)"}: '
+          f'{len(capture.packets) if capture else "-"} UDP packet(s), none from or to the nodes')
+
+
+# ---------------------------------------------------------------------------------- soak
+def _shm_files() -> set[str]:
+    try:
+        return {p.name for p in Path('/dev/shm').iterdir()}
+    except OSError:
+        return set()
+
+
+def test_soak_ten_runs_no_orphans_no_leaked_shm_identical_results(tmp_path):
+    pytest.importorskip('rclpy')
+    before = _shm_files()
+    trajectories = []
+    for index in range(10):
+        domain_id = pick_free_domain_id()
+        bag = tmp_path / f'run{index}'
+        result = run_rig(bag, '--case', '1', '--controller', 'pid', '--duration', '0.5', domain_id=domain_id)
+        assert result.returncode == 0, (index, result.stderr[-2000:])
+        assert_no_orphans(domain_id)
+        recorded = read_bag(bag)
+        trajectories.append((recorded.series[topics.TRUTH_STATE], recorded.series[topics.VALVE_COMMAND]))
+    for truth, command in trajectories[1:]:
+        assert np.array_equal(truth, trajectories[0][0]) and np.array_equal(command, trajectories[0][1])
+    assert len(trajectories[0][0]) == 500
+    leaked = {name for name in _shm_files() - before if name.startswith(('fastrtps', 'fastdds', 'sem.fastrtps'))}
+    assert leaked == set(), sorted(leaked)
