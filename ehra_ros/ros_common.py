@@ -38,6 +38,7 @@ import resource
 import signal
 import sys
 import threading
+import time
 import traceback
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Optional, Sequence
@@ -72,14 +73,15 @@ __all__ = [
 EVENTS_EXECUTOR_AVAILABLE = _EventsExecutor is not None
 
 # --------------------------------------------------------------------------- QoS
-#: Step topics (sensors, commands, estimates, truth): reliable, keep-last 1000.  The
+#: Step topics (sensors, commands, estimates, truth): reliable, keep-last 10000.  The
 #: lockstep consumers never hold more than one sample, but the recorder may lag the
-#: graph by hundreds of samples; a reliable keep-last writer overwrites samples a slow
-#: reader has not acknowledged yet, so the depth is what makes "no message lost" true
-#: (1 s of backlog at 1 kHz).
+#: graph; a reliable keep-last writer overwrites samples a reader has not acknowledged
+#: yet, and the recorder's keep-all reader stops acknowledging when its own queue is
+#: full, so this depth is what keeps "no message lost" true: 10 s of backlog at 1 kHz
+#: (measured: three graphs at once on two cores, each recorder complete).
 STEP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
+    depth=10000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
@@ -302,16 +304,21 @@ def wait_for_acknowledgements(node: Node, timeout_s: float = ACK_TIMEOUT_S) -> b
     """Block until every reliable sample this node published is acknowledged.
 
     A process that exits right after publishing takes its DDS writer history with it:
-    a subscriber that lags (the recorder) would never receive the last samples.  Returns
-    False if some publisher was still waiting after ``timeout_s`` (a reader died).
+    a subscriber that lags (the recorder) would never receive the last samples.  One
+    deadline covers all publishers, and publishers without subscribers are skipped, so a
+    reader that already left costs at most ``timeout_s`` once.  Returns False if some
+    publisher was still waiting at the deadline (a reader died or hangs).
     """
     from rclpy.duration import Duration
 
-    deadline = Duration(nanoseconds=int(timeout_s * 1e9))
+    deadline = time.monotonic() + timeout_s
     acknowledged = True
     for publisher in list(node.publishers):
         try:
-            acknowledged &= bool(publisher.wait_for_all_acked(deadline))
+            if publisher.get_subscription_count() == 0:
+                continue
+            remaining = max(deadline - time.monotonic(), 0.0)
+            acknowledged &= bool(publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9))))
         except Exception:  # noqa: BLE001 - context already shut down
             return False
     return acknowledged

@@ -146,8 +146,11 @@ def subscription_qos(publisher_profiles: List[QoSProfile], depth: int) -> QoSPro
     """A subscription QoS compatible with every publisher and as strong as they allow."""
     reliable = all(p.reliability != ReliabilityPolicy.BEST_EFFORT for p in publisher_profiles)
     latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publisher_profiles)
+    # Reliable volatile topics are taken keep-all: when the recorder lags, DDS holds the
+    # samples back (and the nodes' AckPacer slows the graph) instead of dropping them.
+    history = HistoryPolicy.KEEP_ALL if reliable and not latched else HistoryPolicy.KEEP_LAST
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        history=history, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
