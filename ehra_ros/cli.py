@@ -87,7 +87,7 @@ def cmd_nuio(args) -> int:
           f' min eig P {lmi["min_eig_P"]:.3g}, observer poles {lmi["observer_poles_per_s"]} 1/s')
     print('P =\n', design.P, '\nL = C^+ K =\n', design.L)
     comparison = report['paper_comparison']
-    print(f'\npaper L =\n', np.array(comparison['paper_L']),
+    print('\npaper L =\n', np.array(comparison['paper_L']),
           f'\nmax |L - L_paper| = {comparison["max_abs_L_difference"]:.2e}')
     print('paper Q =\n', PAPER_Q, f'\neigenvalues {comparison["paper_Q_eigenvalues"]}: '
           f'positive definite = {comparison["paper_Q_positive_definite"]}')

@@ -10,28 +10,9 @@ from ehra_ros.core.parameters import DEG, ConfigError
 from ehra_ros.core.plant import ActuatorFaults, SensorSample
 from ehra_ros.core.scenario import (DisturbanceSpec, LeakageSpec, Scenario, SensorFaultSpec, SensorNanSpec,
                                     SineReference, load_scenario, scenario_from_dict)
+from helpers import closed_form_sensor_fault  # noqa: E402
 
 PERIOD = 1e-3
-
-
-def closed_form_sensor_fault(spec: SensorFaultSpec, t: float) -> float:
-    """Solution of f' = -k f + a + b sin(w t), f(t0) = 0 [rad].
-
-    For k > 0: particular solution f_p = a/k + b (k sin wt - w cos wt) / (k^2 + w^2), and
-    f = f_p(t) - f_p(t0) exp(-k (t - t0)).  For k = 0: f = a (t - t0) + b (cos w t0 - cos w t) / w.
-    """
-    t0, k = spec.onset_s, spec.decay_rate_per_s
-    if t <= t0:
-        return 0.0
-    a, b = spec.zeta_offset_deg_s * DEG, spec.zeta_amplitude_deg_s * DEG
-    w = 2.0 * math.pi * spec.zeta_frequency_hz
-    if k == 0.0:
-        return a * (t - t0) + b * (math.cos(w * t0) - math.cos(w * t)) / w
-
-    def particular(s):
-        return a / k + b * (k * math.sin(w * s) - w * math.cos(w * s)) / (k * k + w * w)
-
-    return particular(t) - particular(t0) * math.exp(-k * (t - t0))
 
 
 def sample(t, angle=0.1, velocity=0.2, p1=6e6, p2=4e6):

@@ -3,7 +3,6 @@ in-process runner, the nodes' parameter validation, and clean shutdown on signal
 from __future__ import annotations
 
 import dataclasses
-import os
 import signal
 import subprocess
 import sys
@@ -19,25 +18,11 @@ from ehra_ros import topics  # noqa: E402
 from ehra_ros.bag_analysis import read_bag, run_metrics  # noqa: E402
 from ehra_ros.core.config import load_rig_config  # noqa: E402
 from ehra_ros.core.runner import run  # noqa: E402
+from helpers import processes_on_domain  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
 CONFIG = ROOT / 'config'
-
-
-def processes_on_domain(domain_id: int) -> list[int]:
-    """PIDs of processes whose environment holds ROS_DOMAIN_ID=<domain_id> (orphan check)."""
-    needle = f'ROS_DOMAIN_ID={domain_id}'.encode()
-    found = []
-    for entry in Path('/proc').iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            if needle in (entry / 'environ').read_bytes().split(b'\0'):
-                found.append(int(entry.name))
-        except OSError:
-            continue
-    return found
 
 
 def in_process(case: str, controller: str, duration_s: float):

@@ -15,7 +15,8 @@ from ehra_ros.core.observer import FdiParameters, Nuio
 from ehra_ros.core.parameters import DEG, PlantParameters
 from ehra_ros.core.plant import SensorSample
 from ehra_ros.core.runner import run, run_case
-from ehra_ros.core.scenario import SensorFaultSpec, scenario_from_dict
+from ehra_ros.core.scenario import scenario_from_dict
+from helpers import closed_form_sensor_fault  # noqa: E402
 
 NUIO_CONTROLLERS = ('pidc', 'tsmc', 'abtsmc')
 PERIOD = 1e-3
@@ -38,17 +39,6 @@ def no_fault_runs():
                                 'reference': {'amplitude_deg': 10.0, 'frequency_hz': 1.0 / (2.0 * math.pi)}})
     return {c: run(dataclasses.replace(base, scenario=quiet, controller=dataclasses.replace(
         base.controller, controller_type=c))) for c in ('tsmc', 'abtsmc')}
-
-
-def closed_form_fault(spec: SensorFaultSpec, t):
-    k, a, b = spec.decay_rate_per_s, spec.zeta_offset_deg_s * DEG, spec.zeta_amplitude_deg_s * DEG
-    w = 2.0 * math.pi * spec.zeta_frequency_hz
-
-    def particular(s):
-        return a / k + b * (k * np.sin(w * s) - w * np.cos(w * s)) / (k * k + w * w)
-
-    return np.where(t > spec.onset_s, particular(t) - particular(spec.onset_s) * np.exp(-k * (t - spec.onset_s)),
-                    0.0)
 
 
 # --- decoupling (eqs 15-20) ---------------------------------------------------------------------
@@ -215,7 +205,7 @@ def test_detection_time_in_case_1(case1, controller):
     # Detection happens when the TRUE fault crosses chi = 5 deg (the estimate is that good).
     spec = case1[controller].config.scenario.sensor_fault
     t = case1[controller].trace['time_s']
-    crossing = t[np.argmax(closed_form_fault(spec, t) >= 5.0 * DEG)]
+    crossing = t[np.argmax(closed_form_sensor_fault(spec, t) >= 5.0 * DEG)]
     assert abs(metrics.detection_time_s - crossing) < 0.01
     flag = case1[controller].trace['fault_flag']
     assert not flag[t < metrics.detection_time_s].any() and flag[t >= metrics.detection_time_s + 0.1].all()

@@ -19,6 +19,7 @@ from ehra_ros.core.observer import FdiParameters
 from ehra_ros.core.parameters import DEG, PlantParameters
 from ehra_ros.core.runner import run, run_case
 from ehra_ros.core.scenario import scenario_from_dict
+from helpers import closed_form_sensor_fault  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 NUIO_CONTROLLERS = ('pidc', 'tsmc', 'abtsmc')
@@ -27,17 +28,6 @@ NUIO_CONTROLLERS = ('pidc', 'tsmc', 'abtsmc')
 @pytest.fixture(scope='module')
 def case1():
     return {c: run_case('case1', c) for c in ('pid',) + NUIO_CONTROLLERS}
-
-
-def sensor_fault(spec, t):
-    k, a, b = spec.decay_rate_per_s, spec.zeta_offset_deg_s * DEG, spec.zeta_amplitude_deg_s * DEG
-    w = 2.0 * math.pi * spec.zeta_frequency_hz
-
-    def particular(s):
-        return a / k + b * (k * np.sin(w * s) - w * np.cos(w * s)) / (k * k + w * w)
-
-    return np.where(t > spec.onset_s, particular(t) - particular(spec.onset_s) * np.exp(-k * (t - spec.onset_s)),
-                    0.0)
 
 
 def test_pid_case_1_matches_the_paper(case1):
@@ -74,7 +64,7 @@ def test_nuio_controllers_case_1_l2(case1, controller):
     # ... and it is the fault itself: e ~ -f_s inside the window, lagging it by the closed loop's
     # ~1/k1 response (0.3-0.5 deg behind on the ~8 deg/s fault ramp).
     spec = result.config.scenario.sensor_fault
-    fault_deg = sensor_fault(spec, t[window]) / DEG
+    fault_deg = closed_form_sensor_fault(spec, t[window]) / DEG
     assert np.corrcoef(error[window], -fault_deg)[0, 1] > 0.95
     assert -5.1 < -fault_deg[-1] < error[window][-1] < -4.0
     predicted = math.sqrt(np.sum(fault_deg ** 2) / len(t))        # if q followed y1 without lag

@@ -12,7 +12,6 @@ import signal
 import socket
 import struct
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -23,24 +22,13 @@ import pytest
 from ehra_ros import topics
 from ehra_ros.bag_analysis import BagError, read_bag
 from ehra_ros.dds_env import domain_port_range, localhost_ros_env, pick_free_domain_id
+from helpers import processes_on_domain  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
 CONFIG = ROOT / 'config'
 
 # ------------------------------------------------------------------------------ helpers
-def processes_on_domain(domain_id: int) -> list[int]:
-    needle = f'ROS_DOMAIN_ID={domain_id}'.encode()
-    found = []
-    for entry in Path('/proc').iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            if needle in (entry / 'environ').read_bytes().split(b'\0'):
-                found.append(int(entry.name))
-        except OSError:
-            continue
-    return found
 
 
 def node_pid(domain_id: int, node: str) -> int:

@@ -7,13 +7,13 @@ the file are in degrees (as in the paper), everything else in SI units.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
 
-from .parameters import DEG, ConfigError, ParameterInfo, from_mapping, info
+from .parameters import DEG, ConfigError, from_mapping, info
 
 
 @dataclass(frozen=True)
