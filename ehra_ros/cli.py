@@ -100,6 +100,10 @@ def cmd_analyze(args) -> int:
 
     runs, failed = [], 0
     for path in args.bags:
+        if os.path.isfile(path) or (os.path.isdir(path) and path.rstrip('/').endswith('.logs')):
+            # A glob such as bags/paper_table_*/case3_* also matches node logs: skip them.
+            print(f'ehra analyze: skipping {path}: node logs, not a bag', file=sys.stderr)
+            continue
         try:
             run = read_bag(path)
             metrics = run_metrics(run)
