@@ -152,7 +152,10 @@ def run_ring(n_procs: int = 4, cycles: int = 5000, executor: str = 'events', *,
     try:
         output, _ = timer.communicate(timeout=timeout_s + 30)
         for worker in workers:
-            worker.wait(timeout=10)
+            try:
+                worker.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                pass  # process 0 has its result; a forwarder that missed the stop is killed below
     finally:
         for process in workers + [timer]:
             if process.poll() is None:
