@@ -21,7 +21,7 @@ set -uo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 CASE=3 CONTROLLER=abtsmc DURATION="" MODE=lockstep PERIOD="" BAG="" RECORD=1 SCENARIO="" PARAM_DIR=""
 
-usage() { sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; }
 die() { echo "run_rig.sh: error: $*" >&2; exit 2; }
 
 while [ $# -gt 0 ]; do
