@@ -227,3 +227,12 @@ def test_sensor_nan_only_in_its_window_and_channel(channel, index):
         else:
             assert measured[index] == sample(t)[index]
     assert nan_times == list(range(5000, 5050))   # [5.00, 5.05) s: 50 samples of 1 ms
+
+
+def test_sensor_fault_first_queried_long_after_onset_matches_the_closed_form():
+    # A fault switched on live with a past onset is integrated over the whole gap at once:
+    # it must be split into stable steps, not one RK4 step of several seconds.
+    spec = SensorFaultSpec()
+    fault = SensorFault(spec)
+    assert fault.value_at(10.0) == pytest.approx(closed_form_sensor_fault(spec, 10.0), abs=1e-9)
+    assert fault.value_at(10.001) == pytest.approx(closed_form_sensor_fault(spec, 10.001), abs=1e-9)

@@ -19,9 +19,12 @@ from .scenario import DisturbanceSpec, LeakageSpec, Scenario, SensorFaultSpec, S
 class SensorFault:
     """f_s' = -k_s f_s + zeta(t), zeta = offset + amplitude sin(2 pi f t) [rad/s], from onset.
 
-    Integrated with one RK4 step between successive query times (the control period),
-    which is exact to ~1e-15 rad for this smooth linear ODE.
+    Integrated with RK4 between successive query times: one step per control period in a
+    run (exact to ~1e-15 rad for this smooth linear ODE), split into steps of at most
+    ``MAX_STEP_S`` when the gap is longer (a fault switched on live with a past onset).
     """
+
+    MAX_STEP_S = 0.01
 
     def __init__(self, spec: SensorFaultSpec):
         self.spec = spec
@@ -36,14 +39,20 @@ class SensorFault:
         """f_s(t) [rad]; t must not decrease between calls."""
         if t <= self.spec.onset_s:
             return 0.0
-        h = t - self._time_s
-        if h > 0.0:
-            ks, t0, f0 = self.spec.decay_rate_per_s, self._time_s, self._value_rad
-            k1 = -ks * f0 + self.zeta(t0)
-            k2 = -ks * (f0 + 0.5 * h * k1) + self.zeta(t0 + 0.5 * h)
-            k3 = -ks * (f0 + 0.5 * h * k2) + self.zeta(t0 + 0.5 * h)
-            k4 = -ks * (f0 + h * k3) + self.zeta(t)
-            self._value_rad = f0 + h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+        gap = t - self._time_s
+        if gap > 0.0:
+            steps = max(1, math.ceil(gap / self.MAX_STEP_S - 1e-9))
+            ks, f = self.spec.decay_rate_per_s, self._value_rad
+            for i in range(steps):
+                t0 = self._time_s + gap * i / steps
+                t1 = t if i == steps - 1 else self._time_s + gap * (i + 1) / steps
+                h = t1 - t0
+                k1 = -ks * f + self.zeta(t0)
+                k2 = -ks * (f + 0.5 * h * k1) + self.zeta(t0 + 0.5 * h)
+                k3 = -ks * (f + 0.5 * h * k2) + self.zeta(t0 + 0.5 * h)
+                k4 = -ks * (f + h * k3) + self.zeta(t1)
+                f += h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+            self._value_rad = f
             self._time_s = t
         return self._value_rad
 
