@@ -137,29 +137,6 @@ def _expected_steps(run: RecordedRun) -> int | None:
     return None
 
 
-CONTROLLER_ORDER = ('pid', 'pidc', 'tsmc', 'abtsmc')
-
-
-def table_order(metrics: RunMetrics) -> tuple:
-    """Sort key of the cross-case table: case, then pid, pidc, tsmc, abtsmc (as `ehra sim --table`)."""
-    controller = metrics.controller
-    rank = CONTROLLER_ORDER.index(controller) if controller in CONTROLLER_ORDER else len(CONTROLLER_ORDER)
-    return (metrics.case if metrics.case is not None else 1_000_000, rank, controller)
-
-
-def format_fdi_table(rows: list[RunMetrics]) -> str:
-    """The FDI metrics the main table leaves out: detection, false alarms, f_s estimate RMSE."""
-    header = (f'{"case":>4} {"controller":<10} {"detect [s]":>10} {"false alarms":>12} '
-              f'{"f_s_hat RMSE [deg]":>18} {"duration [s]":>12} {"samples":>8}')
-    lines = [header, '-' * len(header)]
-    for r in rows:
-        detect = 'never' if r.detection_time_s is None else f'{r.detection_time_s:.3f}'
-        rmse = '-' if r.fault_estimate_rmse_deg is None else f'{r.fault_estimate_rmse_deg:.4f}'
-        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {detect:>10} '
-                     f'{r.false_alarms_before_onset:>12d} {rmse:>18} {r.duration_s:>12.3f} {r.samples:>8d}')
-    return '\n'.join(lines)
-
-
 @dataclass
 class StepSeries:
     """The recorded signals of a run, one entry per control step (for figures).

@@ -51,8 +51,9 @@ def cmd_sim(args) -> int:
     from .core.metrics import format_table
 
     if args.table:
-        jobs = [(case, controller, args.control_period) for case in CASES for controller in
-                ('pid', 'pidc', 'tsmc', 'abtsmc')]
+        from .core.metrics import CONTROLLER_ORDER
+
+        jobs = [(case, controller, args.control_period) for case in CASES for controller in CONTROLLER_ORDER]
     else:
         jobs = [(args.case, args.controller, args.control_period)]
     rows = simulate(jobs, args.workers)
@@ -95,8 +96,8 @@ def cmd_nuio(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    from .bag_analysis import BagError, format_fdi_table, read_bag, run_metrics, table_order
-    from .core.metrics import format_table
+    from .bag_analysis import BagError, read_bag, run_metrics
+    from .core.metrics import format_fdi_table, format_table, table_order
 
     runs, failed = [], 0
     for path in args.bags:

@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag_analysis import (CONTROLLER_ORDER, BagError, RecordedRun, detection_threshold_deg, fault_onsets_s,
+from .bag_analysis import (BagError, RecordedRun, detection_threshold_deg, fault_onsets_s,
                            run_metrics, step_series)
 from .core.leakage_truth import plant_parameters_from_run_info, true_leakage_fault_rad_s3
+from .core.metrics import controller_rank
 from .core.parameters import DEG
 
 CONTROLLER_LABELS = {'pid': 'PID', 'pidc': 'PIDC', 'tsmc': 'TSMC', 'abtsmc': 'ABTSMC (proposed)'}
@@ -125,8 +126,7 @@ def figure_3(run: RecordedRun, path: Path) -> Path:
 
 def figure_tracking(runs: list[RecordedRun], path: Path) -> Path:
     """Figs. 4-6: tracking (a), error (b, c = zoom without PID) and valve command (d) overlaid."""
-    runs = sorted(runs, key=lambda r: CONTROLLER_ORDER.index(r.controller_type)
-                  if r.controller_type in CONTROLLER_ORDER else len(CONTROLLER_ORDER))
+    runs = sorted(runs, key=lambda r: controller_rank(r.controller_type))
     cases = {r.scenario.get('name') for r in runs}
     if len(cases) != 1:
         raise BagError(f'a tracking figure needs runs of one case, got {sorted(map(str, cases))}')

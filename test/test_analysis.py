@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from ehra_ros import topics
-from ehra_ros.bag_analysis import read_bag, run_metrics, step_series, table_order
+from ehra_ros.bag_analysis import read_bag, run_metrics, step_series
+from ehra_ros.core.metrics import table_order
 from ehra_ros.cli import main as ehra_main
 from ehra_ros.core.config import load_rig_config
 from ehra_ros.core.leakage_truth import true_leakage_fault_rad_s3

@@ -39,6 +39,21 @@ class RunMetrics:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
 
 
+# Row order of every table: the paper's (baselines first, the proposed controller last).
+CONTROLLER_ORDER = ('pid', 'pidc', 'tsmc', 'abtsmc')
+
+
+def controller_rank(controller: str) -> int:
+    """Position of a controller in CONTROLLER_ORDER (unknown ones last)."""
+    return CONTROLLER_ORDER.index(controller) if controller in CONTROLLER_ORDER else len(CONTROLLER_ORDER)
+
+
+def table_order(metrics: 'RunMetrics') -> tuple:
+    """Sort key of the cross-case table: case, then pid, pidc, tsmc, abtsmc (as `ehra sim --table`)."""
+    return (metrics.case if metrics.case is not None else 1_000_000, controller_rank(metrics.controller),
+            metrics.controller)
+
+
 def case_number(name: str) -> int | None:
     digits = ''.join(ch for ch in name if ch.isdigit())
     return int(digits) if name.startswith('case') and digits else None
@@ -92,4 +107,17 @@ def format_table(rows: list[RunMetrics]) -> str:
         lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {r.l2_error_deg:>9.3f} '
                      f'{paper:>7} {r.iae_deg_s:>11.3f} {r.max_abs_error_deg:>12.3f} {detect:>10} '
                      f'{r.max_abs_command_V:>10.2f}')
+    return '\n'.join(lines)
+
+
+def format_fdi_table(rows: list[RunMetrics]) -> str:
+    """The FDI metrics the main table leaves out: detection, false alarms, f_s estimate RMSE."""
+    header = (f'{"case":>4} {"controller":<10} {"detect [s]":>10} {"false alarms":>12} '
+              f'{"f_s_hat RMSE [deg]":>18} {"duration [s]":>12} {"samples":>8}')
+    lines = [header, '-' * len(header)]
+    for r in rows:
+        detect = 'never' if r.detection_time_s is None else f'{r.detection_time_s:.3f}'
+        rmse = '-' if r.fault_estimate_rmse_deg is None else f'{r.fault_estimate_rmse_deg:.4f}'
+        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {detect:>10} '
+                     f'{r.false_alarms_before_onset:>12d} {rmse:>18} {r.duration_s:>12.3f} {r.samples:>8d}')
     return '\n'.join(lines)
