@@ -94,10 +94,11 @@ def read_bag(path: str | Path) -> RecordedRun:
 
 
 def _float64_array(raw: bytes, size: int, typestore, msgtype: str) -> np.ndarray:
-    """The data of a little-endian CDR Float64MultiArray: its last ``size`` doubles."""
-    if raw[1] == 1 and len(raw) >= 8 * size + 8:  # CDR_LE; data is the message's final field
-        return np.frombuffer(raw, dtype='<f8', count=size, offset=len(raw) - 8 * size)
-    return np.asarray(typestore.deserialize_cdr(raw, msgtype).data, dtype=float)
+    """The data of a Float64MultiArray: the fast path of topics.trailing_doubles, else rosbags."""
+    values = topics.trailing_doubles(raw, size)
+    if values is None:
+        return np.asarray(typestore.deserialize_cdr(raw, msgtype).data, dtype=float)
+    return np.array(values)
 
 
 def run_metrics(run: RecordedRun) -> RunMetrics:

@@ -7,6 +7,8 @@ matched and checked without a header.  Scalars are std_msgs/Float64 or Bool.
 """
 from __future__ import annotations
 
+import struct
+
 NAMESPACE = '/ehra'
 CLOCK = '/clock'
 DIAGNOSTICS = '/diagnostics'
@@ -39,3 +41,19 @@ LAYOUTS = {RAW_SENSORS: SENSOR_FIELDS, MEASURED_SENSORS: SENSOR_FIELDS, ACTUATOR
 # Topics that carry exactly one message per control step.
 STEP_TOPICS = (RAW_SENSORS, MEASURED_SENSORS, ACTUATOR_FAULTS, FAULT_FLAG, ESTIMATED_ANGLE, FAULT_ESTIMATE,
                VALVE_COMMAND, CONTROLLER_STATE, TRUTH_STATE, TRUTH_FAULTS)
+
+
+def trailing_doubles(raw: bytes, size: int) -> tuple | None:
+    """The ``size`` doubles of a serialized Float64MultiArray, read without deserializing.
+
+    The data sequence is the message's last field: in little-endian CDR its doubles are
+    the final 8 * size bytes, preceded by the uint32 sequence length, directly or after 4
+    bytes of alignment padding.  Returns None when the message is not in that form
+    (big-endian, another length), so the caller deserializes it in full.
+    """
+    end = len(raw) - 8 * size
+    if len(raw) < 4 or raw[1] != 1 or end < 12:
+        return None
+    if int.from_bytes(raw[end - 4:end], 'little') != size and int.from_bytes(raw[end - 8:end - 4], 'little') != size:
+        return None
+    return struct.unpack_from(f'<{size}d', raw, end)

@@ -124,14 +124,12 @@ def subscribe_layout(node, topic: str, callback, qos):
     is deserialized in full.
     """
     size = len(topics.LAYOUTS[topic])
-    unpacker = struct.Struct(f'<{size}d')
 
     def on_raw(raw: bytes) -> None:
-        if raw[1] == 1 and len(raw) >= unpacker.size + 8:
-            values = unpacker.unpack_from(raw, len(raw) - unpacker.size)
-            if int.from_bytes(raw[len(raw) - unpacker.size - 4:len(raw) - unpacker.size], 'little') == size:
-                callback(values)
-                return
+        values = topics.trailing_doubles(raw, size)
+        if values is not None:
+            callback(values)
+            return
         values = tuple(deserialize_message(raw, Float64MultiArray).data)
         if len(values) != size:
             node.get_logger().error(f'{topic}: expected {size} values, got {len(values)}; message dropped')
