@@ -94,13 +94,13 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
     plant = read_flat('plant', directory)
     fdi = read_flat('fdi', directory)
     controller = read_flat('controller', directory)
-    names = lambda cls, prefix='': {prefix + f.name for f in fields(cls)}  # noqa: E731
     reject_unknown(rig, {'use_sim_time', 'control_period_s', 'scenario', 'recording', 'duration_s'}, 'rig.yaml')
-    reject_unknown(plant, names(PlantParameters), 'plant.yaml')
-    reject_unknown(fdi, names(FdiParameters) | names(NuioDesignParameters) | names(PlantParameters, 'model.'),
-                   'fdi.yaml')
-    reject_unknown(controller, {'controller_type', 'invalid_input_hold_s'} | names(BacksteppingParameters, 'backstepping.')
-                   | names(PidParameters, 'pid.') | names(PlantParameters, 'model.'), 'controller.yaml')
+    reject_unknown(plant, field_names(PlantParameters), 'plant.yaml')
+    model_names = field_names(PlantParameters, 'model.')
+    reject_unknown(fdi, field_names(FdiParameters) | field_names(NuioDesignParameters) | model_names, 'fdi.yaml')
+    reject_unknown(controller, {'controller_type', 'invalid_input_hold_s'} | model_names
+                   | field_names(BacksteppingParameters, 'backstepping.') | field_names(PidParameters, 'pid.'),
+                   'controller.yaml')
     if controller_type is not None:
         controller['controller_type'] = controller_type
     period = float(control_period_s if control_period_s is not None else rig['control_period_s'])
@@ -115,6 +115,11 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
         nuio_design=dataclass_subset(NuioDesignParameters, fdi, 'fdi.yaml'),
         fdi_model=dataclass_subset(PlantParameters, section(fdi, 'model'), 'fdi.yaml'),
         controller=controller_config_from(controller, 'controller.yaml'))
+
+
+def field_names(cls, prefix: str = '') -> set[str]:
+    """'<prefix><field>' for every field of a parameter dataclass (the keys a file may hold)."""
+    return {prefix + f.name for f in fields(cls)}
 
 
 def dataclass_defaults(cls) -> dict[str, Any]:
