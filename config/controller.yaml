@@ -1,8 +1,9 @@
-# Controllers (eqs 24-44): abtsmc (default), tsmc, pidc, pid.
+# Controllers: the paper's abtsmc (default), tsmc, pidc, pid (eqs 24-44), and flow_ftc (ours).
 /**:
   ros__parameters:
     controller_type: abtsmc
     invalid_input_hold_s: 0.02            # NaN/inf input: hold last command this long, then 0 V
+    computation_delay_steps: 0            # command of sample k applied at sample k + this (control periods)
     backstepping:
       position_error_gain_per_s: 15.0       # k1
       velocity_error_gain_per_s: 50.0       # k2
@@ -18,6 +19,9 @@
       rbf_centres_deg: [-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0]
       leakage_learning_rate: 1500.0         # Gamma2
       max_leakage_coefficient: 4.5e-10      # Ct bound behind the projection limits (eq 40)
+    flow_ftc:                               # ours, not in the paper (core.controllers.FlowFtc)
+      position_error_gain_per_s: 50.0       # k_p: velocity demand per rad of position error
+      position_integral_gain_per_s2: 400.0  # k_i
     pid:
       proportional_gain_V_rad: 50.0         # kp
       integral_gain_V_rad_s: 10.0           # ki

@@ -12,7 +12,7 @@ import pytest
 
 from ehra_ros.core.config import (config_dir, controller_config_from, dataclass_defaults, load_rig_config,
                                   read_flat, section)
-from ehra_ros.core.controllers import BacksteppingParameters, ControllerConfig, PidParameters
+from ehra_ros.core.controllers import BacksteppingParameters, ControllerConfig, FlowFtcParameters, PidParameters
 from ehra_ros.core.metrics import PAPER_L2_DEG
 from ehra_ros.core.nuio_design import NuioDesignParameters
 from ehra_ros.core.observer import FdiParameters
@@ -136,14 +136,17 @@ def test_controller_yaml_matches_the_defaults():
     flat = read_flat('controller')
     assert flat['controller_type'] == ControllerConfig().controller_type
     for prefix, cls in (('backstepping', BacksteppingParameters), ('pid', PidParameters),
-                        ('model', PlantParameters)):
+                        ('flow_ftc', FlowFtcParameters), ('model', PlantParameters)):
         values = section(flat, prefix)
         _check_keys(values, cls, f'controller.yaml {prefix}')
         _check_values(values, cls)
     assert set(section(flat, 'backstepping')) == set(dataclass_defaults(BacksteppingParameters))
     assert set(section(flat, 'pid')) == set(dataclass_defaults(PidParameters))
-    known_roots = {'controller_type', 'invalid_input_hold_s', 'backstepping', 'pid', 'model'}
+    assert set(section(flat, 'flow_ftc')) == set(dataclass_defaults(FlowFtcParameters))
+    known_roots = {'controller_type', 'invalid_input_hold_s', 'computation_delay_steps', 'backstepping', 'pid',
+                   'flow_ftc', 'model'}
     assert flat['invalid_input_hold_s'] == ControllerConfig().invalid_input_hold_s
+    assert flat['computation_delay_steps'] == ControllerConfig().computation_delay_steps
     assert {k.split('.')[0] for k in flat} <= known_roots
     assert controller_config_from(flat) == ControllerConfig()
 

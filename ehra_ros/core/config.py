@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
-from .controllers import BacksteppingParameters, ControllerConfig, PidParameters
+from .controllers import BacksteppingParameters, ControllerConfig, FlowFtcParameters, PidParameters
 from .nuio_design import NuioDesignParameters
 from .observer import FdiParameters
 from .parameters import ConfigError, PlantParameters, dataclass_subset, read_ros_parameter_file, reject_unknown
@@ -67,8 +67,10 @@ def controller_config_from(flat: Mapping[str, Any], source: str = '') -> Control
     return ControllerConfig(
         controller_type=str(flat.get('controller_type', 'abtsmc')),
         invalid_input_hold_s=float(flat.get('invalid_input_hold_s', 0.02)),
+        computation_delay_steps=flat.get('computation_delay_steps', 0),
         backstepping=dataclass_subset(BacksteppingParameters, section(flat, 'backstepping'), source),
         pid=dataclass_subset(PidParameters, section(flat, 'pid'), source),
+        flow_ftc=dataclass_subset(FlowFtcParameters, section(flat, 'flow_ftc'), source),
         model=dataclass_subset(PlantParameters, section(flat, 'model'), source))
 
 
@@ -98,8 +100,9 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
     reject_unknown(plant, field_names(PlantParameters), 'plant.yaml')
     model_names = field_names(PlantParameters, 'model.')
     reject_unknown(fdi, field_names(FdiParameters) | field_names(NuioDesignParameters) | model_names, 'fdi.yaml')
-    reject_unknown(controller, {'controller_type', 'invalid_input_hold_s'} | model_names
-                   | field_names(BacksteppingParameters, 'backstepping.') | field_names(PidParameters, 'pid.'),
+    reject_unknown(controller, {'controller_type', 'invalid_input_hold_s', 'computation_delay_steps'} | model_names
+                   | field_names(BacksteppingParameters, 'backstepping.') | field_names(PidParameters, 'pid.')
+                   | field_names(FlowFtcParameters, 'flow_ftc.'),
                    'controller.yaml')
     if controller_type is not None:
         controller['controller_type'] = controller_type

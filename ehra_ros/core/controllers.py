@@ -1,4 +1,4 @@
-"""The paper's four controllers (eqs 24-44 and the PID baselines).
+"""The paper's four controllers (eqs 24-44 and the PID baselines) and our flow_ftc.
 
 Every controller sees only what a rig controller sees: the measured sample (angle with
 sensor fault, velocity, both pressures), the FDI output and the reference.  ``compute``
@@ -10,6 +10,7 @@ because the paper's centres and width are given in those units.
 """
 from __future__ import annotations
 
+import collections
 import math
 import operator
 from dataclasses import dataclass, field
@@ -18,7 +19,8 @@ from .observer import FdiOutput
 from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
 
-CONTROLLER_TYPES = ('abtsmc', 'tsmc', 'pidc', 'pid')
+CONTROLLER_TYPES = ('abtsmc', 'tsmc', 'pidc', 'pid', 'flow_ftc')
+PAPER_CONTROLLER_TYPES = CONTROLLER_TYPES[:4]
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,19 @@ class PidParameters:
     proportional_gain_V_rad: float = info(50.0, '[kp] [V/rad]', 0.0)
     integral_gain_V_rad_s: float = info(10.0, '[ki] [V/(rad s)]', 0.0)
     derivative_gain_V_s_rad: float = info(1.3, '[kd] [V s/rad]', 0.0)
+
+    def __post_init__(self):
+        validate(self)
+
+
+@dataclass(frozen=True)
+class FlowFtcParameters:
+    """Gains of the flow_ftc controller (not in the paper; see FlowFtc)."""
+
+    position_error_gain_per_s: float = info(50.0, 'k_p: velocity demand per rad of position error [1/s]', 0.0,
+                                            1000.0, exclusive_minimum=True)
+    position_integral_gain_per_s2: float = info(400.0, 'k_i: velocity demand per rad s of integrated position '
+                                                'error [1/s^2]', 0.0, 1.0e5)
 
     def __post_init__(self):
         validate(self)
@@ -199,6 +214,79 @@ class Pid:
         return min(max(u, -self.saturation_V), self.saturation_V)
 
 
+class FlowFtc:
+    """Fault-tolerant position control through the valve's flow (beyond the paper).
+
+    The paper's backstepping makes the load pressure follow a designed acceleration, so
+    every unknown acceleration (the disturbance d, leakage, model error) must be rejected
+    by its k1 k2 loop.  A servo-valve driving a stiff oil column is close to a flow, i.e.
+    velocity, source instead: the load torque of d needs only a few kPa of the 10 MPa
+    supply.  FlowFtc therefore closes the position loop on the velocity the valve delivers:
+
+      q_hat = x_hat_1 + (T/2) (q_dot_k - q_dot_0)   the NUIO angle, always (no threshold
+              switch).  The NUIO dead-reckons with forward Euler; this term turns its
+              rectangle sum into the trapezoidal one (error O(T^2) instead of O(T)).
+      e     = q_d - q_hat
+      v_d   = dq_d + k_p e + k_i int(e) dt          velocity demand [rad/s]
+      Q_d   = A (v_d + (d3q_d + (B/J) d2q_d) / omega_h^2) + C0 (P1 - P2)
+              load flow [m^3/s]: the velocity, the oil compressed by the reference's
+              pressure change (omega_h^2 = beta_e A^2 (1/V1 + 1/V2) / J) and the nominal
+              leakage
+      u     = Q_d / (k_t R),  R = (sqrt(dP1)/V1 + sqrt(dP2)/V2) / (1/V1 + 1/V2)
+              the valve flow (eqs 4-5) inverted with the MEASURED pressure drops, weighted
+              as they enter x3' in eq 8; the pair of drops follows sign(Q_d)
+
+    The position sensor is never used directly, so a position-sensor fault of any shape
+    cannot reach the loop; the angle rests on the (fault-free) velocity sensor, whose
+    noise makes it a random walk (about 0.01 deg RMS over 20 s for 0.1 deg/s at 1 kHz).
+    The integral absorbs flow-gain errors (k_t, leakage); it is frozen while u saturates
+    (anti-windup).  Tried and dropped because they did not pay (README, issue 7): an
+    adaptive flow-gain scale, an adaptive leakage coefficient against sqrt|P1 - P2|, and
+    velocity-error feedback.
+    """
+
+    def __init__(self, gains: FlowFtcParameters, model: PlantParameters, period_s: float):
+        self.gains, self.model, self.period_s = gains, model, period_s
+        self.integral_rad_s = 0.0
+        self._first_velocity_rad_s = None
+        m = model
+        self._b_over_j = m.viscous_friction_N_m_s_rad / m.inertia_kg_m2
+        # omega_h^2 = _oil_stiffness (1/V1 + 1/V2)
+        self._oil_stiffness = m.bulk_modulus_Pa * m.displacement_m3_rad ** 2 / m.inertia_kg_m2
+        self.last_disturbance_estimate = 0.0
+        self.leakage_estimate = 0.0
+
+    def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
+        g, m, period = self.gains, self.model, self.period_s
+        r, r_d, r_dd, r_ddd = reference
+        velocity = sample.velocity_rad_s
+        if self._first_velocity_rad_s is None:
+            self._first_velocity_rad_s = velocity
+        angle = fdi.estimated_angle_rad + 0.5 * period * (velocity - self._first_velocity_rad_s)
+        error = r - angle
+        area = m.displacement_m3_rad
+        v1 = m.chamber_1_initial_volume_m3 + area * angle
+        v2 = m.chamber_2_initial_volume_m3 - area * angle
+        inverse_volumes = 1.0 / v1 + 1.0 / v2
+        velocity_demand = (r_d + g.position_error_gain_per_s * error
+                           + g.position_integral_gain_per_s2 * self.integral_rad_s)
+        compression = (r_ddd + self._b_over_j * r_dd) / (self._oil_stiffness * inverse_volumes)
+        p1, p2 = sample.chamber_1_pressure_Pa, sample.chamber_2_pressure_Pa
+        flow = area * (velocity_demand + compression) + m.nominal_leakage_m5_N_s * (p1 - p2)
+        if flow >= 0.0:
+            drop_1, drop_2 = m.supply_pressure_Pa - p1, p2 - m.return_pressure_Pa
+        else:
+            drop_1, drop_2 = p1 - m.return_pressure_Pa, m.supply_pressure_Pa - p2
+        floor = m.valve_laminar_pressure_Pa
+        root_drop = (math.sqrt(max(drop_1, floor)) / v1 + math.sqrt(max(drop_2, floor)) / v2) / inverse_volumes
+        u = flow / (m.valve_gain_m3_s_V_sqrtPa * root_drop)
+        limit = m.valve_saturation_V
+        if -limit < u < limit:
+            self.integral_rad_s += period * error
+            return u
+        return limit if u > 0.0 else -limit
+
+
 class SafeController:
     """Guards a controller against non-finite inputs (a NaN/inf sensor read-out).
 
@@ -207,17 +295,28 @@ class SafeController:
     ``input_valid`` is False meanwhile.  Good samples pass straight through.
     """
 
-    def __init__(self, inner, period_s: float, hold_s: float):
+    def __init__(self, inner, period_s: float, hold_s: float, delay_steps: int = 0):
         self.inner = inner
         self.hold_steps = round(hold_s / period_s)
         self.last_command_V = 0.0
         self.invalid_steps = 0
         self.input_valid = True
+        # Computation delay: the command computed from sample k leaves at sample k + delay.
+        self._pending_V = collections.deque([0.0] * delay_steps)
 
     def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
+        command = self._guarded(sample, fdi, reference)
+        pending = self._pending_V
+        if pending:
+            pending.append(command)
+            return pending.popleft()
+        return command
+
+    def _guarded(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
         finite = math.isfinite
-        if (finite(fdi.selected_angle_rad) and finite(sample.angle_rad) and finite(sample.velocity_rad_s)
-                and finite(sample.chamber_1_pressure_Pa) and finite(sample.chamber_2_pressure_Pa)):
+        if (finite(fdi.selected_angle_rad) and finite(fdi.estimated_angle_rad) and finite(sample.angle_rad)
+                and finite(sample.velocity_rad_s) and finite(sample.chamber_1_pressure_Pa)
+                and finite(sample.chamber_2_pressure_Pa)):
             self.input_valid = True
             self.invalid_steps = 0
             self.last_command_V = self.inner.compute(sample, fdi, reference)
@@ -237,8 +336,10 @@ class ControllerConfig:
 
     controller_type: str = 'abtsmc'
     invalid_input_hold_s: float = 0.02  # [s] hold the last command this long on a bad sample, then 0 V
+    computation_delay_steps: int = 0    # the command of sample k is applied at sample k + this
     backstepping: BacksteppingParameters = field(default_factory=BacksteppingParameters)
     pid: PidParameters = field(default_factory=PidParameters)
+    flow_ftc: FlowFtcParameters = field(default_factory=FlowFtcParameters)
     model: PlantParameters = field(default_factory=PlantParameters)
 
 
@@ -248,9 +349,14 @@ def make_controller(config: ControllerConfig, period_s: float) -> SafeController
         inner = BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=(kind == 'abtsmc'))
     elif kind in ('pidc', 'pid'):
         inner = Pid(config.pid, config.model, period_s, use_observer=(kind == 'pidc'))
+    elif kind == 'flow_ftc':
+        inner = FlowFtc(config.flow_ftc, config.model, period_s)
     else:
         raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')
     if not 0.0 <= config.invalid_input_hold_s <= 10.0:
         raise ConfigError(f'parameter invalid_input_hold_s = {config.invalid_input_hold_s!r} is out of range; '
                           'allowed [0, 10] s')
-    return SafeController(inner, period_s, config.invalid_input_hold_s)
+    delay = config.computation_delay_steps
+    if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay <= 100:
+        raise ConfigError(f'parameter computation_delay_steps = {delay!r} is out of range; allowed integers [0, 100]')
+    return SafeController(inner, period_s, config.invalid_input_hold_s, delay)

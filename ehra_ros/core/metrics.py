@@ -39,8 +39,8 @@ class RunMetrics:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
 
 
-# Row order of every table: the paper's (baselines first, the proposed controller last).
-CONTROLLER_ORDER = ('pid', 'pidc', 'tsmc', 'abtsmc')
+# Row order of every table: the paper's (baselines first, its proposed controller last), then ours.
+CONTROLLER_ORDER = ('pid', 'pidc', 'tsmc', 'abtsmc', 'flow_ftc')  # flow_ftc: ours, beyond the paper
 
 
 def controller_rank(controller: str) -> int:
@@ -104,7 +104,7 @@ def format_table(rows: list[RunMetrics]) -> str:
     for r in rows:
         paper = '-' if r.paper_l2_error_deg is None else f'{r.paper_l2_error_deg:.2f}'
         detect = 'never' if r.detection_time_s is None else f'{r.detection_time_s:.3f}'
-        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {r.l2_error_deg:>9.3f} '
+        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {r.l2_error_deg:>9.4g} '
                      f'{paper:>7} {r.iae_deg_s:>11.3f} {r.max_abs_error_deg:>12.3f} {detect:>10} '
                      f'{r.max_abs_command_V:>10.2f}')
     return '\n'.join(lines)

@@ -1,4 +1,4 @@
-"""controller node: ABTSMC (default), TSMC, PIDC or PID from ehra_ros.core.controllers.
+"""controller node: ABTSMC (default), TSMC, PIDC, PID or flow_ftc from ehra_ros.core.controllers.
 
 Pairs each measured sample with the FDI's flag and estimated angle for that sample (FIFO
 queues: exactly one of each per step, reliable QoS), forms x_bar_1 of eq 23 and
@@ -19,8 +19,8 @@ from rclpy.node import Node
 from std_msgs.msg import Bool, Float64
 
 from .. import topics
-from ..core.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, PidParameters, \
-    make_controller
+from ..core.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, FlowFtcParameters, \
+    PidParameters, make_controller
 from ..core.observer import FdiOutput
 from ..core.parameters import PlantParameters
 from ..core.plant import SensorSample
@@ -36,11 +36,15 @@ class Controller(Node):
         values = declare_parameters(self, [
             ParameterSpec('controller_type', 'abtsmc', f'one of {", ".join(CONTROLLER_TYPES)}'),
             ParameterSpec('invalid_input_hold_s', 0.02, 'on a NaN/inf input hold the last command this long, '
-                          'then 0 V [s]', 0.0, 10.0)])
+                          'then 0 V [s]', 0.0, 10.0),
+            ParameterSpec('computation_delay_steps', 0, 'the command of sample k is applied at sample k + this '
+                          '[control periods]', 0, 100)])
         config = ControllerConfig(
             controller_type=values['controller_type'], invalid_input_hold_s=values['invalid_input_hold_s'],
+            computation_delay_steps=values['computation_delay_steps'],
             backstepping=declare_dataclass(self, BacksteppingParameters, 'backstepping.'),
             pid=declare_dataclass(self, PidParameters, 'pid.'),
+            flow_ftc=declare_dataclass(self, FlowFtcParameters, 'flow_ftc.'),
             model=declare_dataclass(self, PlantParameters, 'model.'))
         self.controller = make_controller(config, self.rig.control_period_s)
         self.reference = self.rig.scenario.reference
