@@ -8,6 +8,7 @@
     ehra topic list [-t] [-v] | echo TOPIC [--once] | hz TOPIC [--window N] [--clock wall|sim]
     ehra bag reindex BAG
     ehra bench [--json] [--repeat N] [--graph-repeat N] [--duration S] [--update-readme]
+    ehra faults [--json] [--update-readme] [--workers N]
 """
 from __future__ import annotations
 
@@ -189,6 +190,17 @@ def cmd_bag_reindex(args) -> int:
     return 0
 
 
+def cmd_faults(args) -> int:
+    from .bench.suite import replace_readme_section
+    from .core.fault_study import README_END, README_START, all_finite, markdown, run_fault_study
+
+    result = run_fault_study(workers=args.workers)
+    print(json.dumps(result, indent=1) if args.json else markdown(result))
+    if args.update_readme:
+        replace_readme_section(markdown(result), README_START, README_END)
+    return 0 if all_finite(result) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='ehra', description=__doc__.split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
@@ -248,6 +260,11 @@ def build_parser() -> argparse.ArgumentParser:
     reindex = bag_sub.add_parser('reindex', help='rebuild a bag whose recorder was killed (keeps the original)')
     reindex.add_argument('bag', metavar='BAG')
     reindex.set_defaults(func=cmd_bag_reindex)
+    faults = sub.add_parser('faults', help='response of the NUIO and every controller to each sensor-fault class')
+    faults.add_argument('--json', action='store_true', help='JSON: the specs used and one entry per run')
+    faults.add_argument('--update-readme', action='store_true', help="rewrite README.md's fault-classes table")
+    faults.add_argument('--workers', type=int, default=None, help='processes (default: cores)')
+    faults.set_defaults(func=cmd_faults)
     from .bench import suite
 
     bench = sub.add_parser('bench', help='speed and memory figures (ring, graph, in-process) in one run')

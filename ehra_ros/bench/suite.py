@@ -161,12 +161,17 @@ README_START, README_END = '<!-- bench:start -->', '<!-- bench:end -->'
 
 
 def update_readme(result: dict, readme: Path = ROOT / 'README.md') -> None:
+    replace_readme_section(markdown(result), README_START, README_END, readme)
+
+
+def replace_readme_section(body: str, start: str, end: str, readme: Path = ROOT / 'README.md') -> None:
+    """Rewrite the part of ``readme`` between the marker lines ``start`` and ``end`` with ``body``."""
     text = readme.read_text()
-    if README_START not in text or README_END not in text:
-        raise RuntimeError(f'{readme} has no {README_START} ... {README_END} section')
-    head, rest = text.split(README_START, 1)
-    _, tail = rest.split(README_END, 1)
-    readme.write_text(f'{head}{README_START}\n{markdown(result)}\n{README_END}{tail}')
+    if start not in text or end not in text:
+        raise RuntimeError(f'{readme} has no {start} ... {end} section')
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    readme.write_text(f'{head}{start}\n{body}\n{end}{tail}')
 
 
 def add_arguments(parser) -> None:

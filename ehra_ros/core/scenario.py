@@ -2,7 +2,15 @@
 
 A scenario is plain YAML (see config/scenarios/case*.yaml); every key is checked, so a
 typo or a missing field gives one error line naming the file and the field.  Angles in
-the file are in degrees (as in the paper), everything else in SI units.
+the file are in degrees (as in the paper), pressures of the sensor-fault classes in MPa
+(the unit is in every field name), everything else in SI units.
+
+Fault sections (each optional; absent = fault not injected): the paper's sensor_fault
+(eq 7), disturbance (eq 45) and leakage (eq 46); the read-out failure sensor_nan; the
+sensor-fault classes position_stuck, position_drift, position_bias,
+position_noise_burst, sensor_dropout, pressure_bias, each active over the window
+[onset_s, onset_s + duration_s); and the run-wide white noise sensor_noise.  How the
+injector applies them: ehra_ros.core.faults.
 """
 from __future__ import annotations
 
@@ -74,6 +82,90 @@ class SensorNanSpec:
 
 
 SENSOR_CHANNELS = ('angle', 'velocity', 'chamber_1_pressure', 'chamber_2_pressure')
+PRESSURE_CHANNELS = ('chamber_1', 'chamber_2')
+SEED_MAX = 2 ** 63 - 1   # seeds are ROS 2 integer parameters (int64) in the fault_injector node
+
+
+@dataclass(frozen=True)
+class PositionStuckSpec:
+    """Position sensor stuck: over the window it reads the value it read at the first sample of
+    the window (with every other fault and the noise of that sample), then reads normally again."""
+
+    onset_s: float = info(4.0, 'start of the stuck window [s]', 0.0)
+    duration_s: float = info(2.0, 'how long the sensor stays stuck [s]', 0.0, 3600.0)
+
+
+@dataclass(frozen=True)
+class PositionDriftSpec:
+    """Position sensor drift: an offset rate_deg_s (t - onset) over the window; after the window
+    the offset HOLDS its final value rate_deg_s * duration_s (the sensor stays out of calibration)."""
+
+    onset_s: float = info(4.0, 'start of the drift [s]', 0.0)
+    duration_s: float = info(10.0, 'how long the offset grows; it holds its last value afterwards [s]', 0.0, 3600.0)
+    rate_deg_s: float = info(1.0, 'drift rate of the angle reading [deg/s]', -100.0, 100.0)
+
+
+@dataclass(frozen=True)
+class PositionBiasSpec:
+    """Position sensor bias step: the angle reads bias_deg too high over the window, then correctly."""
+
+    onset_s: float = info(4.0, 'start of the bias [s]', 0.0)
+    duration_s: float = info(8.0, 'how long the bias lasts [s]', 0.0, 3600.0)
+    bias_deg: float = info(8.0, 'offset added to the angle reading [deg]', -90.0, 90.0)
+
+
+@dataclass(frozen=True)
+class PositionNoiseBurstSpec:
+    """Position sensor noise burst: white Gaussian noise of std_deg on the angle over the window.
+
+    Drawn from its own generator (seed, stream 1): one standard normal per sample, in and
+    out of the window, so a run's burst samples depend only on the seed and the step.
+    """
+
+    onset_s: float = info(4.0, 'start of the burst [s]', 0.0)
+    duration_s: float = info(1.0, 'how long the burst lasts [s]', 0.0, 3600.0)
+    std_deg: float = info(2.0, 'standard deviation of the burst noise on the angle [deg]', 0.0, 90.0)
+    seed: int = info(0, 'seed of the burst noise generator', 0, SEED_MAX)
+
+
+@dataclass(frozen=True)
+class SensorDropoutSpec:
+    """Sensor dropout: no new sample reaches the FDI and the controller over the window.
+
+    The measured sample of such a step is the 'no new sample' marker: its time is kept,
+    all four channels are NaN (see ehra_ros.core.faults.is_missing).
+    """
+
+    onset_s: float = info(4.0, 'start of the dropout [s]', 0.0)
+    duration_s: float = info(0.1, 'how long no sample arrives [s]', 0.0, 3600.0)
+
+
+@dataclass(frozen=True)
+class PressureBiasSpec:
+    """Pressure sensor bias: one chamber's pressure reads bias_MPa too high over the window."""
+
+    onset_s: float = info(4.0, 'start of the bias [s]', 0.0)
+    duration_s: float = info(8.0, 'how long the bias lasts [s]', 0.0, 3600.0)
+    channel: str = 'chamber_1'
+    bias_MPa: float = info(0.1, 'offset added to the pressure reading [MPa]', -100.0, 100.0)
+
+
+@dataclass(frozen=True)
+class SensorNoiseSpec:
+    """Run-wide white Gaussian sensor noise, per channel, on every sample of the run.
+
+    One generator (seed, stream 0) draws four standard normals per sample (angle,
+    velocity, chamber 1, chamber 2, in that order) whatever faults are active, so the
+    same scenario gives the same measured samples in every runner.
+    """
+
+    position_std_deg: float = info(0.01, 'standard deviation of the angle noise [deg]', 0.0, 90.0)
+    velocity_std_deg_s: float = info(0.1, 'standard deviation of the velocity noise [deg/s]', 0.0, 1000.0)
+    chamber_1_pressure_std_MPa: float = info(0.05, 'standard deviation of the chamber 1 pressure noise [MPa]',
+                                             0.0, 100.0)
+    chamber_2_pressure_std_MPa: float = info(0.05, 'standard deviation of the chamber 2 pressure noise [MPa]',
+                                             0.0, 100.0)
+    seed: int = info(0, 'seed of the noise generator', 0, SEED_MAX)
 
 
 @dataclass(frozen=True)
@@ -88,14 +180,36 @@ class Scenario:
     disturbance: DisturbanceSpec | None = None
     leakage: LeakageSpec | None = None
     sensor_nan: SensorNanSpec | None = None
+    position_stuck: PositionStuckSpec | None = None
+    position_drift: PositionDriftSpec | None = None
+    position_bias: PositionBiasSpec | None = None
+    position_noise_burst: PositionNoiseBurstSpec | None = None
+    sensor_dropout: SensorDropoutSpec | None = None
+    pressure_bias: PressureBiasSpec | None = None
+    sensor_noise: SensorNoiseSpec | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain mapping that ``scenario_from_dict`` reads back (used in bags' run info)."""
         return {k: v for k, v in asdict(self).items() if v is not None}
 
 
-_SECTIONS = {'reference': SineReference, 'sensor_fault': SensorFaultSpec, 'disturbance': DisturbanceSpec,
-             'leakage': LeakageSpec, 'sensor_nan': SensorNanSpec}
+#: The fault sections of a scenario (name -> spec class), in the order the injector applies them.
+FAULT_SECTIONS = {'sensor_fault': SensorFaultSpec, 'disturbance': DisturbanceSpec, 'leakage': LeakageSpec,
+                  'sensor_nan': SensorNanSpec, 'position_stuck': PositionStuckSpec,
+                  'position_drift': PositionDriftSpec, 'position_bias': PositionBiasSpec,
+                  'position_noise_burst': PositionNoiseBurstSpec, 'sensor_dropout': SensorDropoutSpec,
+                  'pressure_bias': PressureBiasSpec, 'sensor_noise': SensorNoiseSpec}
+#: Allowed values of the string fields of fault sections.
+CHANNEL_CHOICES = {('sensor_nan', 'channel'): SENSOR_CHANNELS, ('pressure_bias', 'channel'): PRESSURE_CHANNELS}
+_SECTIONS = {'reference': SineReference, **FAULT_SECTIONS}
+
+
+def check_fault_spec(name: str, spec, source: str) -> None:
+    """ConfigError naming ``source``, the section and the field if a string field has no allowed value."""
+    for (section, field_name), choices in CHANNEL_CHOICES.items():
+        if section == name and spec is not None and getattr(spec, field_name) not in choices:
+            raise ConfigError(f'{source}: {name}: {field_name} must be one of {", ".join(choices)}, '
+                              f'got {getattr(spec, field_name)!r}')
 
 
 def scenario_from_dict(data: Any, source: str = '<scenario>') -> Scenario:
@@ -119,10 +233,8 @@ def scenario_from_dict(data: Any, source: str = '<scenario>') -> Scenario:
         if not isinstance(value, Mapping):
             raise ConfigError(f'{source}: {key} must be a mapping of its fields, got {value!r}')
         sections[key] = from_mapping(cls, value, f'{source}: {key}')
-    nan = sections.get('sensor_nan')
-    if nan is not None and nan.channel not in SENSOR_CHANNELS:
-        raise ConfigError(f'{source}: sensor_nan: channel must be one of {", ".join(SENSOR_CHANNELS)}, '
-                          f'got {nan.channel!r}')
+    for key, spec in sections.items():
+        check_fault_spec(key, spec, source)
     return Scenario(name=str(data['name']), description=str(data.get('description', '')),
                     duration_s=float(duration), **sections)
 

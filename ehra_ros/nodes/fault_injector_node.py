@@ -1,10 +1,13 @@
 """fault_injector node: sits in the sensor path and drives the actuator-side faults.
 
-raw sensors -> (+ position-sensor fault eq 7, NaN read-outs) -> measured sensors, and per
-sample the leakage coefficient (eq 46) and disturbance gains (eq 45) that the plant holds
-over the next period.  The scenario file gives the defaults of the parameters
-'<fault>.enabled' and '<fault>.<field>'; changing them at run time (ros2 param set)
-switches or retunes that fault from the next sample on.
+raw sensors -> (+ position-sensor fault eq 7, the sensor-fault classes, noise, NaN read-outs,
+dropouts) -> measured sensors, and per sample the leakage coefficient (eq 46) and
+disturbance gains (eq 45) that the plant holds over the next period.  Every fault section
+of ehra_ros.core.scenario.FAULT_SECTIONS has the parameters '<section>.enabled' and
+'<section>.<field>', their defaults from the scenario file; changing them at run time (ros2
+param set) switches or retunes that fault from the next sample on.  A dropout sample is
+published as the 'no new sample' marker (all channels NaN, see ehra_ros.core.faults), so
+lockstep advances through it.
 """
 from __future__ import annotations
 
@@ -17,13 +20,10 @@ from .. import topics
 from ..core.faults import FaultInjector
 from ..core.parameters import ConfigError
 from ..core.plant import SensorSample
-from ..core.scenario import DisturbanceSpec, LeakageSpec, SensorFaultSpec, SensorNanSpec
+from ..core.scenario import FAULT_SECTIONS, check_fault_spec
 from ..ros_common import STEP_QOS, ParameterSpec, declare_parameters, run_node
 from .graph_support import Announcer, LayoutPublisher, dataclass_from_parameters, dataclass_specs, \
     declare_rig_parameters, subscribe_layout, subscriber_need
-
-FAULT_SECTIONS = {'sensor_fault': SensorFaultSpec, 'disturbance': DisturbanceSpec, 'leakage': LeakageSpec,
-                  'sensor_nan': SensorNanSpec}
 
 
 class FaultInjectorNode(Node):
@@ -55,12 +55,14 @@ class FaultInjectorNode(Node):
 
     def specs_from(self, values: dict) -> dict:
         """The fault specs (None where disabled) that ``values`` describe; ConfigError if invalid."""
-        return {name: dataclass_from_parameters(cls, values, f'{name}.', self.get_name())
-                if values[f'{name}.enabled'] else None for name, cls in FAULT_SECTIONS.items()}
+        specs = {name: dataclass_from_parameters(cls, values, f'{name}.', self.get_name())
+                 if values[f'{name}.enabled'] else None for name, cls in FAULT_SECTIONS.items()}
+        for name, spec in specs.items():
+            check_fault_spec(name, spec, self.get_name())
+        return specs
 
     def apply(self, values: dict) -> None:
-        specs = self.specs_from(values)
-        self.injector.configure(specs['sensor_fault'], specs['disturbance'], specs['leakage'], specs['sensor_nan'])
+        self.injector.configure(**self.specs_from(values))
 
     def on_set_parameters(self, parameters) -> SetParametersResult:
         values = dict(self.values)
