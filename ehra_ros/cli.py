@@ -201,6 +201,36 @@ def cmd_faults(args) -> int:
     return 0 if all_finite(result) else 1
 
 
+def cmd_sweep(args) -> int:
+    """Monte Carlo sweep: random scenarios x controllers, vectorised, sharded over processes."""
+    from .sweep.scenarios import SweepRanges
+    from .sweep.study import run_sweep, summary_table, write_plots, write_results
+
+    if args.scenarios < 1 or args.duration <= 0.0 or (args.workers is not None and args.workers < 1):
+        print('ehra sweep: error: --scenarios and --workers must be >= 1 and --duration > 0', file=sys.stderr)
+        return 2
+    if not 0.0 <= args.model_mismatch < 1.0:
+        print('ehra sweep: error: --model-mismatch must be in [0, 1)', file=sys.stderr)
+        return 2
+    result = run_sweep(args.scenarios, args.seed, duration_s=args.duration, controllers=tuple(args.controllers),
+                       workers=args.workers, shard_scenarios=args.shard_scenarios,
+                       ranges=SweepRanges(model_mismatch_fraction=args.model_mismatch),
+                       progress=not args.no_progress)
+    print(summary_table(result))
+    if args.out:
+        for path in write_results(result, args.out):
+            print(f'written: {path}')
+        if not args.no_plots:
+            try:
+                written = write_plots(result, args.out)
+            except ImportError as exc:
+                print(f'ehra sweep: plots skipped, matplotlib is not importable ({exc})', file=sys.stderr)
+            else:
+                for path in written:
+                    print(f'written: {path}')
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='ehra', description=__doc__.split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
@@ -213,6 +243,25 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--json', action='store_true', help='JSON list of per-run metrics')
     sim.add_argument('--workers', type=int, default=None, help='processes for --table (default: cores)')
     sim.set_defaults(func=cmd_sim)
+    from .sweep.vectorised import LANE_CONTROLLERS
+
+    sweep = sub.add_parser('sweep', help='Monte Carlo sweep of random scenarios, vectorised in-process (no ROS)')
+    sweep.add_argument('--scenarios', type=int, default=100, metavar='N', help='random scenarios (default 100)')
+    sweep.add_argument('--seed', type=int, default=0, metavar='S', help='seed; scenario i depends on (S, i) only')
+    sweep.add_argument('--workers', type=int, default=None, metavar='W', help='processes (default: cores; 1: in-process)')
+    sweep.add_argument('--out', default=None, metavar='DIR',
+                       help='write sweep_results.csv, summary, meta and PNG plots into DIR (default: print only)')
+    sweep.add_argument('--duration', type=float, default=20.0, metavar='S', help='simulated time per run [s]')
+    sweep.add_argument('--controllers', nargs='+', choices=tuple(LANE_CONTROLLERS), default=list(LANE_CONTROLLERS),
+                       metavar='NAME', help=f'controllers to run on every scenario (default all: '
+                                            f'{" ".join(LANE_CONTROLLERS)})')
+    sweep.add_argument('--model-mismatch', type=float, default=0.2, metavar='FRACTION',
+                       help='controller-model J, B, beta_e, k_t, C0 scaled by U(1-F, 1+F) (default 0.2)')
+    sweep.add_argument('--shard-scenarios', type=int, default=None, metavar='K',
+                       help='scenarios per shard (default: N / workers, at most 500)')
+    sweep.add_argument('--no-plots', action='store_true', help='with --out: CSV and summary only')
+    sweep.add_argument('--no-progress', action='store_true', help='no progress bar on stderr')
+    sweep.set_defaults(func=cmd_sweep)
     nuio = sub.add_parser('nuio', help='design the NUIO (rank test, LMIs) and compare with the paper')
     nuio.add_argument('--json', action='store_true')
     nuio.set_defaults(func=cmd_nuio)

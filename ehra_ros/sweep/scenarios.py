@@ -1,0 +1,180 @@
+"""Reproducible random scenarios of the Monte Carlo sweep.
+
+Scenario ``i`` of seed ``S`` is drawn from ``numpy.random.SeedSequence([S, i])`` alone, so it
+does not depend on how many scenarios are drawn or how they are sharded.  Each part of a
+scenario (fault class, sensor fault, leakage, disturbance, model mismatch) uses its own
+child stream of that sequence, so adding a fault class to the draw changes the class choice
+and nothing else.
+
+Every ``SweepScenario`` is an ordinary core ``Scenario`` plus the controller's model of the
+rig (``PlantParameters`` with J, B, beta_e, k_t, C0 mismatched), so
+``SweepScenario.rig_config(controller, base)`` gives a ``RigConfig`` that the scalar
+``core.runner.run`` executes: the reference the vectorised runner is tested against.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.config import RigConfig
+from ..core.parameters import PlantParameters
+from ..core.plant import check_step
+from ..core.scenario import DisturbanceSpec, LeakageSpec, Scenario, SensorFaultSpec, SineReference
+
+#: Controller-model parameters that are mismatched against the true plant (field names).
+MISMATCHED_MODEL_FIELDS = ('inertia_kg_m2', 'viscous_friction_N_m_s_rad', 'bulk_modulus_Pa',
+                           'valve_gain_m3_s_V_sqrtPa', 'nominal_leakage_m5_N_s')
+
+#: The fault class of a scenario without any sensor fault.
+NO_SENSOR_FAULT = 'none'
+
+
+@dataclass(frozen=True)
+class SweepRanges:
+    """What is drawn and from where (uniform draws; onsets as fractions of the duration)."""
+
+    fault_free_probability: float = 0.15        # no fault of any kind (false-alarm rate)
+    no_sensor_fault_probability: float = 0.2    # of the others: actuator faults only
+    leakage_probability: float = 0.5
+    disturbance_probability: float = 0.5
+    sensor_fault_onset_fraction: tuple = (0.15, 0.6)
+    zeta_offset_deg_s: tuple = (2.0, 20.0)      # |offset| of zeta; the sign is drawn too
+    zeta_amplitude_deg_s: tuple = (0.0, 2.0)
+    zeta_frequency_hz: tuple = (0.1, 1.0)
+    sensor_fault_decay_rate_per_s: tuple = (0.2, 2.0)
+    leakage_onset_fraction: tuple = (0.1, 0.8)
+    #: Ct0 as a fraction of the ABTSMC projection law's leakage bound (max_leakage_coefficient).
+    leakage_fraction_of_bound: tuple = (0.2, 1.0)
+    leakage_growth_rate_per_s: tuple = (2.0, 20.0)
+    disturbance_onset_fraction: tuple = (0.0, 0.5)
+    disturbance_viscous_gain_per_s: tuple = (0.0, 10.0)
+    disturbance_coulomb_rad_s2: tuple = (0.0, 3.0)
+    #: each of MISMATCHED_MODEL_FIELDS is scaled by a factor uniform in [1 - m, 1 + m]
+    model_mismatch_fraction: float = 0.2
+
+
+@dataclass(frozen=True)
+class SweepScenario:
+    """One random scenario: a core Scenario and the controller's model of the rig."""
+
+    index: int
+    seed: int
+    fault_class: str                  # NO_SENSOR_FAULT or a key of SENSOR_FAULT_CLASSES
+    fault_free: bool                  # no sensor, leakage or disturbance fault at all
+    scenario: Scenario
+    controller_model: PlantParameters
+    model_factors: tuple              # ((field, factor), ...) controller model / true value
+
+    @property
+    def sensor_fault_onset_s(self) -> float | None:
+        fault = self.scenario.sensor_fault
+        return None if fault is None else fault.onset_s
+
+    def rig_config(self, controller_type: str, base: RigConfig) -> RigConfig:
+        """The scalar runner's configuration of this scenario with one controller."""
+        controller = dataclasses.replace(base.controller, controller_type=controller_type,
+                                         model=self.controller_model)
+        return dataclasses.replace(base, scenario=self.scenario, controller=controller)
+
+    def describe(self) -> dict:
+        """Flat scalar description (CSV columns): fault parameters and model factors."""
+        s = self.scenario
+        row = {'scenario': self.index, 'fault_class': self.fault_class, 'fault_free': self.fault_free}
+        sf, lk, ds = s.sensor_fault, s.leakage, s.disturbance
+        row.update(sensor_fault_onset_s=None if sf is None else sf.onset_s,
+                   zeta_offset_deg_s=None if sf is None else sf.zeta_offset_deg_s,
+                   zeta_amplitude_deg_s=None if sf is None else sf.zeta_amplitude_deg_s,
+                   zeta_frequency_hz=None if sf is None else sf.zeta_frequency_hz,
+                   sensor_fault_decay_rate_per_s=None if sf is None else sf.decay_rate_per_s,
+                   leakage_onset_s=None if lk is None else lk.onset_s,
+                   leakage_coefficient_m4_sqrtN_s=None if lk is None else lk.coefficient_m4_sqrtN_s,
+                   leakage_growth_rate_per_s=None if lk is None else lk.growth_rate_per_s,
+                   disturbance_onset_s=None if ds is None else ds.onset_s,
+                   disturbance_viscous_gain_per_s=None if ds is None else ds.viscous_gain_per_s,
+                   disturbance_coulomb_rad_s2=None if ds is None else ds.coulomb_rad_s2)
+        row.update({f'model_factor_{name}': factor for name, factor in self.model_factors})
+        return row
+
+
+def _uniform(rng: np.random.Generator, bounds) -> float:
+    low, high = bounds
+    return float(rng.uniform(low, high))
+
+
+def _draw_sensor_fault(rng: np.random.Generator, duration_s: float, ranges: SweepRanges) -> dict:
+    """Eq 7 position-sensor fault f_s' = -k_s f_s + zeta(t)."""
+    sign = 1.0 if rng.random() < 0.5 else -1.0
+    return {'sensor_fault': SensorFaultSpec(
+        onset_s=_uniform(rng, ranges.sensor_fault_onset_fraction) * duration_s,
+        decay_rate_per_s=_uniform(rng, ranges.sensor_fault_decay_rate_per_s),
+        zeta_offset_deg_s=sign * _uniform(rng, ranges.zeta_offset_deg_s),
+        zeta_amplitude_deg_s=_uniform(rng, ranges.zeta_amplitude_deg_s),
+        zeta_frequency_hz=_uniform(rng, ranges.zeta_frequency_hz))}
+
+
+#: Sensor fault classes the generator draws from (name -> draw(rng, duration_s, ranges) giving
+#: Scenario fields); the vectorised injector supports each of them.
+SENSOR_FAULT_CLASSES = {'sensor_fault': _draw_sensor_fault}
+
+#: Child streams of a scenario's SeedSequence, one per part (fixed order).
+_STREAMS = ('class', 'sensor', 'leakage', 'disturbance', 'model')
+
+
+def draw_scenario(seed: int, index: int, duration_s: float, reference: SineReference,
+                  controller_model: PlantParameters, plant: PlantParameters, control_period_s: float,
+                  max_leakage_coefficient: float, ranges: SweepRanges = SweepRanges()) -> SweepScenario:
+    """Scenario ``index`` of ``seed`` (independent of every other index)."""
+    streams = dict(zip(_STREAMS, (np.random.default_rng(s) for s in
+                                  np.random.SeedSequence([seed, index]).spawn(len(_STREAMS)))))
+    pick = streams['class']
+    fault_free = bool(pick.random() < ranges.fault_free_probability)
+    fields = {}
+    fault_class = NO_SENSOR_FAULT
+    if not fault_free:
+        if pick.random() >= ranges.no_sensor_fault_probability:
+            names = sorted(SENSOR_FAULT_CLASSES)
+            fault_class = names[int(pick.integers(len(names)))]
+            fields.update(SENSOR_FAULT_CLASSES[fault_class](streams['sensor'], duration_s, ranges))
+        has_leakage = pick.random() < ranges.leakage_probability
+        has_disturbance = pick.random() < ranges.disturbance_probability
+        if has_leakage:
+            rng = streams['leakage']
+            fields['leakage'] = LeakageSpec(
+                onset_s=_uniform(rng, ranges.leakage_onset_fraction) * duration_s,
+                coefficient_m4_sqrtN_s=_uniform(rng, ranges.leakage_fraction_of_bound) * max_leakage_coefficient,
+                growth_rate_per_s=_uniform(rng, ranges.leakage_growth_rate_per_s))
+            # The scalar plant re-checks RK4 stability when the leakage grows: reject here instead.
+            check_step(plant, control_period_s, fields['leakage'].coefficient_m4_sqrtN_s)
+        if has_disturbance:
+            rng = streams['disturbance']
+            fields['disturbance'] = DisturbanceSpec(
+                onset_s=_uniform(rng, ranges.disturbance_onset_fraction) * duration_s,
+                viscous_gain_per_s=_uniform(rng, ranges.disturbance_viscous_gain_per_s),
+                coulomb_rad_s2=_uniform(rng, ranges.disturbance_coulomb_rad_s2))
+        fault_free = not fields
+    rng = streams['model']
+    m = ranges.model_mismatch_fraction
+    factors = tuple((name, float(rng.uniform(1.0 - m, 1.0 + m))) for name in MISMATCHED_MODEL_FIELDS)
+    model = dataclasses.replace(controller_model, **{name: getattr(controller_model, name) * factor
+                                                     for name, factor in factors})
+    parts = ', '.join(k for k in ('sensor_fault', 'leakage', 'disturbance') if k in fields) or 'fault-free'
+    scenario = Scenario(name=f'sweep_s{seed}_{index}', duration_s=float(duration_s), reference=reference,
+                        description=f'Monte Carlo sweep seed {seed}, scenario {index}: {parts}', **fields)
+    return SweepScenario(index=index, seed=seed, fault_class=fault_class, fault_free=fault_free,
+                         scenario=scenario, controller_model=model, model_factors=factors)
+
+
+def generate_scenarios(seed: int, indices, duration_s: float, base: RigConfig,
+                       ranges: SweepRanges = SweepRanges()) -> list[SweepScenario]:
+    """The scenarios ``indices`` of ``seed`` on the base configuration (its plant, reference,
+    controller gains and nominal controller model)."""
+    reference = base.scenario.reference
+    bound = base.controller.backstepping.max_leakage_coefficient
+    return [draw_scenario(seed, int(i), duration_s, reference, base.controller.model, base.plant,
+                          base.control_period_s, bound, ranges) for i in indices]
+
+
+__all__ = ['MISMATCHED_MODEL_FIELDS', 'NO_SENSOR_FAULT', 'SENSOR_FAULT_CLASSES',
+           'SweepRanges', 'SweepScenario', 'draw_scenario', 'generate_scenarios']

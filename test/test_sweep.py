@@ -1,0 +1,203 @@
+"""Monte Carlo sweep: the vectorised lanes equal the scalar runner; scenarios are reproducible;
+sharding does not change results; metrics, files and the CLI."""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from ehra_ros.core.config import load_rig_config
+from ehra_ros.core.controllers import CONTROLLER_TYPES
+from ehra_ros.core.nuio_design import cached_design
+from ehra_ros.core.runner import TRACE_FIELDS, run
+from ehra_ros.sweep.scenarios import MISMATCHED_MODEL_FIELDS, SweepRanges, generate_scenarios
+from ehra_ros.sweep.study import lane_rows, run_shard, run_sweep, summary_table, write_results, ShardTask
+from ehra_ros.sweep.vectorised import LANE_CONTROLLERS, run_lanes
+
+TOLERANCE = 1e-9          # relative to max(1, |scalar value|), per sample
+EQUALITY_DURATION_S = 3.0
+SEED = 7
+
+
+@pytest.fixture(scope='module')
+def base():
+    return load_rig_config()
+
+
+@pytest.fixture(scope='module')
+def design(base):
+    return cached_design(base.nuio_design)
+
+
+def _pick_varied(base, seed, duration_s, count=6):
+    """Scenario indices covering fault-free, sensor fault, leakage and disturbance scenarios."""
+    drawn = generate_scenarios(seed, range(40), duration_s, base)
+    wanted = [lambda s: s.fault_free,
+              lambda s: s.scenario.sensor_fault is not None and s.scenario.leakage is not None,
+              lambda s: s.scenario.sensor_fault is not None and s.scenario.disturbance is not None,
+              lambda s: s.scenario.sensor_fault is None and not s.fault_free,
+              lambda s: all(getattr(s.scenario, k) is not None for k in ('sensor_fault', 'leakage', 'disturbance')),
+              lambda s: s.scenario.sensor_fault is not None]
+    chosen = []
+    for want in wanted[:count]:
+        chosen.append(next(s for s in drawn if want(s) and s not in chosen))
+    return chosen
+
+
+def _max_relative_difference(scalar, vector):
+    scalar = np.asarray(scalar, dtype=float)
+    return float(np.max(np.abs(scalar - vector) / np.maximum(1.0, np.abs(scalar))))
+
+
+def _check_equal(scenarios, base, design, controllers):
+    lanes = run_lanes(scenarios, controllers, base, design, record=True)
+    worst = 0.0
+    for s, sc in enumerate(scenarios):
+        for c, controller in enumerate(controllers):
+            scalar = run(sc.rig_config(controller, base))
+            assert len(scalar.trace['time_s']) == lanes.samples
+            for name in TRACE_FIELDS:
+                difference = _max_relative_difference(scalar.trace[name], lanes.trace[name][:, s, c])
+                assert difference <= TOLERANCE, (sc.index, controller, name, difference)
+                worst = max(worst, difference)
+            m = scalar.metrics
+            for name in ('l2_error_deg', 'iae_deg_s', 'max_abs_error_deg', 'max_abs_command_V'):
+                assert lanes.metrics[name][s, c] == pytest.approx(getattr(m, name), rel=TOLERANCE, abs=TOLERANCE)
+            detection = lanes.metrics['detection_time_s'][s, c]
+            assert (m.detection_time_s is None) == math.isnan(detection)
+            if m.detection_time_s is not None:
+                assert detection == pytest.approx(m.detection_time_s, abs=1e-12)
+            assert lanes.metrics['false_alarms_before_onset'][s, c] == m.false_alarms_before_onset
+            rmse = lanes.metrics['fault_estimate_rmse_deg'][s, c]
+            if m.fault_estimate_rmse_deg is None:
+                assert math.isnan(rmse)
+            else:
+                assert rmse == pytest.approx(m.fault_estimate_rmse_deg, rel=TOLERANCE, abs=TOLERANCE)
+    return lanes, worst
+
+
+def test_every_core_controller_is_vectorised():
+    assert set(CONTROLLER_TYPES) <= set(LANE_CONTROLLERS)
+
+
+def test_vectorised_lanes_equal_scalar_runner(base, design):
+    """Every controller on six scenarios (fault-free, sensor fault with leakage / disturbance,
+    actuator faults only, all three) with faults starting inside the 3 s."""
+    scenarios = _pick_varied(base, SEED, EQUALITY_DURATION_S)
+    onsets = [sc.sensor_fault_onset_s for sc in scenarios if sc.sensor_fault_onset_s is not None]
+    assert onsets and max(onsets) < EQUALITY_DURATION_S
+    lanes, worst = _check_equal(scenarios, base, design, tuple(LANE_CONTROLLERS))
+    # The runs are not trivial: faults were detected, and the mismatch matters.
+    assert np.isfinite(lanes.metrics['detection_time_s']).sum() >= len(LANE_CONTROLLERS) * 2
+    print(f'max relative difference vectorised vs scalar: {worst:.2e}')
+
+
+def test_vectorised_equals_scalar_with_computation_delay(base, design):
+    delayed = dataclasses.replace(base, controller=dataclasses.replace(base.controller, computation_delay_steps=1))
+    scenarios = _pick_varied(delayed, SEED + 1, 2.0, count=2)
+    _check_equal(scenarios, delayed, design, tuple(LANE_CONTROLLERS))
+
+
+def test_scenarios_are_reproducible_and_independent_of_the_count(base):
+    whole = generate_scenarios(3, range(30), 20.0, base)
+    some = generate_scenarios(3, [4, 17], 20.0, base)
+    assert some == [whole[4], whole[17]]
+    other = generate_scenarios(4, [4], 20.0, base)
+    assert other[0].model_factors != whole[4].model_factors
+
+
+def test_scenario_draws_cover_the_ranges(base):
+    ranges = SweepRanges()
+    drawn = generate_scenarios(11, range(300), 10.0, base, ranges)
+    nominal = base.controller.model
+    factors = np.array([[getattr(sc.controller_model, f) / getattr(nominal, f) for f in MISMATCHED_MODEL_FIELDS]
+                        for sc in drawn])
+    assert np.all(np.abs(factors - 1.0) <= ranges.model_mismatch_fraction + 1e-12)
+    assert np.abs(factors - 1.0).max() > 0.9 * ranges.model_mismatch_fraction
+    fault_free = [sc for sc in drawn if sc.fault_free]
+    assert 0 < len(fault_free) < len(drawn) / 2
+    assert all(sc.scenario.sensor_fault is None and sc.scenario.leakage is None and sc.scenario.disturbance is None
+               for sc in fault_free)
+    onsets = np.array([sc.sensor_fault_onset_s for sc in drawn if sc.sensor_fault_onset_s is not None])
+    low, high = ranges.sensor_fault_onset_fraction
+    assert np.all((onsets >= low * 10.0) & (onsets <= high * 10.0))
+    bound = base.controller.backstepping.max_leakage_coefficient
+    leaks = [sc.scenario.leakage.coefficient_m4_sqrtN_s for sc in drawn if sc.scenario.leakage is not None]
+    assert leaks and max(leaks) <= bound
+    # Scalar-runnable: the same object the runner takes.
+    config = drawn[0].rig_config('pid', base)
+    assert config.scenario is drawn[0].scenario and config.controller.model is drawn[0].controller_model
+
+
+def test_sharded_sweep_equals_one_shard(base):
+    kwargs = dict(duration_s=0.3, controllers=('pid', 'abtsmc'), base=base, progress=False)
+    single = run_sweep(5, SEED, workers=1, **kwargs)
+    sharded = run_sweep(5, SEED, workers=2, shard_scenarios=2, **kwargs)
+    assert sharded.shards == 3 and single.shards == 1
+    assert len(single.rows) == 5 * 2
+    assert single.rows == sharded.rows
+
+
+def test_lane_rows_fdi_bookkeeping(base, design):
+    """Missed detections, false alarms and delays follow from the detection times."""
+    scenarios = generate_scenarios(SEED, range(8), 2.0, base)
+    task = ShardTask(0, SEED, tuple(range(8)), 2.0, ('pidc',), base, design)
+    result = run_shard(task)
+    rows = lane_rows(result, base.fdi.threshold_deg)
+    assert [r['scenario'] for r in rows] == [sc.index for sc in scenarios]
+    for row, sc in zip(rows, scenarios):
+        onset = sc.sensor_fault_onset_s
+        detected = row['detection_time_s'] is not None
+        assert row['missed_detection'] == (onset is not None and not detected)
+        assert row['false_alarm'] == (onset is None and detected)
+        if onset is not None and detected:
+            assert row['detection_delay_s'] == pytest.approx(row['detection_time_s'] - onset)
+            assert row['detection_delay_s'] >= 0.0
+
+
+def test_summary_files_and_cli(base, tmp_path, capsys):
+    from ehra_ros.cli import main
+
+    out = tmp_path / 'sweep'
+    status = main(['sweep', '--scenarios', '4', '--seed', '2', '--duration', '0.2', '--workers', '1',
+                   '--controllers', 'pid', 'tsmc', '--out', str(out), '--no-progress'])
+    assert status == 0
+    printed = capsys.readouterr().out
+    assert 'Monte Carlo sweep: seed 2, 4 scenarios x 2 controllers' in printed
+    assert 'pid ' in printed and 'tsmc ' in printed
+    with (out / 'sweep_results.csv').open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 4 * 2
+    assert {r['controller'] for r in rows} == {'pid', 'tsmc'}
+    assert all(float(r['l2_error_deg']) > 0.0 for r in rows)
+    assert (out / 'sweep_summary.txt').read_text().startswith('Monte Carlo sweep')
+    pytest.importorskip('matplotlib')
+    for name in ('sweep_error_cdf.png', 'sweep_detection_delay.png'):
+        assert (out / name).stat().st_size > 1000
+
+
+def test_summary_counts_false_alarms_and_misses(base):
+    """summary_table counts from the rows: a fabricated result with known flags."""
+    from ehra_ros.sweep.study import SweepResult
+
+    def row(controller, fault_free, onset, detection, crossing):
+        return dict(controller=controller, fault_free=fault_free, fault_class='none' if onset is None else 'x',
+                    sensor_fault_onset_s=onset, detection_time_s=detection, true_fault_crossing_s=crossing,
+                    detection_delay_s=None if onset is None or detection is None else detection - onset,
+                    delay_after_crossing_s=None if crossing is None or detection is None else detection - crossing,
+                    missed_detection=onset is not None and detection is None,
+                    false_alarm=onset is None and detection is not None, false_alarms_before_onset=0,
+                    l2_error_deg=1.0, min_angle_rad=0.0, max_angle_rad=0.1, finite=True)
+
+    rows = [row('pid', True, None, 1.0, None), row('pid', True, None, None, None),
+            row('pid', False, 1.0, 1.5, 1.4), row('pid', False, 1.0, None, 1.2), row('pid', False, 1.0, None, None)]
+    result = SweepResult(seed=0, scenarios=5, duration_s=2.0, control_period_s=1e-3, controllers=('pid',),
+                         threshold_deg=5.0, rows=rows, wall_s=1.0, cpu_s=1.0, workers=1, shards=1)
+    text = summary_table(result)
+    line = next(l for l in text.splitlines()[8:] if l.startswith('pid'))
+    assert '2/3' in line            # missed of the three faulty runs
+    assert '1/2' in line            # missed of the two whose |f_s| reached chi; 1 of 2 fault-free flagged
+    assert '(50.0%)' in line
