@@ -9,6 +9,7 @@
     ehra bag reindex BAG
     ehra bench [--json] [--repeat N] [--graph-repeat N] [--duration S] [--update-readme]
     ehra faults [--json] [--update-readme] [--workers N]
+    ehra robustness [--cases ...] [--controllers ...] [--corners ...] [--no-noise] [--delay N] [--update-readme]
 """
 from __future__ import annotations
 
@@ -24,9 +25,10 @@ from .core.parameters import ConfigError
 CASES = (1, 2, 3)
 TABLE_NOTE = """\
 L2 = sqrt(mean(e^2)) of the TRUE angle error over the whole run, as the paper defines it.
-The NUIO-based controllers follow the faulty sensor until |f_s_hat| reaches the 5 deg
-threshold (~0.62 s after the 4 s onset); that window alone contributes ~0.44 deg, so the
-paper's 0.24-0.49 deg cannot be reached under this metric.  See README, 'Paper vs ours'."""
+The paper's NUIO-based controllers follow the faulty sensor until |f_s_hat| reaches the
+5 deg threshold (~0.62 s after the 4 s onset); that window alone contributes ~0.44 deg, so
+the paper's 0.24-0.49 deg cannot be reached by them under this metric.  flow_ftc (ours,
+not in the paper) uses the NUIO angle all the time.  See README, 'Paper vs ours'."""
 
 
 def _run_one(job):
@@ -201,6 +203,25 @@ def cmd_faults(args) -> int:
     return 0 if all_finite(result) else 1
 
 
+def cmd_robustness(args) -> int:
+    from dataclasses import asdict
+
+    from .bench.suite import replace_readme_section
+    from .core import robustness
+
+    conditions = robustness.StudyConditions(fraction=args.fraction, delay_steps=args.delay,
+                                            noise_seed=None if args.no_noise else args.seed)
+    progress = None if args.json else (
+        lambda done, total: print(f'\rrobustness: {done}/{total} runs', end='' if done < total else '\n',
+                                  file=sys.stderr, flush=True))
+    rows = robustness.run_study(args.cases, args.controllers, args.corners, conditions, args.workers, progress)
+    table = robustness.format_markdown(rows)
+    print(json.dumps([asdict(r) for r in rows], indent=1, default=str) if args.json else table)
+    if args.update_readme:
+        replace_readme_section(table, robustness.README_START, robustness.README_END)
+    return 0
+
+
 def cmd_sweep(args) -> int:
     """Monte Carlo sweep: random scenarios x controllers, vectorised, sharded over processes."""
     from .sweep.scenarios import SweepRanges
@@ -239,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--controller', choices=CONTROLLER_TYPES, default='abtsmc')
     sim.add_argument('--control-period', type=float, default=None, metavar='S',
                      help='control period [s] (default: config/rig.yaml, 0.001)')
-    sim.add_argument('--table', action='store_true', help='all 3 cases x 4 controllers beside the paper')
+    sim.add_argument('--table', action='store_true', help='all 3 cases x 5 controllers (the paper\'s 4 and flow_ftc) beside the paper')
     sim.add_argument('--json', action='store_true', help='JSON list of per-run metrics')
     sim.add_argument('--workers', type=int, default=None, help='processes for --table (default: cores)')
     sim.set_defaults(func=cmd_sim)
@@ -314,6 +335,21 @@ def build_parser() -> argparse.ArgumentParser:
     faults.add_argument('--update-readme', action='store_true', help="rewrite README.md's fault-classes table")
     faults.add_argument('--workers', type=int, default=None, help='processes (default: cores)')
     faults.set_defaults(func=cmd_faults)
+    from .core import robustness
+
+    robust = sub.add_parser('robustness', help='every controller under sensor noise, a computation delay and '
+                            '+-20%% model error (in-process)')
+    robust.add_argument('--cases', nargs='+', default=list(robustness.CASES), choices=robustness.CASES)
+    robust.add_argument('--controllers', nargs='+', default=list(CONTROLLER_TYPES), choices=CONTROLLER_TYPES)
+    robust.add_argument('--corners', nargs='+', default=list(robustness.CORNERS), choices=list(robustness.CORNERS))
+    robust.add_argument('--fraction', type=float, default=0.2, help='relative model error at a corner (0.2 = 20%%)')
+    robust.add_argument('--delay', type=int, default=1, help='computation delay [control periods]')
+    robust.add_argument('--seed', type=int, default=1, help='seed of the sensor noise')
+    robust.add_argument('--no-noise', action='store_true', help='no sensor noise')
+    robust.add_argument('--workers', type=int, default=None, help='processes (default: cores)')
+    robust.add_argument('--json', action='store_true', help='JSON list of the runs')
+    robust.add_argument('--update-readme', action='store_true', help="rewrite README.md's robustness table")
+    robust.set_defaults(func=cmd_robustness)
     from .bench import suite
 
     bench = sub.add_parser('bench', help='speed and memory figures (ring, graph, in-process) in one run')

@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ..core.metrics import CONTROLLER_ORDER
+
 ROOT = Path(__file__).resolve().parents[2]
 RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
 TARGETS = {'graph_rtf_with_recorder': 1.5, 'ratio_with_recorder': 1.5, 'ratio_without_recorder': 1.3,
@@ -146,7 +148,7 @@ def markdown(result: dict) -> str:
         ('in-process 20 s case, 1 ms control', f'{result["in_process_case_1ms_s"]:.2f} s', '',
          f'<= {t["in_process_case_s"]} s'),
         ('in-process 20 s case, 0.1 ms control', f'{result["in_process_case_0p1ms_s"]:.2f} s', '', ''),
-        ('`ehra sim --table` (12 runs)', f'{result["sim_table_s"]:.1f} s', '', f'<= {t["sim_table_s"]} s'),
+        (f'`ehra sim --table` ({3 * len(CONTROLLER_ORDER)} runs)', f'{result["sim_table_s"]:.1f} s', '', f'<= {t["sim_table_s"]} s'),
         ('peak RSS per node (with recorder)', ', '.join(f'{k} {v:.0f} MiB' for k, v in sorted(g['peak_rss_MiB'].items())),
          '', ''),
     ]

@@ -1,0 +1,149 @@
+"""flow_ftc (issue 7): accuracy on the paper cases, robustness to noise, delay and model
+error, the computation delay itself, the linear stability margins, and the graph."""
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ehra_ros.core import robustness, runner, stability
+from ehra_ros.core.config import load_rig_config
+from ehra_ros.core.controllers import ControllerConfig, FlowFtcParameters, make_controller
+from ehra_ros.core.observer import FdiOutput
+from ehra_ros.core.parameters import ConfigError
+from ehra_ros.core.plant import SensorSample
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize('case', ['case1', 'case2', 'case3'])
+def test_paper_cases_within_a_hundredth_of_a_degree(case):
+    metrics = runner.run_case(case, 'flow_ftc').metrics
+    assert metrics.l2_error_deg <= 0.01
+    assert metrics.max_abs_command_V <= 10.0
+    assert metrics.detection_time_s is not None  # the FDI still reports the fault
+
+
+@pytest.mark.parametrize('corner', ['all +20%', 'all -20%', 'J+ B- beta+ k_t- C0+'])
+@pytest.mark.parametrize('case', ['case1', 'case3'])
+def test_noise_delay_and_model_error_stay_within_five_hundredths(case, corner):
+    row = robustness.run_one((case, 'flow_ftc', corner, robustness.StudyConditions()))
+    assert row.l2_error_deg <= 0.05, row
+    assert row.max_abs_command_V <= 10.0
+    assert row.false_alarms == 0
+
+
+def test_no_false_alarm_without_a_sensor_fault():
+    row = robustness.run_one((robustness.FAULT_FREE, 'flow_ftc', 'all -20%', robustness.StudyConditions()))
+    assert row.false_alarms == 0 and row.detection_time_s is None
+    assert row.l2_error_deg <= 0.05
+
+
+def test_study_config_applies_noise_delay_and_mismatch():
+    config = robustness.study_config('case2', 'tsmc', 'J+ B- beta+ k_t- C0+')
+    nominal = load_rig_config('case2', 'tsmc')
+    assert config.controller.computation_delay_steps == 1
+    assert config.scenario.sensor_noise is not None and config.scenario.sensor_noise.seed == 1
+    assert config.controller.model.inertia_kg_m2 == pytest.approx(1.2 * nominal.controller.model.inertia_kg_m2)
+    assert config.controller.model.valve_gain_m3_s_V_sqrtPa == pytest.approx(
+        0.8 * nominal.controller.model.valve_gain_m3_s_V_sqrtPa)
+    assert config.plant == nominal.plant  # only the controller's model is wrong
+    free = robustness.study_config(robustness.FAULT_FREE, 'tsmc', 'nominal')
+    assert free.scenario.sensor_fault is None and free.scenario.leakage is not None
+
+
+def _sample(k):
+    return SensorSample(k * 1e-3, 0.01 * k, 0.1, 5.05e6 + 1e3 * k, 5.05e6 - 1e3 * k)
+
+
+def _fdi(k):
+    return FdiOutput(k * 1e-3, 0.01 * k, 0.0, False, 0.01 * k, True)
+
+
+def test_computation_delay_shifts_the_commands_by_whole_periods():
+    reference = (0.1, 0.2, 0.0, 0.0)
+    plain = make_controller(ControllerConfig(controller_type='flow_ftc'), 1e-3)
+    delayed = make_controller(ControllerConfig(controller_type='flow_ftc', computation_delay_steps=2), 1e-3)
+    undelayed = [plain.compute(_sample(k), _fdi(k), reference) for k in range(10)]
+    shifted = [delayed.compute(_sample(k), _fdi(k), reference) for k in range(10)]
+    assert shifted[:2] == [0.0, 0.0]
+    assert shifted[2:] == undelayed[:8]
+    assert len(set(undelayed)) > 5  # the commands do change from step to step
+
+
+@pytest.mark.parametrize('delay', [-1, 101, 1.5, True])
+def test_out_of_range_delay_is_a_config_error(delay):
+    with pytest.raises(ConfigError, match='computation_delay_steps'):
+        make_controller(ControllerConfig(controller_type='flow_ftc', computation_delay_steps=delay), 1e-3)
+
+
+def test_out_of_range_gain_names_the_parameter():
+    with pytest.raises(ConfigError, match='position_error_gain_per_s'):
+        FlowFtcParameters(position_error_gain_per_s=0.0)
+
+
+def _simulated_l2(gain_scale: float, delay_steps: int, duration_s: float = 2.0) -> float:
+    config = load_rig_config('case1', 'flow_ftc')
+    gains = config.controller.flow_ftc
+    gains = dataclasses.replace(gains, position_error_gain_per_s=gains.position_error_gain_per_s * gain_scale,
+                                position_integral_gain_per_s2=gains.position_integral_gain_per_s2 * gain_scale)
+    config = dataclasses.replace(
+        config, scenario=dataclasses.replace(config.scenario, duration_s=duration_s),
+        controller=dataclasses.replace(config.controller, flow_ftc=gains, computation_delay_steps=delay_steps))
+    return runner.run(config).metrics.l2_error_deg
+
+
+@pytest.mark.parametrize('delay_steps', [0, 1])
+def test_linear_gain_margin_predicts_where_the_simulation_goes_unstable(delay_steps):
+    config = load_rig_config('case1', 'flow_ftc')
+    margin = stability.gain_margin(config.plant, config.controller.model, config.controller.flow_ftc,
+                                   config.control_period_s, delay_steps)
+    assert margin > 2.0  # the documented margin of the shipped gains
+    assert _simulated_l2(0.8 * margin, delay_steps) < 0.01
+    assert _simulated_l2(1.25 * margin, delay_steps) > 0.1
+
+
+def test_shipped_gains_keep_a_margin_over_the_mismatch_box():
+    """Gain margin >= 2 with 0-4 periods of delay, and stable for every corner's model."""
+    config = load_rig_config('case1', 'flow_ftc')
+    gains, period = config.controller.flow_ftc, config.control_period_s
+    for delay in range(5):
+        assert stability.gain_margin(config.plant, config.controller.model, gains, period, delay) >= 2.0
+    for corner in robustness.CORNERS:
+        model = robustness.study_config('case1', 'flow_ftc', corner).controller.model
+        assert stability.spectral_radius(config.plant, model, gains, period, 1) < 1.0, corner
+
+
+def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
+    """A lockstep graph run of flow_ftc with sensor noise and a one-period delay, bit for bit."""
+    pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+    from ehra_ros.bag_analysis import read_bag, run_metrics
+    from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
+    from ehra_ros import topics
+
+    config_dir = tmp_path / 'config'
+    shutil.copytree(ROOT / 'config', config_dir)
+    controller_file = config_dir / 'controller.yaml'
+    text = controller_file.read_text().replace('computation_delay_steps: 0', 'computation_delay_steps: 1')
+    controller_file.write_text(text)
+    scenario = yaml.safe_load((config_dir / 'scenarios' / 'case3.yaml').read_text())
+    scenario.update(name='case3_noisy', duration_s=5.0, sensor_noise={'seed': 7})
+    scenario_file = config_dir / 'scenarios' / 'case3_noisy.yaml'
+    scenario_file.write_text(yaml.safe_dump(scenario))
+    bag = tmp_path / 'bag'
+    result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--scenario', str(scenario_file),
+                             '--controller', 'flow_ftc', '--config', str(config_dir), '--bag', str(bag)],
+                            env=localhost_ros_env(pick_free_domain_id()), capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    reference = runner.run(load_rig_config(str(scenario_file), 'flow_ftc', directory=config_dir))
+    assert reference.config.controller.computation_delay_steps == 1
+    recorded = read_bag(bag)
+    assert np.array_equal(recorded.series[topics.VALVE_COMMAND], reference.trace['command_V'])
+    assert np.array_equal(recorded.series[topics.TRUTH_STATE][:, 1], reference.trace['true_angle_rad'])
+    assert run_metrics(recorded).l2_error_deg <= 0.05
