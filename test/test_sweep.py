@@ -13,7 +13,10 @@ from ehra_ros.core.config import load_rig_config
 from ehra_ros.core.controllers import CONTROLLER_TYPES
 from ehra_ros.core.nuio_design import cached_design
 from ehra_ros.core.runner import TRACE_FIELDS, run
-from ehra_ros.sweep.scenarios import MISMATCHED_MODEL_FIELDS, SweepRanges, generate_scenarios
+from ehra_ros.core.metrics import compute_metrics
+from ehra_ros.sweep.scenarios import (MISMATCHED_MODEL_FIELDS, NO_SENSOR_FAULT, POSITION_FAULT_CLASSES,
+                                     SENSOR_FAULT_CLASSES, SweepRanges,
+                                     generate_scenarios)
 from ehra_ros.sweep.study import lane_rows, run_shard, run_sweep, summary_table, write_results, ShardTask
 from ehra_ros.sweep.vectorised import LANE_CONTROLLERS, run_lanes
 
@@ -32,15 +35,14 @@ def design(base):
     return cached_design(base.nuio_design)
 
 
-def _pick_varied(base, seed, duration_s, count=6):
-    """Scenario indices covering fault-free, sensor fault, leakage and disturbance scenarios."""
-    drawn = generate_scenarios(seed, range(40), duration_s, base)
-    wanted = [lambda s: s.fault_free,
-              lambda s: s.scenario.sensor_fault is not None and s.scenario.leakage is not None,
-              lambda s: s.scenario.sensor_fault is not None and s.scenario.disturbance is not None,
-              lambda s: s.scenario.sensor_fault is None and not s.fault_free,
-              lambda s: all(getattr(s.scenario, k) is not None for k in ('sensor_fault', 'leakage', 'disturbance')),
-              lambda s: s.scenario.sensor_fault is not None]
+def _pick_varied(base, seed, duration_s, count=None):
+    """Scenarios covering fault-free, every sensor-fault class, leakage, disturbance and noise."""
+    drawn = generate_scenarios(seed, range(80), duration_s, base)
+    wanted = [lambda s: s.fault_free and s.scenario.sensor_noise is not None,
+              lambda s: s.fault_class == 'sensor_fault' and s.scenario.leakage is not None,
+              lambda s: s.fault_class == 'sensor_fault' and s.scenario.disturbance is not None,
+              lambda s: s.fault_class == NO_SENSOR_FAULT and not s.fault_free]
+    wanted += [lambda s, c=c: s.fault_class == c for c in sorted(SENSOR_FAULT_CLASSES) if c != 'sensor_fault']
     chosen = []
     for want in wanted[:count]:
         chosen.append(next(s for s in drawn if want(s) and s not in chosen))
@@ -48,8 +50,13 @@ def _pick_varied(base, seed, duration_s, count=6):
 
 
 def _max_relative_difference(scalar, vector):
+    """max |a - b| / max(1, |a|) over the samples; NaN (dropout read-outs) must sit at the same samples."""
     scalar = np.asarray(scalar, dtype=float)
-    return float(np.max(np.abs(scalar - vector) / np.maximum(1.0, np.abs(scalar))))
+    missing = np.isnan(scalar)
+    if not np.array_equal(missing, np.isnan(vector)):
+        return math.inf
+    a, b = scalar[~missing], vector[~missing]
+    return float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(a)), initial=0.0))
 
 
 def _check_equal(scenarios, base, design, controllers):
@@ -63,7 +70,16 @@ def _check_equal(scenarios, base, design, controllers):
                 difference = _max_relative_difference(scalar.trace[name], lanes.trace[name][:, s, c])
                 assert difference <= TOLERANCE, (sc.index, controller, name, difference)
                 worst = max(worst, difference)
-            m = scalar.metrics
+            # core.metrics with the onset of the scenario's sensor-side fault (the runner knows eq 7 only).
+            tr = scalar.trace
+            m = compute_metrics(time_s=tr['time_s'], true_angle_rad=tr['true_angle_rad'],
+                                reference_rad=tr['reference_rad'], command_V=tr['command_V'],
+                                fault_flag=tr['fault_flag'], fault_estimate_rad=tr['fault_estimate_rad'],
+                                true_sensor_fault_rad=tr['true_sensor_fault_rad'],
+                                sample_period_s=base.control_period_s, sensor_fault_onset_s=sc.sensor_fault_onset_s,
+                                scenario_name=sc.scenario.name, controller=controller)
+            if sc.scenario.sensor_fault is not None:
+                assert m == scalar.metrics
             for name in ('l2_error_deg', 'iae_deg_s', 'max_abs_error_deg', 'max_abs_command_V'):
                 assert lanes.metrics[name][s, c] == pytest.approx(getattr(m, name), rel=TOLERANCE, abs=TOLERANCE)
             detection = lanes.metrics['detection_time_s'][s, c]
@@ -84,14 +100,17 @@ def test_every_core_controller_is_vectorised():
 
 
 def test_vectorised_lanes_equal_scalar_runner(base, design):
-    """Every controller on six scenarios (fault-free, sensor fault with leakage / disturbance,
-    actuator faults only, all three) with faults starting inside the 3 s."""
+    """Every controller on ten scenarios: fault-free with sensor noise, eq-7 fault with leakage /
+    disturbance, actuator faults only, and each other sensor-fault class, all inside the 3 s."""
     scenarios = _pick_varied(base, SEED, EQUALITY_DURATION_S)
+    assert {sc.fault_class for sc in scenarios} == {NO_SENSOR_FAULT, *SENSOR_FAULT_CLASSES}
+    assert any(sc.scenario.sensor_noise is not None for sc in scenarios)
     onsets = [sc.sensor_fault_onset_s for sc in scenarios if sc.sensor_fault_onset_s is not None]
     assert onsets and max(onsets) < EQUALITY_DURATION_S
     lanes, worst = _check_equal(scenarios, base, design, tuple(LANE_CONTROLLERS))
-    # The runs are not trivial: faults were detected, and the mismatch matters.
+    # The runs are not trivial: faults were detected, and some lanes saw NaN (dropout) read-outs.
     assert np.isfinite(lanes.metrics['detection_time_s']).sum() >= len(LANE_CONTROLLERS) * 2
+    assert np.isnan(lanes.trace['measured_angle_rad']).any()
     print(f'max relative difference vectorised vs scalar: {worst:.2e}')
 
 
@@ -151,7 +170,9 @@ def test_lane_rows_fdi_bookkeeping(base, design):
     for row, sc in zip(rows, scenarios):
         onset = sc.sensor_fault_onset_s
         detected = row['detection_time_s'] is not None
-        assert row['missed_detection'] == (onset is not None and not detected)
+        position_fault = sc.fault_class in POSITION_FAULT_CLASSES
+        assert row['missed_detection'] == (position_fault and not detected)
+        assert row['flagged'] == detected
         assert row['false_alarm'] == (onset is None and detected)
         if onset is not None and detected:
             assert row['detection_delay_s'] == pytest.approx(row['detection_time_s'] - onset)
@@ -184,7 +205,8 @@ def test_summary_counts_false_alarms_and_misses(base):
     from ehra_ros.sweep.study import SweepResult
 
     def row(controller, fault_free, onset, detection, crossing):
-        return dict(controller=controller, fault_free=fault_free, fault_class='none' if onset is None else 'x',
+        return dict(controller=controller, fault_free=fault_free,
+                    fault_class='none' if onset is None else 'sensor_fault', flagged=detection is not None,
                     sensor_fault_onset_s=onset, detection_time_s=detection, true_fault_crossing_s=crossing,
                     detection_delay_s=None if onset is None or detection is None else detection - onset,
                     delay_after_crossing_s=None if crossing is None or detection is None else detection - crossing,

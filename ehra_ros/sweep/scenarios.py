@@ -21,7 +21,10 @@ import numpy as np
 from ..core.config import RigConfig
 from ..core.parameters import PlantParameters
 from ..core.plant import check_step
-from ..core.scenario import DisturbanceSpec, LeakageSpec, Scenario, SensorFaultSpec, SineReference
+from ..core.scenario import (FAULT_SECTIONS, PRESSURE_CHANNELS, SEED_MAX, DisturbanceSpec, LeakageSpec,
+                             PositionBiasSpec, PositionDriftSpec, PositionNoiseBurstSpec, PositionStuckSpec,
+                             PressureBiasSpec, Scenario, SensorDropoutSpec, SensorFaultSpec, SensorNoiseSpec,
+                             SineReference)
 
 #: Controller-model parameters that are mismatched against the true plant (field names).
 MISMATCHED_MODEL_FIELDS = ('inertia_kg_m2', 'viscous_friction_N_m_s_rad', 'bulk_modulus_Pa',
@@ -29,6 +32,20 @@ MISMATCHED_MODEL_FIELDS = ('inertia_kg_m2', 'viscous_friction_N_m_s_rad', 'bulk_
 
 #: The fault class of a scenario without any sensor fault.
 NO_SENSOR_FAULT = 'none'
+
+#: Scenario sections that are sensor-side faults (their onset starts the FDI bookkeeping).
+SENSOR_FAULT_SECTIONS = ('sensor_fault', 'position_stuck', 'position_drift', 'position_bias',
+                         'position_noise_burst', 'sensor_dropout', 'pressure_bias', 'sensor_nan')
+#: Classes that offset the position reading: the NUIO's f_s_hat is meant to flag these.
+POSITION_FAULT_CLASSES = ('sensor_fault', 'position_stuck', 'position_drift', 'position_bias',
+                          'position_noise_burst')
+
+
+def sensor_fault_onset_s(scenario: Scenario) -> float | None:
+    """The earliest onset [s] of the scenario's sensor-side faults (None: no sensor fault)."""
+    onsets = [getattr(scenario, name).onset_s for name in SENSOR_FAULT_SECTIONS
+              if getattr(scenario, name, None) is not None]
+    return min(onsets) if onsets else None
 
 
 @dataclass(frozen=True)
@@ -53,6 +70,15 @@ class SweepRanges:
     disturbance_coulomb_rad_s2: tuple = (0.0, 3.0)
     #: each of MISMATCHED_MODEL_FIELDS is scaled by a factor uniform in [1 - m, 1 + m]
     model_mismatch_fraction: float = 0.2
+    #: the sensor-fault classes other than eq 7 (onsets from sensor_fault_onset_fraction)
+    window_fraction: tuple = (0.05, 0.4)        # window length of stuck, drift, bias, burst, pressure bias
+    drift_rate_deg_s: tuple = (1.0, 20.0)       # |rate|, sign drawn
+    bias_deg: tuple = (2.0, 20.0)               # |bias|, sign drawn
+    burst_std_deg: tuple = (0.5, 5.0)
+    dropout_fraction: tuple = (0.0005, 0.01)    # dropout length / run duration
+    pressure_bias_MPa: tuple = (0.05, 1.0)      # |bias|, sign and chamber drawn
+    #: run-wide sensor noise (core.scenario.SensorNoiseSpec defaults) on or off, any scenario
+    sensor_noise_probability: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -69,8 +95,7 @@ class SweepScenario:
 
     @property
     def sensor_fault_onset_s(self) -> float | None:
-        fault = self.scenario.sensor_fault
-        return None if fault is None else fault.onset_s
+        return sensor_fault_onset_s(self.scenario)
 
     def rig_config(self, controller_type: str, base: RigConfig) -> RigConfig:
         """The scalar runner's configuration of this scenario with one controller."""
@@ -79,22 +104,16 @@ class SweepScenario:
         return dataclasses.replace(base, scenario=self.scenario, controller=controller)
 
     def describe(self) -> dict:
-        """Flat scalar description (CSV columns): fault parameters and model factors."""
+        """Flat scalar description (CSV columns, the same for every scenario): every fault
+        section's fields as '<section>.<field>' (None when absent) and the model factors."""
         s = self.scenario
-        row = {'scenario': self.index, 'fault_class': self.fault_class, 'fault_free': self.fault_free}
-        sf, lk, ds = s.sensor_fault, s.leakage, s.disturbance
-        row.update(sensor_fault_onset_s=None if sf is None else sf.onset_s,
-                   zeta_offset_deg_s=None if sf is None else sf.zeta_offset_deg_s,
-                   zeta_amplitude_deg_s=None if sf is None else sf.zeta_amplitude_deg_s,
-                   zeta_frequency_hz=None if sf is None else sf.zeta_frequency_hz,
-                   sensor_fault_decay_rate_per_s=None if sf is None else sf.decay_rate_per_s,
-                   leakage_onset_s=None if lk is None else lk.onset_s,
-                   leakage_coefficient_m4_sqrtN_s=None if lk is None else lk.coefficient_m4_sqrtN_s,
-                   leakage_growth_rate_per_s=None if lk is None else lk.growth_rate_per_s,
-                   disturbance_onset_s=None if ds is None else ds.onset_s,
-                   disturbance_viscous_gain_per_s=None if ds is None else ds.viscous_gain_per_s,
-                   disturbance_coulomb_rad_s2=None if ds is None else ds.coulomb_rad_s2)
-        row.update({f'model_factor_{name}': factor for name, factor in self.model_factors})
+        row = {'scenario': self.index, 'fault_class': self.fault_class, 'fault_free': self.fault_free,
+               'sensor_noise': s.sensor_noise is not None, 'sensor_fault_onset_s': self.sensor_fault_onset_s}
+        for section, cls in FAULT_SECTIONS.items():
+            spec = getattr(s, section)
+            for f in dataclasses.fields(cls):
+                row[f'{section}.{f.name}'] = None if spec is None else getattr(spec, f.name)
+        row.update({f'model_factor.{name}': factor for name, factor in self.model_factors})
         return row
 
 
@@ -114,12 +133,58 @@ def _draw_sensor_fault(rng: np.random.Generator, duration_s: float, ranges: Swee
         zeta_frequency_hz=_uniform(rng, ranges.zeta_frequency_hz))}
 
 
-#: Sensor fault classes the generator draws from (name -> draw(rng, duration_s, ranges) giving
-#: Scenario fields); the vectorised injector supports each of them.
-SENSOR_FAULT_CLASSES = {'sensor_fault': _draw_sensor_fault}
+def _sign(rng: np.random.Generator) -> float:
+    return 1.0 if rng.random() < 0.5 else -1.0
 
-#: Child streams of a scenario's SeedSequence, one per part (fixed order).
-_STREAMS = ('class', 'sensor', 'leakage', 'disturbance', 'model')
+
+def _onset_and_window(rng, duration_s, ranges) -> dict:
+    return {'onset_s': _uniform(rng, ranges.sensor_fault_onset_fraction) * duration_s,
+            'duration_s': _uniform(rng, ranges.window_fraction) * duration_s}
+
+
+def _draw_stuck(rng, duration_s, ranges) -> dict:
+    return {'position_stuck': PositionStuckSpec(**_onset_and_window(rng, duration_s, ranges))}
+
+
+def _draw_drift(rng, duration_s, ranges) -> dict:
+    window = _onset_and_window(rng, duration_s, ranges)
+    return {'position_drift': PositionDriftSpec(**window, rate_deg_s=_sign(rng) * _uniform(rng, ranges.drift_rate_deg_s))}
+
+
+def _draw_bias(rng, duration_s, ranges) -> dict:
+    window = _onset_and_window(rng, duration_s, ranges)
+    return {'position_bias': PositionBiasSpec(**window, bias_deg=_sign(rng) * _uniform(rng, ranges.bias_deg))}
+
+
+def _draw_burst(rng, duration_s, ranges) -> dict:
+    window = _onset_and_window(rng, duration_s, ranges)
+    return {'position_noise_burst': PositionNoiseBurstSpec(**window, std_deg=_uniform(rng, ranges.burst_std_deg),
+                                                           seed=int(rng.integers(SEED_MAX)))}
+
+
+def _draw_dropout(rng, duration_s, ranges) -> dict:
+    return {'sensor_dropout': SensorDropoutSpec(
+        onset_s=_uniform(rng, ranges.sensor_fault_onset_fraction) * duration_s,
+        duration_s=_uniform(rng, ranges.dropout_fraction) * duration_s)}
+
+
+def _draw_pressure_bias(rng, duration_s, ranges) -> dict:
+    window = _onset_and_window(rng, duration_s, ranges)
+    channel = PRESSURE_CHANNELS[int(rng.integers(len(PRESSURE_CHANNELS)))]
+    return {'pressure_bias': PressureBiasSpec(**window, channel=channel,
+                                              bias_MPa=_sign(rng) * _uniform(rng, ranges.pressure_bias_MPa))}
+
+
+#: Sensor fault classes the generator draws from (name -> draw(rng, duration_s, ranges) giving
+#: Scenario fields; the name is the Scenario section it fills); the vectorised injector
+#: supports each of them.  One class (or none) per scenario, uniformly.
+SENSOR_FAULT_CLASSES = {'sensor_fault': _draw_sensor_fault, 'position_stuck': _draw_stuck,
+                        'position_drift': _draw_drift, 'position_bias': _draw_bias,
+                        'position_noise_burst': _draw_burst, 'sensor_dropout': _draw_dropout,
+                        'pressure_bias': _draw_pressure_bias}
+
+#: Child streams of a scenario's SeedSequence, one per part (fixed order; append only).
+_STREAMS = ('class', 'sensor', 'leakage', 'disturbance', 'model', 'noise')
 
 
 def draw_scenario(seed: int, index: int, duration_s: float, reference: SineReference,
@@ -153,13 +218,18 @@ def draw_scenario(seed: int, index: int, duration_s: float, reference: SineRefer
                 onset_s=_uniform(rng, ranges.disturbance_onset_fraction) * duration_s,
                 viscous_gain_per_s=_uniform(rng, ranges.disturbance_viscous_gain_per_s),
                 coulomb_rad_s2=_uniform(rng, ranges.disturbance_coulomb_rad_s2))
-        fault_free = not fields
+        fault_free = not fields      # sensor noise (drawn below) is not a fault
+    noise = streams['noise']
+    if noise.random() < ranges.sensor_noise_probability:
+        fields['sensor_noise'] = SensorNoiseSpec(seed=int(noise.integers(SEED_MAX)))
     rng = streams['model']
     m = ranges.model_mismatch_fraction
     factors = tuple((name, float(rng.uniform(1.0 - m, 1.0 + m))) for name in MISMATCHED_MODEL_FIELDS)
     model = dataclasses.replace(controller_model, **{name: getattr(controller_model, name) * factor
                                                      for name, factor in factors})
-    parts = ', '.join(k for k in ('sensor_fault', 'leakage', 'disturbance') if k in fields) or 'fault-free'
+    parts = ', '.join(k for k in fields if k != 'sensor_noise') or 'fault-free'
+    if 'sensor_noise' in fields:
+        parts += ', with sensor noise'
     scenario = Scenario(name=f'sweep_s{seed}_{index}', duration_s=float(duration_s), reference=reference,
                         description=f'Monte Carlo sweep seed {seed}, scenario {index}: {parts}', **fields)
     return SweepScenario(index=index, seed=seed, fault_class=fault_class, fault_free=fault_free,
@@ -176,5 +246,5 @@ def generate_scenarios(seed: int, indices, duration_s: float, base: RigConfig,
                           base.control_period_s, bound, ranges) for i in indices]
 
 
-__all__ = ['MISMATCHED_MODEL_FIELDS', 'NO_SENSOR_FAULT', 'SENSOR_FAULT_CLASSES',
+__all__ = ['MISMATCHED_MODEL_FIELDS', 'NO_SENSOR_FAULT', 'POSITION_FAULT_CLASSES', 'SENSOR_FAULT_CLASSES',
            'SweepRanges', 'SweepScenario', 'draw_scenario', 'generate_scenarios']

@@ -34,7 +34,7 @@ from ..core.config import RigConfig, load_rig_config
 from ..core.metrics import controller_rank
 from ..core.nuio_design import NuioDesign, cached_design
 from ..core.plant import MIN_VOLUME_FRACTION
-from .scenarios import NO_SENSOR_FAULT, SweepRanges, generate_scenarios
+from .scenarios import NO_SENSOR_FAULT, POSITION_FAULT_CLASSES, SENSOR_FAULT_CLASSES, SweepRanges, generate_scenarios
 from .vectorised import LANE_CONTROLLERS, LaneResults, run_lanes
 
 #: Scenarios per shard at most: measured on this machine (2 cores, 2 MiB L2 each), 500
@@ -231,18 +231,21 @@ def lane_rows(result: ShardResult, threshold_deg: float) -> list[dict]:
     rows = []
     for s, scenario_row in enumerate(result.scenario_rows):
         onset = scenario_row['sensor_fault_onset_s']
-        crossing = _value(lanes.true_fault_crossing_s[s])
         for c, controller in enumerate(lanes.controllers):
+            crossing = _value(lanes.true_fault_crossing_s[s, c])
             m = {name: _value(values[s, c]) for name, values in lanes.metrics.items()}
             detection = m['detection_time_s']
             has_fault = onset is not None
+            position_fault = scenario_row['fault_class'] in POSITION_FAULT_CLASSES
             row = dict(scenario_row, controller=controller)
             row.update(m)
             row.update(
                 true_fault_crossing_s=crossing,
                 detection_delay_s=None if not has_fault or detection is None else detection - onset,
                 delay_after_crossing_s=None if crossing is None or detection is None else detection - crossing,
-                missed_detection=has_fault and detection is None,
+                flagged=detection is not None,
+                # Only position-reading faults are the NUIO's to flag (f_s_hat estimates an angle offset).
+                missed_detection=position_fault and detection is None,
                 false_alarm=(not has_fault and detection is not None),
                 threshold_deg=threshold_deg)
             rows.append(row)
@@ -274,13 +277,13 @@ def summary_table(result: SweepResult) -> str:
         end = np.sum((result.column('min_angle_rad', c) <= low) | (result.column('max_angle_rad', c) >= high))
         bad = int(np.sum(result.column('finite', c) == 0))
         lines.append(f'{c:<12} {_quantiles(l2)} {np.nanmean(l2):8.3f} {int(end):9d} {bad:10d}')
-    faulty = lambda r: r['sensor_fault_onset_s'] is not None  # noqa: E731
+    faulty = lambda r: r['fault_class'] in POSITION_FAULT_CLASSES  # noqa: E731
     detectable = lambda r: faulty(r) and r['true_fault_crossing_s'] is not None  # noqa: E731
     fault_free = lambda r: bool(r['fault_free'])  # noqa: E731
     no_sensor = lambda r: r['fault_class'] == NO_SENSOR_FAULT and not r['fault_free']  # noqa: E731
     lines += ['',
-              f'FDI (threshold chi = {result.threshold_deg:g} deg): detection delay after the onset [s], quantiles '
-              'over detected faults',
+              f'FDI (threshold chi = {result.threshold_deg:g} deg), position-sensor faults '
+              f'({", ".join(POSITION_FAULT_CLASSES)}): detection delay after the onset [s], quantiles over detected',
               f'{"controller":<12} {"min":>8} {"median":>8} {"p90":>8} {"p99":>8} {"max":>8} '
               f'{"missed":>12} {"missed, |fs|>=chi":>18} {"pre-onset FA":>12} '
               f'{"FA fault-free":>14} {"FA act. only":>13}']
@@ -296,6 +299,26 @@ def summary_table(result: SweepResult) -> str:
         lines.append(f'{c:<12} {_quantiles(delays)} {f"{missed}/{n_faulty}":>12} '
                      f'{f"{missed_detectable}/{n_detectable}":>18} {f"{pre}/{n_faulty}":>12} '
                      f'{_rate(free):>14} {_rate(act):>13}')
+    lines += ['', 'Per fault class (all controllers): runs flagged, missed of those whose true |f_s| reached chi, '
+              'detection delay after the onset [s]',
+              f'{"fault class":<22} {"runs":>6} {"flagged":>8} {"missed":>9} {"min":>8} {"median":>8} {"p90":>8} '
+              f'{"p99":>8} {"max":>8}']
+    classes = [NO_SENSOR_FAULT] + sorted(SENSOR_FAULT_CLASSES)
+    for name in classes:
+        of_class = [r for r in result.rows if r['fault_class'] == name]
+        if not of_class:
+            continue
+        if name == NO_SENSOR_FAULT:
+            label = 'none (actuator/free)'
+        else:
+            label = name if name in POSITION_FAULT_CLASSES else f'{name} (*)'
+        flagged = sum(bool(r['flagged']) for r in of_class)
+        reached = [r for r in of_class if r['true_fault_crossing_s'] is not None]
+        missed = sum(r['detection_time_s'] is None for r in reached)
+        delays = np.array([r['detection_delay_s'] for r in of_class if r['detection_delay_s'] is not None], dtype=float)
+        lines.append(f'{label:<22} {len(of_class):6d} {flagged:8d} {f"{missed}/{len(reached)}":>9} '
+                     f'{_quantiles(delays)}')
+    lines.append('(*) not a position-reading fault: the NUIO is not meant to flag it (not counted as missed)')
     delays = result.column('delay_after_crossing_s', None, detectable)
     lines += ['', f'Delay after the true |f_s| first reaches chi [s] (all controllers): {_quantiles(delays)} '
               '(min median p90 p99 max)',
@@ -372,7 +395,7 @@ def write_plots(result: SweepResult, out_dir: str | Path) -> list[Path]:
     plt.close(fig)
     written.append(path)
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    faulty = lambda r: r['sensor_fault_onset_s'] is not None  # noqa: E731
+    faulty = lambda r: r['fault_class'] in POSITION_FAULT_CLASSES  # noqa: E731
     every = [result.column('detection_delay_s', c, faulty) for c in controllers]
     finite = np.concatenate([d[np.isfinite(d)] for d in every]) if every else np.array([])
     if finite.size:
@@ -383,7 +406,7 @@ def write_plots(result: SweepResult, out_dir: str | Path) -> list[Path]:
                 ax.hist(d, bins=bins, histtype='step', label=CONTROLLER_LABELS.get(c, c),
                         color=CONTROLLER_COLOURS.get(c))
         ax.legend()
-    ax.set_xlabel('detection delay after the sensor-fault onset [s]')
+    ax.set_xlabel('detection delay after the position-sensor fault onset [s]')
     ax.set_ylabel('scenarios')
     ax.set_title(f'NUIO detection delay (chi = {result.threshold_deg:g} deg)')
     ax.grid(True, alpha=0.3)

@@ -35,7 +35,7 @@ from ..core.parameters import DEG, PlantParameters
 from ..core.plant import MIN_VOLUME_FRACTION, check_step
 from ..core.runner import TRACE_FIELDS
 from ..core.faults import SensorFault
-from .scenarios import SweepScenario
+from .scenarios import SweepScenario, sensor_fault_onset_s
 
 
 # --------------------------------------------------------------------------- plant
@@ -251,9 +251,6 @@ class ScenarioFaults:
         self.disturbance_onset_s = ds('onset_s', inf)
         self.disturbance_a = ds('viscous_gain_per_s', 0.0)
         self.disturbance_b = ds('coulomb_rad_s2', 0.0)
-        for sc in scenarios:
-            if sc.scenario.sensor_nan is not None:
-                raise NotImplementedError('sensor_nan scenarios are not vectorised')
         self.sensor_fault_rad = np.zeros(s)
         self._time_s = self.sensor_onset_s.copy()      # time of the integrated f_s value
         self._zeta_at_time = np.where(self.has_sensor_fault, self.zeta(self.sensor_onset_s), 0.0)
@@ -301,6 +298,135 @@ class ScenarioFaults:
                 np.where(on, self.disturbance_b[scenario_slice], 0.0))
 
 
+def _window(scenarios, section: str):
+    """(onset_s, end_s, present) per scenario of a windowed fault section [onset, onset + duration)."""
+    specs = [getattr(sc.scenario, section) for sc in scenarios]
+    onset = np.array([math.inf if x is None else x.onset_s for x in specs])
+    end = np.array([math.inf if x is None else x.onset_s + x.duration_s for x in specs])
+    return onset, end, np.array([x is not None for x in specs])
+
+
+class LaneInjector:
+    """core.faults.FaultInjector on lanes: measured samples (4, N) from the true states (4, N).
+
+    Per scenario (S,): the eq-7 fault, drift, bias, noise burst, pressure bias and the
+    run-wide noise (they depend on time and the scenario's generators only); per lane: the
+    stuck reading (it holds the lane's own measured angle), NaN read-outs and dropouts.
+    Random numbers are drawn from the same seeded Generators as core.faults, a chunk of
+    steps at a time (the stream is the same as one draw per step).
+    """
+
+    NOISE_CHUNK_STEPS = 1000
+
+    def __init__(self, scenarios: list[SweepScenario], control_period_s: float, controllers: int):
+        from ..core.faults import NOISE_DRAWS_PER_STEP, noise_generator
+        from ..core.parameters import MPA
+
+        self.faults = ScenarioFaults(scenarios, control_period_s)
+        self.scenarios, self.controllers = len(scenarios), controllers
+        sc_of = [sc.scenario for sc in scenarios]
+
+        def spec_values(section, getter, none=0.0):
+            return np.array([none if getattr(c, section, None) is None else getter(getattr(c, section))
+                             for c in sc_of], dtype=float)
+
+        self.drift_onset, self.drift_end, self.has_drift = _window(scenarios, 'position_drift')
+        self.drift_rate_rad_s = spec_values('position_drift', lambda x: x.rate_deg_s * DEG)
+        self.bias_onset, self.bias_end, self.has_bias = _window(scenarios, 'position_bias')
+        self.bias_rad = spec_values('position_bias', lambda x: x.bias_deg * DEG)
+        self.burst_onset, self.burst_end, self.has_burst = _window(scenarios, 'position_noise_burst')
+        self.burst_std_rad = spec_values('position_noise_burst', lambda x: x.std_deg * DEG)
+        self.pbias_onset, self.pbias_end, self.has_pbias = _window(scenarios, 'pressure_bias')
+        self.pbias_Pa = np.zeros((2, self.scenarios))
+        for i, c in enumerate(sc_of):
+            if c.pressure_bias is not None:
+                self.pbias_Pa[0 if c.pressure_bias.channel == 'chamber_1' else 1, i] = c.pressure_bias.bias_MPa * MPA
+        self.stuck_onset, self.stuck_end, self.has_stuck = _window(scenarios, 'position_stuck')
+        self.nan_onset, self.nan_end, self.has_nan = _window(scenarios, 'sensor_nan')
+        channels = ('angle', 'velocity', 'chamber_1_pressure', 'chamber_2_pressure')
+        self.nan_channel = np.array([0 if c.sensor_nan is None else channels.index(c.sensor_nan.channel)
+                                     for c in sc_of])
+        self.dropout_onset, self.dropout_end, self.has_dropout = _window(scenarios, 'sensor_dropout')
+        # Noise: scale (S, 4) [rad, rad/s, Pa, Pa] per standard normal, generators of the noisy scenarios.
+        self.noise_index = np.flatnonzero([c.sensor_noise is not None for c in sc_of])
+        self.noise_scale = np.zeros((self.scenarios, 4))
+        for i in self.noise_index:
+            n = sc_of[i].sensor_noise
+            self.noise_scale[i] = (n.position_std_deg * DEG, n.velocity_std_deg_s * DEG,
+                                   n.chamber_1_pressure_std_MPa * MPA, n.chamber_2_pressure_std_MPa * MPA)
+        self._noise_generators = [noise_generator('sensor_noise', sc_of[i].sensor_noise.seed)
+                                  for i in self.noise_index]
+        self._noise_count = NOISE_DRAWS_PER_STEP['sensor_noise']
+        self.burst_index = np.flatnonzero(self.has_burst)
+        self._burst_generators = [noise_generator('position_noise_burst', sc_of[i].position_noise_burst.seed)
+                                  for i in self.burst_index]
+        self._noise_chunk = self._burst_chunk = None
+        self._white = np.zeros((self.scenarios, 4))
+        self._burst = np.zeros(self.scenarios)
+        n_lanes = self.scenarios * controllers
+        self.offset_lanes = np.zeros(n_lanes)        # true position-sensor fault per lane [rad]
+        self._stuck_reading = np.zeros(n_lanes)
+        self._stuck_before = np.zeros(n_lanes, dtype=bool)
+
+    def _lanes(self, values: np.ndarray) -> np.ndarray:
+        """A per-scenario array repeated on each scenario's controller lanes (N,)."""
+        return np.repeat(values, self.controllers, axis=-1)
+
+    def _draw(self, k: int) -> None:
+        chunk = self.NOISE_CHUNK_STEPS
+        row = k % chunk
+        if self._noise_generators:
+            if row == 0 or self._noise_chunk is None:
+                self._noise_chunk = np.stack([g.standard_normal((chunk, self._noise_count))
+                                              for g in self._noise_generators])
+            self._white[self.noise_index] = self._noise_chunk[:, row]
+        if self._burst_generators:
+            if row == 0 or self._burst_chunk is None:
+                self._burst_chunk = np.stack([g.standard_normal(chunk) for g in self._burst_generators])
+            self._burst[self.burst_index] = self._burst_chunk[:, row]
+
+    def step(self, k: int, t: float, true_state: np.ndarray, measured: np.ndarray) -> np.ndarray:
+        """Write the measured samples at t = k T into ``measured``; return the true sensor fault per lane."""
+        self._draw(k)
+        offset = self.faults.sensor_fault_at(t)
+        if self.has_drift.any():
+            elapsed = np.minimum(t, self.drift_end) - self.drift_onset
+            offset = offset + np.where(t >= self.drift_onset, self.drift_rate_rad_s * elapsed, 0.0)
+        if self.has_bias.any():
+            offset = offset + np.where((self.bias_onset <= t) & (t < self.bias_end), self.bias_rad, 0.0)
+        if self.has_burst.any():
+            offset = offset + np.where((self.burst_onset <= t) & (t < self.burst_end),
+                                       self.burst_std_rad * self._burst, 0.0)
+        s, c = self.scenarios, self.controllers
+        lanes = self.offset_lanes
+        lanes.reshape(s, c)[...] = offset[:, None]
+        np.add(true_state[0], lanes, out=measured[0])
+        np.copyto(measured[1:4], true_state[1:4])
+        by_scenario = measured.reshape(4, s, c)
+        if self.has_pbias.any():
+            on = (self.pbias_onset <= t) & (t < self.pbias_end)
+            by_scenario[2:4] += np.where(on, self.pbias_Pa, 0.0)[:, :, None]
+        if self._noise_generators:
+            by_scenario += (self.noise_scale * self._white).T[:, :, None]
+        if self.has_stuck.any():
+            stuck = self._lanes((self.stuck_onset <= t) & (t < self.stuck_end))
+            entering = stuck & ~self._stuck_before
+            self._stuck_reading[entering] = measured[0][entering]
+            np.copyto(measured[0], self._stuck_reading, where=stuck)
+            np.copyto(lanes, measured[0] - true_state[0], where=stuck)
+            self._stuck_before = stuck
+        if self.has_nan.any():
+            on = self._lanes((self.nan_onset <= t) & (t < self.nan_end))
+            if on.any():
+                lane_index = np.flatnonzero(on)
+                measured[self._lanes(self.nan_channel)[lane_index], lane_index] = np.nan
+        if self.has_dropout.any():
+            on = self._lanes((self.dropout_onset <= t) & (t < self.dropout_end))
+            if on.any():
+                measured[:, on] = np.nan
+        return lanes
+
+
 # --------------------------------------------------------------------------- NUIO
 
 class LaneNuio:
@@ -317,12 +443,16 @@ class LaneNuio:
         self._l = [(i, j, float(design.L[i][j])) for i in range(4) for j in range(3) if design.L[i][j] != 0.0]
         self._c = [(r, i, float(design.C[r][i])) for r in range(3) for i in range(4) if design.C[r][i] != 0.0]
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
-        self.z = None
+        self.z = np.zeros((4, lanes))
+        self._uninitialised = np.ones(lanes, dtype=bool)   # no valid sample yet: z not started
+        self._pending_start = True
         self.y = np.empty((3, lanes))
-        self.x_hat = np.empty((4, lanes))
         self.innovation = np.empty((3, lanes))
-        self.detected = np.empty(lanes, dtype=bool)
-        self.selected = np.empty(lanes)
+        # The held output before any valid sample (core.observer.Nuio._held): x_hat_1 NaN, f_s_hat 0.
+        self.x_hat = np.zeros((4, lanes))
+        self.x_hat[0] = np.nan
+        self.detected = np.zeros(lanes, dtype=bool)
+        self.selected = np.full(lanes, np.nan)
         self._abs = np.empty(lanes)
 
     def update(self, measured: np.ndarray) -> None:
@@ -332,11 +462,17 @@ class LaneNuio:
         np.copyto(y[1], measured[1])
         np.subtract(measured[2], measured[3], out=y[2])
         y[2] *= self._pressure_to_x3
-        if self.z is None:
-            self.z = np.zeros((4, y.shape[1]))
-            self.z[0] = y[0]
-            np.negative(y[0], out=self.z[3])
         z, x_hat, innovation = self.z, self.x_hat, self.innovation
+        all_valid = bool(np.isfinite(y.sum()))
+        if not all_valid:   # a NaN/inf read-out: those lanes repeat their last output, z frozen
+            valid = np.isfinite(y).all(axis=0)
+            held = [a.copy() for a in (z, x_hat, self.detected, self.selected)]
+        if self._pending_start:
+            start = self._uninitialised if all_valid else self._uninitialised & valid
+            z[0][start] = y[0][start]
+            z[3][start] = -y[0][start]
+            self._uninitialised &= ~start
+            self._pending_start = bool(self._uninitialised.any())
         np.copyto(x_hat, z)
         for i, j, value in self._n:
             x_hat[i] += value * y[j]
@@ -353,6 +489,10 @@ class LaneNuio:
         np.greater_equal(self._abs, self.threshold_rad, out=self.detected)
         np.copyto(self.selected, y[0])
         np.copyto(self.selected, x_hat[0], where=self.detected)
+        if not all_valid:
+            invalid = ~valid
+            for now, before in zip((z, x_hat, self.detected, self.selected), held):
+                now[..., invalid] = before[..., invalid]
 
 
 # --------------------------------------------------------------------------- controllers
@@ -472,22 +612,23 @@ class PidLanes:
         self.saturation_V = model_array(models, 'valve_saturation_V')
         s = len(models)
         self.integral = np.zeros(s)
-        self.previous_error = None
+        self.previous_error = np.full(s, np.nan)      # NaN: no valid sample yet (rate 0 on the first)
+        self._first_pending = True
         self.leakage_estimate = self.disturbance_estimate = np.zeros(s)
 
     def state_arrays(self) -> list[np.ndarray]:
-        return [self.integral] + ([] if self.previous_error is None else [self.previous_error])
+        return [self.integral, self.previous_error]
 
     def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
         position = selected if self.use_observer else measured_angle
         error = reference[0] - position
         self.integral += self.period_s * error
-        if self.previous_error is None:
-            rate = 0.0
-            self.previous_error = error.copy()
-        else:
-            rate = (error - self.previous_error) / self.period_s
-            self.previous_error[...] = error
+        rate = (error - self.previous_error) / self.period_s
+        if self._first_pending:
+            first = np.isnan(self.previous_error)
+            rate = np.where(first, 0.0, rate)
+            self._first_pending = bool(np.isnan(error[first]).any())
+        self.previous_error[...] = error
         g = self.gains
         u = g.proportional_gain_V_rad * error + g.integral_gain_V_rad_s * self.integral \
             + g.derivative_gain_V_s_rad * rate
@@ -579,7 +720,7 @@ class LaneResults:
     samples: int
     sample_period_s: float
     metrics: dict                          # RESULT_FIELDS -> (S, C) arrays
-    true_fault_crossing_s: np.ndarray      # (S,) first t with |f_s| >= chi (nan if never)
+    true_fault_crossing_s: np.ndarray      # (S, C) first t with |true sensor fault| >= chi (nan if never)
     trace: dict | None                     # TRACE_FIELDS -> (steps, S, C) arrays, if recorded
 
 
@@ -616,7 +757,8 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
     dist_scen = slice(n_leak_only, n_leak_only + n_both + n_dist_only)
     plant = LanePlant(base.plant, period, n, slice(leak_scen.start * c_count, leak_scen.stop * c_count),
                       slice(dist_scen.start * c_count, dist_scen.stop * c_count))
-    faults = ScenarioFaults(ordered, period)
+    injector = LaneInjector(ordered, period, c_count)
+    faults = injector.faults
     nuio = LaneNuio(design, base.fdi.threshold_deg, base.fdi_model, period, n)
     models = [sc.controller_model for sc in ordered]
     lane_controllers = [LANE_CONTROLLERS[c](base.controller, models, period) for c in controllers]
@@ -640,7 +782,8 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
     dist_b_lanes = plant.disturbance_coulomb.reshape(-1, c_count)
     leak_ct_scen = np.zeros(leak_scen.stop)
     # Per-scenario onsets on the lanes; online metric accumulators per lane.
-    onset_lanes = np.repeat(faults.sensor_onset_s, c_count)
+    onsets = [sensor_fault_onset_s(sc.scenario) for sc in ordered]
+    onset_lanes = np.repeat(np.array([math.inf if o is None else o for o in onsets]), c_count)
     has_onset = np.isfinite(onset_lanes)
     sum_e2, sum_abs_e = np.zeros(n), np.zeros(n)
     max_abs_e, max_abs_u = np.zeros(n), np.zeros(n)
@@ -650,10 +793,9 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
     edges = np.zeros(n, dtype=np.int64)
     previous_pre_flag = np.zeros(n, dtype=bool)
     any_previous_pre_flag = False
-    fs_lanes = np.zeros((s_count, c_count))
     fs_err2 = np.zeros(n)
     after_count = np.zeros(n)
-    crossing = np.full(s_count, np.nan)
+    crossing = np.full(n, np.nan)
     threshold = nuio.threshold_rad
     invalid_steps = np.zeros(n, dtype=np.int64)
     last_command = np.zeros(n)
@@ -662,7 +804,6 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
     with np.errstate(over='ignore', invalid='ignore'):
         for k in range(steps):
             t = k * period
-            fs = faults.sensor_fault_at(t)
             if leak_scen.stop:
                 faults.leakage_at(t, leak_ct_scen)
                 leak_ct_lanes[...] = leak_ct_scen[:, None]
@@ -670,10 +811,7 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
                 a, b = faults.disturbance_at(t, dist_scen)
                 dist_a_lanes[...] = a[:, None]
                 dist_b_lanes[...] = b[:, None]
-            np.copyto(measured, x)
-            if faults.has_sensor_fault.any():
-                fs_lanes[...] = fs[:, None]
-                np.add(x[0], fs_lanes.reshape(n), out=measured[0])
+            fs_lanes = injector.step(k, t, x, measured)
             nuio.update(measured)
             ref = reference(t)
             valid = bool(np.isfinite(measured.sum()) and np.isfinite(nuio.selected.sum())
@@ -717,16 +855,16 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
                 previous_pre_flag[...] = False
                 any_previous_pre_flag = False
             if after.any():
-                np.subtract(nuio.x_hat[3], fs_lanes.reshape(n), out=tmp)
+                np.subtract(nuio.x_hat[3], fs_lanes, out=tmp)
                 tmp /= DEG
                 tmp *= tmp
                 tmp *= after
                 fs_err2 += tmp
                 after_count += after
-                crossed = np.isnan(crossing) & (np.abs(fs) >= threshold)
+                crossed = np.isnan(crossing) & (np.abs(fs_lanes) >= threshold)
                 crossing[crossed] = t
             if record:
-                _record(trace, k, t, x, ref, measured, u, nuio, fs_lanes.reshape(n), plant, leak_scen,
+                _record(trace, k, t, x, ref, measured, u, nuio, fs_lanes, plant, leak_scen,
                         dist_scen, c_count, lane_controllers, s_count)
             plant.advance(u)
             if progress is not None and progress_every and (k + 1) % progress_every == 0:
@@ -753,7 +891,7 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
         trace = {name: value.reshape(steps, s_count, c_count)[:, inverse] for name, value in trace.items()}
     return LaneResults(controllers=tuple(controllers), scenario_indices=np.array([sc.index for sc in scenarios]),
                        samples=steps, sample_period_s=period, metrics=metrics,
-                       true_fault_crossing_s=crossing[inverse], trace=trace)
+                       true_fault_crossing_s=crossing.reshape(s_count, c_count)[inverse], trace=trace)
 
 
 def _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, ref, u, u_sc, invalid_steps,
