@@ -393,9 +393,15 @@ def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = N
         except Exception:  # noqa: BLE001 - already shut down
             pass
         wait_for_acknowledgements(node)
-        # Peak memory, for users and for `ehra bench` (which reads it from the node logs).
-        peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        print(f'[{node.get_name()}] peak RSS {peak_rss_mib:.1f} MiB', file=sys.stderr, flush=True)
+        # Peak memory and CPU time, for users and for `ehra bench` (which reads them from the
+        # node logs); nodes that set ``ready_cpu_s`` at the end of their start-up also get
+        # the CPU time spent after it (the stepping, for the graph's nodes).
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        cpu_s = usage.ru_utime + usage.ru_stime
+        ready = getattr(node, 'ready_cpu_s', None)
+        after = '' if ready is None else f' ({time.process_time() - ready:.3f} s after start-up)'
+        print(f'[{node.get_name()}] peak RSS {usage.ru_maxrss / 1024.0:.1f} MiB, CPU {cpu_s:.3f} s{after}',
+              file=sys.stderr, flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
         for sig, handler in previous_handlers.items():

@@ -4,10 +4,11 @@ from ehra_ros.bench import suite
 
 def synthetic_result():
     graph = {'us_per_period': 900.0, 'real_time_factor': 1.11, 'stepping_wall_s': 18.0, 'ratio_to_ring': 2.0,
-             'peak_rss_MiB': {'plant': 70.0, 'recorder': 85.0}}
+             'peak_rss_MiB': {'plant': 70.0, 'recorder': 85.0}, 'cpu_us_per_period': 1500.0,
+             'cpu_us_per_period_by_node': {'plant': 400.0, 'recorder': 700.0}}
     return {'machine': {'cpus': 2, 'processor': 'x86_64', 'python': '3.11.7', 'platform': 'Linux', 'date': 'today'},
             'ring_us_per_cycle': {'events': 450.0, 'default': 1000.0, 'events_all': [450.0]},
-            'graph_duration_s': 20.0,
+            'ring_cpu_us_per_cycle': 600.0, 'graph_duration_s': 20.0,
             'graph_with_recorder': dict(graph, recorded_min_step_count=20000, steps=20000),
             'graph_without_recorder': dict(graph, us_per_period=800.0, ratio_to_ring=1.78),
             'in_process_case_1ms_s': 0.9, 'in_process_case_0p1ms_s': 6.0, 'sim_table_s': 6.5,
@@ -20,6 +21,9 @@ def test_markdown_reports_every_figure_with_its_ratio_and_target():
     assert '| graph lockstep 1 kHz, no recorder | 800 us/period, RTF 1.11 | 1.78 | ratio <= 1.3 |' in text
     assert '20000 of 20000 steps' in text and 'recorder 85 MiB' in text
     assert '2 cores' in text
+    # CPU per period, its floor on the cores, and what the RTF target allows (1 ms / 1.5 on 2 cores)
+    assert '| CPU time per cycle, all 4 ring processes | 600 us |' in text
+    assert '1500 us (floor on 2 cores: 750 us); plant 400, recorder 700 | 2.50 (CPU) | <= 1333 us for the RTF |' in text
 
 
 def test_update_readme_replaces_only_the_marked_section(tmp_path):

@@ -50,6 +50,16 @@ def test_graph_run_exits_cleanly_and_prints_the_summary(case1_graph_run):
     assert 'abtsmc' in result.stdout and 'L2 [deg]' in result.stdout
 
 
+def test_every_node_log_reports_its_cpu_after_start_up_for_the_bench(case1_graph_run):
+    from ehra_ros.bench.suite import _CPU
+
+    bag, _ = case1_graph_run
+    logs = {p.stem: p.read_text() for p in Path(f'{bag}.logs').glob('*.log')}
+    cpu = {m.group(1): float(m.group(2)) for text in logs.values() for m in _CPU.finditer(text)}
+    assert set(cpu) == {'plant', 'fault_injector', 'fdi', 'controller', 'recorder'}
+    assert all(0.0 < seconds < 60.0 for seconds in cpu.values())
+
+
 def test_graph_bag_counts_equal_the_steps(case1_graph_run):
     bag, _ = case1_graph_run
     recorded = read_bag(bag)

@@ -54,7 +54,9 @@ def _worker(index: int, n_procs: int, cycles: int, warmup: int, block: int, exec
     executor = make_executor(executor_kind)
     executor.add_node(node)
     publisher = node.create_publisher(Float64, f'{TOPIC_PREFIX}{(index + 1) % n_procs}', STEP_QOS)
-    state = {'done': False, 'next': 0, 'stamps': [], 'last_send': time.monotonic()}
+    # cpu: process CPU time [s] when the timed cycles begin (after the warm-up) and end.
+    state = {'done': False, 'next': 0, 'stamps': [], 'last_send': time.monotonic(), 'forwarded': 0,
+             'cpu': [None, None]}
     outgoing = Float64()
     total = warmup + cycles
 
@@ -72,6 +74,7 @@ def _worker(index: int, n_procs: int, cycles: int, warmup: int, block: int, exec
                 return  # duplicate from a resend during discovery
             state['stamps'].append(time.perf_counter())
             state['next'] += 1
+            _mark_cpu(state, state['next'] - 1, warmup, total)
             if state['next'] > total:
                 send(STOP_VALUE)
             else:
@@ -88,6 +91,9 @@ def _worker(index: int, n_procs: int, cycles: int, warmup: int, block: int, exec
             publisher.publish(msg)
             if msg.data == STOP_VALUE:
                 state['done'] = True
+            elif int(msg.data) == state['forwarded']:
+                _mark_cpu(state, state['forwarded'], warmup, total)
+                state['forwarded'] += 1
 
     node.create_subscription(Float64, f'{TOPIC_PREFIX}{index}', on_message, STEP_QOS)
     if index == 0:
@@ -117,11 +123,23 @@ def _worker(index: int, n_procs: int, cycles: int, warmup: int, block: int, exec
                 'us_per_hop': statistics.median(blocks) / n_procs,
                 'block_size': block,
             }
-        print(json.dumps(result), flush=True)
+    else:
+        result = {}
+    if state['cpu'][1] is not None:
+        result['worker_cpu_s'] = state['cpu'][1] - state['cpu'][0]
+    print(json.dumps(result), flush=True)
     executor.shutdown()
     node.destroy_node()
     rclpy.try_shutdown()
     return 1 if timed_out else 0
+
+
+def _mark_cpu(state: dict, message_index: int, warmup: int, total: int) -> None:
+    """Note the CPU time at the first timed message and at the last one."""
+    if message_index == warmup:
+        state['cpu'][0] = time.process_time()
+    elif message_index == total:
+        state['cpu'][1] = time.process_time()
 
 
 def run_ring(n_procs: int = 4, cycles: int = 5000, executor: str = 'events', *,
@@ -145,15 +163,16 @@ def run_ring(n_procs: int = 4, cycles: int = 5000, executor: str = 'events', *,
                '--executor', executor, '--timeout', str(timeout_s)]
     # Start the forwarders first, process 0 (which starts injecting) last.
     workers = [subprocess.Popen(command + ['--worker', str(i)], env=env,
-                                stdout=subprocess.DEVNULL)
+                                stdout=subprocess.PIPE, text=True)
                for i in range(n_procs - 1, 0, -1)]
     timer = subprocess.Popen(command + ['--worker', '0'], env=env, stdout=subprocess.PIPE,
                              text=True)
     try:
         output, _ = timer.communicate(timeout=timeout_s + 30)
+        worker_outputs = []
         for worker in workers:
             try:
-                worker.wait(timeout=10)
+                worker_outputs.append(worker.communicate(timeout=10)[0])
             except subprocess.TimeoutExpired:
                 pass  # process 0 has its result; a forwarder that missed the stop is killed below
     finally:
@@ -166,6 +185,11 @@ def run_ring(n_procs: int = 4, cycles: int = 5000, executor: str = 'events', *,
         return {'error': f'ring process 0 printed no result (exit code {timer.returncode})'}
     result = json.loads(lines[-1])
     result['ros_domain_id'] = int(env['ROS_DOMAIN_ID'])
+    # CPU of every process over the timed cycles, summed: what one cycle costs the machine.
+    cpu = [result.pop('worker_cpu_s', None)] + [json.loads(line).get('worker_cpu_s') for text in worker_outputs
+                                                for line in text.splitlines() if line.startswith('{')]
+    if 'cycles' in result and len(cpu) == n_procs and None not in cpu:
+        result['cpu_us_per_cycle'] = sum(cpu) / cycles * 1e6
     return result
 
 

@@ -14,6 +14,7 @@ noisy: compare the ratios.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import re
@@ -30,8 +31,10 @@ ROOT = Path(__file__).resolve().parents[2]
 RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
 TARGETS = {'graph_rtf_with_recorder': 1.5, 'ratio_with_recorder': 1.5, 'ratio_without_recorder': 1.3,
            'in_process_case_s': 1.0, 'sim_table_s': 15.0}
+GRAPH_PERIOD_US = 1000.0  # the graph runs at config/rig.yaml's 1 ms control period
 _STEP = re.compile(r'run complete: (\d+) steps, t = [\d.e+-]+ s in ([\d.]+) s wall \(([\d.]+) us/step')
 _RSS = re.compile(r'^\[(\w+)\] peak RSS ([\d.]+) MiB', re.M)
+_CPU = re.compile(r'^\[(\w+)\] peak RSS .*\(([\d.]+) s after start-up\)', re.M)
 
 
 def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 'abtsmc') -> dict:
@@ -54,6 +57,8 @@ def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 
                    'real_time_factor': duration_s / wall, 'script_wall_s': total_wall,
                    'peak_rss_MiB': {m.group(1): float(m.group(2)) for text in logs.values()
                                     for m in _RSS.finditer(text)}}
+        cpu_s = {m.group(1): float(m.group(2)) for text in logs.values() for m in _CPU.finditer(text)}
+        figures['cpu_us_per_period'] = {name: value / steps * 1e6 for name, value in cpu_s.items()}
         if record:
             from ..bag_analysis import read_bag
 
@@ -81,10 +86,12 @@ def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, 
               progress=print) -> dict:
     from .ring import run_ring
 
-    ring_events, ring_default, with_rec, without_rec = [], [], [], []
+    ring_events, ring_cpu, ring_default, with_rec, without_rec = [], [], [], [], []
     for index in range(max(repeat, graph_repeat)):
         progress(f'[bench] round {index + 1}: ring')
-        ring_events.append(run_ring(cycles=ring_cycles, executor='events')['us_per_cycle_median_of_blocks'])
+        ring_result = run_ring(cycles=ring_cycles, executor='events')
+        ring_events.append(ring_result['us_per_cycle_median_of_blocks'])
+        ring_cpu.append(ring_result.get('cpu_us_per_cycle', math.nan))
         if index < graph_repeat:
             progress(f'[bench] round {index + 1}: graph without recorder')
             without_rec.append(graph_run(False, duration_s))
@@ -112,6 +119,10 @@ def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, 
                 'stepping_wall_s': statistics.median(r['stepping_wall_s'] for r in runs),
                 'ratio_to_ring': statistics.median(r['us_per_period'] for r in runs) / ring,
                 'peak_rss_MiB': runs[-1]['peak_rss_MiB'],
+                # CPU time of all the nodes per period: with C cores the period cannot be shorter
+                # than this / C, however the work is spread.
+                'cpu_us_per_period': statistics.median(sum(r['cpu_us_per_period'].values()) for r in runs),
+                'cpu_us_per_period_by_node': runs[-1]['cpu_us_per_period'],
                 **({'recorded_min_step_count': min(r['recorded_min_step_count'] for r in runs),
                     'steps': runs[-1]['steps']} if 'recorded_min_step_count' in runs[0] else {})}
 
@@ -121,6 +132,7 @@ def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, 
                     'date': time.strftime('%Y-%m-%d')},
         'ring_us_per_cycle': {'events': ring, 'default': statistics.median(ring_default),
                               'events_all': ring_events},
+        'ring_cpu_us_per_cycle': statistics.median(ring_cpu),
         'graph_duration_s': duration_s,
         'graph_with_recorder': graph_summary(with_rec),
         'graph_without_recorder': graph_summary(without_rec),
@@ -134,6 +146,7 @@ def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, 
 def markdown(result: dict) -> str:
     m, g, n = result['machine'], result['graph_with_recorder'], result['graph_without_recorder']
     ring = result['ring_us_per_cycle']
+    ring_cpu = result['ring_cpu_us_per_cycle']
     t = result['targets']
     rows = [
         ('bare 4-process ring, EventsExecutor', f'{ring["events"]:.0f} us/cycle', '1.00 (reference)', ''),
@@ -149,6 +162,14 @@ def markdown(result: dict) -> str:
          f'<= {t["in_process_case_s"]} s'),
         ('in-process 20 s case, 0.1 ms control', f'{result["in_process_case_0p1ms_s"]:.2f} s', '', ''),
         (f'`ehra sim --table` ({3 * len(CONTROLLER_ORDER)} runs)', f'{result["sim_table_s"]:.1f} s', '', f'<= {t["sim_table_s"]} s'),
+        ('CPU time per cycle, all 4 ring processes', f'{result["ring_cpu_us_per_cycle"]:.0f} us', '', ''),
+        ('CPU time per period, all graph nodes, no recorder',
+         f'{n["cpu_us_per_period"]:.0f} us (floor for the period on {m["cpus"]} cores: '
+         f'{n["cpu_us_per_period"] / m["cpus"]:.0f} us)', f'{n["cpu_us_per_period"] / ring_cpu:.2f} (CPU)', ''),
+        ('CPU time per period, all graph nodes, with recorder',
+         f'{g["cpu_us_per_period"]:.0f} us (floor on {m["cpus"]} cores: {g["cpu_us_per_period"] / m["cpus"]:.0f} us); '
+         + ', '.join(f'{k} {v:.0f}' for k, v in sorted(g['cpu_us_per_period_by_node'].items())),
+         f'{g["cpu_us_per_period"] / ring_cpu:.2f} (CPU)', f'<= {GRAPH_PERIOD_US / t["graph_rtf_with_recorder"] * m["cpus"]:.0f} us for the RTF'),
         ('peak RSS per node (with recorder)', ', '.join(f'{k} {v:.0f} MiB' for k, v in sorted(g['peak_rss_MiB'].items())),
          '', ''),
     ]

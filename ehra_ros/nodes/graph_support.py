@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import struct
+import time
 from dataclasses import dataclass, fields
 
 from rclpy.serialization import deserialize_message, serialize_message
@@ -159,6 +160,7 @@ class Announcer:
         if all(pub.get_subscription_count() >= need for pub, need in self.requirements):
             self.ready = True
             self.timer.cancel()
+            self.node.ready_cpu_s = time.process_time()  # start-up ends here (CPU after it: `ehra bench`)
             self.publisher.publish(String(data=json.dumps(self.run_info, default=_jsonable)))
             if self.on_ready is not None:
                 self.on_ready()

@@ -150,6 +150,7 @@ class Plant(Node):
         self.started = True
         self.start_timer.cancel()
         self.stepping_since = time.perf_counter()
+        self.ready_cpu_s = time.process_time()  # start-up ends here (CPU after it: `ehra bench`)
         self.get_logger().info('all nodes ready: stepping')
         if self.mode == 'lockstep':
             self.publish_sample()

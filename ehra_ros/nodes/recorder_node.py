@@ -308,6 +308,8 @@ class Recorder(Node):
             seconds, nanoseconds = layout.unpack_from(raw, 4)
             clock_ns = seconds * 1_000_000_000 + nanoseconds
             self._latest_clock_ns = clock_ns
+            if not self._clock_received:  # the run starts: CPU after this is the recording's (`ehra bench`)
+                self.ready_cpu_s = time.process_time()
             self._clock_received = True
             write(connection, self._timestamp_ns(), raw)
             counts[CLOCK_TOPIC] += 1
