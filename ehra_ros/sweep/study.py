@@ -375,6 +375,10 @@ def write_plots(result: SweepResult, out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     controllers = sorted(result.controllers, key=controller_rank)
+    # figures.py's colours, and for controllers it has none for, tab10 colours it does not use.
+    spare = iter(c for c in (f'tab:{n}' for n in ('red', 'olive', 'cyan', 'brown', 'pink', 'gray'))
+                 if c not in CONTROLLER_COLOURS.values())
+    colours = {c: CONTROLLER_COLOURS.get(c) or next(spare, None) for c in controllers}
     written = []
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for c in controllers:
@@ -382,7 +386,7 @@ def write_plots(result: SweepResult, out_dir: str | Path) -> list[Path]:
         l2 = l2[np.isfinite(l2)]
         if l2.size:
             ax.step(l2, np.arange(1, l2.size + 1) / l2.size, where='post', label=CONTROLLER_LABELS.get(c, c),
-                    color=CONTROLLER_COLOURS.get(c))
+                    color=colours[c])
     ax.set_xscale('log')
     ax.set_xlabel('L2 of the true angle error over the run [deg]')
     ax.set_ylabel('fraction of scenarios')
@@ -403,8 +407,7 @@ def write_plots(result: SweepResult, out_dir: str | Path) -> list[Path]:
         for c, d in zip(controllers, every):
             d = d[np.isfinite(d)]
             if d.size:
-                ax.hist(d, bins=bins, histtype='step', label=CONTROLLER_LABELS.get(c, c),
-                        color=CONTROLLER_COLOURS.get(c))
+                ax.hist(d, bins=bins, histtype='step', label=CONTROLLER_LABELS.get(c, c), color=colours[c])
         ax.legend()
     ax.set_xlabel('detection delay after the position-sensor fault onset [s]')
     ax.set_ylabel('scenarios')

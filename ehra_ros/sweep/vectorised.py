@@ -137,7 +137,8 @@ class LanePlant:
         # Views of the fixed buffers, made once (a view costs as much as a small ufunc call).
         root_1, flows_1, flows_2 = root[0], flows[0], flows[1]
         load_leak, leak_leak = load[leak_sl], leak[leak_sl]
-        min_reduce = np.minimum.reduce
+        min_reduce, nonzero, less = np.minimum.reduce, np.nonzero, np.less
+        drop_flat, root_flat = drop.reshape(-1), root.reshape(-1)
 
         def state_views(s):
             return s[0], s[1], s[2:4], s[2], s[3], s[1][dist_sl]
@@ -157,12 +158,13 @@ class LanePlant:
             add(drop, drop_offset, out=drop)
             sqrt(drop, out=root)                              # NaN below 0: fixed just below
             if min_reduce(drop, None) < lam:                  # some drop in the laminar band
-                band = drop < lam
-                xs = drop[band]
-                low = xs <= -lam
+                band = nonzero(less(drop_flat, lam))[0]
+                xs = drop_flat.take(band)
                 values = xs * (5.0 - xs * xs / lam_sq) / lam_cubic
-                values[low] = -np.sqrt(-xs[low])
-                root[band] = values
+                low = xs <= -lam
+                if low.any():
+                    values[low] = -np.sqrt(-xs[low])
+                root_flat.put(band, values)
             multiply(root, flow_gain, out=root)               # orifice flows Q1, Q2
             subtract(p_1, p_2, out=load)
             multiply(load, c0, out=leak)
@@ -171,7 +173,7 @@ class LanePlant:
                 sqrt(leak_abs, out=leak_root)
                 copysign(leak_root, load_leak, out=leak_root)
                 if min_reduce(leak_abs, None) < lam_leak:     # laminar band: a few lanes at a time
-                    band = np.flatnonzero(leak_abs < lam_leak)
+                    band = nonzero(less(leak_abs, lam_leak))[0]
                     xs = load_leak.take(band)
                     leak_root.put(band, xs * (5.0 - xs * xs / lam_leak_sq) / lam_leak_cubic)
                 multiply(leak_root, ct, out=leak_root)
