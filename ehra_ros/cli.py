@@ -233,10 +233,14 @@ def cmd_sweep(args) -> int:
     if not 0.0 <= args.model_mismatch < 1.0:
         print('ehra sweep: error: --model-mismatch must be in [0, 1)', file=sys.stderr)
         return 2
-    result = run_sweep(args.scenarios, args.seed, duration_s=args.duration, controllers=tuple(args.controllers),
-                       workers=args.workers, shard_scenarios=args.shard_scenarios,
-                       ranges=SweepRanges(model_mismatch_fraction=args.model_mismatch),
-                       progress=not args.no_progress)
+    try:
+        result = run_sweep(args.scenarios, args.seed, duration_s=args.duration, controllers=tuple(args.controllers),
+                           workers=args.workers, shard_scenarios=args.shard_scenarios,
+                           ranges=SweepRanges(model_mismatch_fraction=args.model_mismatch),
+                           progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print('\nehra sweep: interrupted (workers stopped)', file=sys.stderr)
+        return 130
     print(summary_table(result))
     if args.out:
         for path in write_results(result, args.out):

@@ -184,9 +184,11 @@ def test_summary_files_and_cli(base, tmp_path, capsys):
 
     out = tmp_path / 'sweep'
     status = main(['sweep', '--scenarios', '4', '--seed', '2', '--duration', '0.2', '--workers', '1',
-                   '--controllers', 'pid', 'tsmc', '--out', str(out), '--no-progress'])
+                   '--controllers', 'pid', 'tsmc', '--out', str(out)])
     assert status == 0
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
+    assert '100.0%' in captured.err and '[' + '#' * 30 + ']' in captured.err   # the progress bar
     assert 'Monte Carlo sweep: seed 2, 4 scenarios x 2 controllers' in printed
     assert 'pid ' in printed and 'tsmc ' in printed
     with (out / 'sweep_results.csv').open() as handle:

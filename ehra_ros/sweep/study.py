@@ -201,6 +201,11 @@ def run_sweep(scenarios: int, seed: int, duration_s: float = 20.0, controllers: 
                     done_steps[result.shard] = steps
                 if bar:
                     bar.update(sum(done_steps.values()))
+        except BaseException:
+            if own_pool:   # Ctrl-C or a failed shard: stop our own workers now, not after their shards
+                for process in list(getattr(executor, '_processes', {}).values()):
+                    process.terminate()
+            raise
         finally:
             if own_pool:
                 executor.shutdown(cancel_futures=True)
