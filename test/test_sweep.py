@@ -78,7 +78,7 @@ def _check_equal(scenarios, base, design, controllers):
                                 true_sensor_fault_rad=tr['true_sensor_fault_rad'],
                                 sample_period_s=base.control_period_s, sensor_fault_onset_s=sc.sensor_fault_onset_s,
                                 scenario_name=sc.scenario.name, controller=controller)
-            if sc.scenario.sensor_fault is not None:
+            if sc.scenario.sensor_fault is not None and sc.sensor_fault_onset_s == sc.scenario.sensor_fault.onset_s:
                 assert m == scalar.metrics
             for name in ('l2_error_deg', 'iae_deg_s', 'max_abs_error_deg', 'max_abs_command_V'):
                 assert lanes.metrics[name][s, c] == pytest.approx(getattr(m, name), rel=TOLERANCE, abs=TOLERANCE)
@@ -118,6 +118,19 @@ def test_vectorised_equals_scalar_with_computation_delay(base, design):
     delayed = dataclasses.replace(base, controller=dataclasses.replace(base.controller, computation_delay_steps=1))
     scenarios = _pick_varied(delayed, SEED + 1, 2.0, count=2)
     _check_equal(scenarios, delayed, design, tuple(LANE_CONTROLLERS))
+
+
+def test_vectorised_equals_scalar_with_nan_read_outs(base, design):
+    """sensor_nan (not drawn by the generator, supported by the injector): one channel NaN
+    for 30 ms, velocity in one scenario and chamber 2 pressure in the other."""
+    from ehra_ros.core.scenario import SensorNanSpec
+
+    picked = _pick_varied(base, SEED, 1.5, count=2)
+    scenarios = [dataclasses.replace(sc, scenario=dataclasses.replace(
+        sc.scenario, sensor_nan=SensorNanSpec(onset_s=0.6, duration_s=0.03, channel=channel)))
+        for sc, channel in zip(picked, ('velocity', 'chamber_2_pressure'))]
+    lanes, _ = _check_equal(scenarios, base, design, tuple(LANE_CONTROLLERS))
+    assert np.isnan(lanes.trace['estimated_angle_rad']).sum() == 0   # the NUIO held its estimate
 
 
 def test_scenarios_are_reproducible_and_independent_of_the_count(base):
