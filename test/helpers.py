@@ -44,3 +44,81 @@ def processes_on_domain(domain_id: int) -> list[int]:
         except OSError:
             continue
     return found
+
+
+def spin_until(executor, condition, timeout_s=20.0):
+    """Spin ``executor`` until ``condition()`` holds or ``timeout_s`` passes; its last value."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    return condition()
+
+
+class FaultInjectorProbe:
+    """A fault_injector node process (case 1, no recording) and a probe node talking to it.
+
+    ``sample(values)`` publishes one raw sample and returns the measured one it produces;
+    ``set_parameters(**values)`` calls its set_parameters service (as `ros2 param set`).
+    Use as a context manager; it stops both on exit.
+    """
+
+    def __init__(self, ros_domain_id: int):
+        import subprocess
+        import sys
+
+        import rclpy
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import Float64MultiArray
+
+        from ehra_ros import topics
+        from ehra_ros.ros_common import STEP_QOS
+
+        config = Path(__file__).resolve().parents[1] / 'config'
+        self.process = subprocess.Popen(
+            [sys.executable, '-m', 'ehra_ros.nodes.fault_injector_node', '--ros-args', '--params-file',
+             str(config / 'rig.yaml'), '-p', 'scenario:=case1', '-p', 'recording:=false'],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        self.rclpy, self.context = rclpy, rclpy.Context()
+        rclpy.init(context=self.context, domain_id=ros_domain_id)
+        self.node = rclpy.create_node('fault_injector_probe', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._message = Float64MultiArray
+        self.raw_pub = self.node.create_publisher(Float64MultiArray, topics.RAW_SENSORS, STEP_QOS)
+        self.measured = []
+        self.node.create_subscription(Float64MultiArray, topics.MEASURED_SENSORS,
+                                      lambda msg: self.measured.append(list(msg.data)), STEP_QOS)
+        self.client = self.node.create_client(SetParameters, '/fault_injector/set_parameters')
+        self._request = SetParameters.Request
+
+    def __enter__(self):
+        if not spin_until(self.executor, lambda: self.client.service_is_ready()
+                          and self.raw_pub.get_subscription_count() > 0):
+            self.__exit__()
+            raise AssertionError('fault_injector did not come up')
+        return self
+
+    def __exit__(self, *exc_info):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+        self.process.terminate()
+        self.process.wait(timeout=20)
+
+    def set_parameters(self, **values):
+        from rclpy.parameter import Parameter
+
+        request = self._request(parameters=[Parameter(name, value=value).to_parameter_msg()
+                                            for name, value in values.items()])
+        future = self.client.call_async(request)
+        assert spin_until(self.executor, future.done)
+        return future.result().results
+
+    def sample(self, values) -> list:
+        count = len(self.measured)
+        self.raw_pub.publish(self._message(data=list(values)))
+        assert spin_until(self.executor, lambda: len(self.measured) > count)
+        return self.measured[-1]

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -341,46 +340,14 @@ def _rclpy():
 
 
 def test_new_sections_are_retuned_live_in_the_node(ros_domain_id):
-    rclpy = _rclpy()
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.parameter import Parameter
-    from std_msgs.msg import Float64MultiArray
+    _rclpy()
+    from helpers import FaultInjectorProbe
 
-    from ehra_ros import topics
-    from ehra_ros.ros_common import STEP_QOS
-    from test_fault_injector_node import spin_until
-
-    injector = subprocess.Popen([sys.executable, '-m', 'ehra_ros.nodes.fault_injector_node', '--ros-args',
-                                 '--params-file', str(CONFIG / 'rig.yaml'), '-p', 'scenario:=case1',
-                                 '-p', 'recording:=false'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain_id)
-    node = rclpy.create_node('fault_class_probe', context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        raw_pub = node.create_publisher(Float64MultiArray, topics.RAW_SENSORS, STEP_QOS)
-        measured = []
-        node.create_subscription(Float64MultiArray, topics.MEASURED_SENSORS,
-                                 lambda msg: measured.append(list(msg.data)), STEP_QOS)
-        client = node.create_client(SetParameters, '/fault_injector/set_parameters')
-        assert spin_until(executor, lambda: client.service_is_ready() and raw_pub.get_subscription_count() > 0), \
-            'fault_injector did not come up'
-
-        def set_parameters(**values):
-            request = SetParameters.Request(parameters=[
-                Parameter(name, value=value).to_parameter_msg() for name, value in values.items()])
-            future = client.call_async(request)
-            assert spin_until(executor, future.done)
-            return future.result().results
-
+    with FaultInjectorProbe(ros_domain_id) as probe:
         def sample(sample_time_s):
-            count = len(measured)
-            raw_pub.publish(Float64MultiArray(data=[sample_time_s, 0.1, 0.2, 5.0e6, 5.1e6]))
-            assert spin_until(executor, lambda: len(measured) > count)
-            return measured[-1]
+            return probe.sample([sample_time_s, 0.1, 0.2, 5.0e6, 5.1e6])
 
+        set_parameters = probe.set_parameters
         assert sample(1.0) == [1.0, 0.1, 0.2, 5.0e6, 5.1e6]
         assert set_parameters(**{'pressure_bias.enabled': True, 'pressure_bias.onset_s': 1.5,
                                  'pressure_bias.channel': 'chamber_2', 'pressure_bias.bias_MPa': 0.5})[0].successful
@@ -400,12 +367,6 @@ def test_new_sections_are_retuned_live_in_the_node(ros_domain_id):
                                           sensor_noise=SensorNoiseSpec(seed=9))).step(
             SensorSample(4.0, 0.1, 0.2, 5.0e6, 5.1e6)).measured
         assert noisy_sample == list(expected)                                    # same core injector, same bits
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
-        injector.terminate()
-        injector.wait(timeout=20)
 
 
 GRAPH_SCENARIO = """\

@@ -17,7 +17,7 @@ from ehra_ros.core.metrics import compute_metrics
 from ehra_ros.sweep.scenarios import (MISMATCHED_MODEL_FIELDS, NO_SENSOR_FAULT, POSITION_FAULT_CLASSES,
                                      SENSOR_FAULT_CLASSES, SweepRanges,
                                      generate_scenarios)
-from ehra_ros.sweep.study import lane_rows, run_shard, run_sweep, summary_table, write_results, ShardTask
+from ehra_ros.sweep.study import lane_rows, run_shard, run_sweep, summary_table, ShardTask
 from ehra_ros.sweep.vectorised import LANE_CONTROLLERS, run_lanes
 
 TOLERANCE = 1e-9          # relative to max(1, |scalar value|), per sample

@@ -70,12 +70,9 @@ def run_shard(task: ShardTask, progress_queue=None) -> ShardResult:
     """Draw and run one shard (top-level, so executors can pickle it)."""
     wall0, cpu0 = time.perf_counter(), time.process_time()
     scenarios = generate_scenarios(task.seed, task.indices, task.duration_s, task.base, task.ranges)
-    report = None
     steps = round(task.duration_s / task.base.control_period_s)
     every = max(1, steps // PROGRESS_REPORTS)
-    if progress_queue is not None:
-        def report(done, total):
-            progress_queue.put((task.shard, done))
+    report = None if progress_queue is None else (lambda done, total: progress_queue.put((task.shard, done)))
     lanes = run_lanes(scenarios, task.controllers, task.base, task.design, progress=report, progress_every=every)
     return ShardResult(task.shard, [sc.describe() for sc in scenarios], lanes,
                        time.process_time() - cpu0, time.perf_counter() - wall0)
