@@ -147,3 +147,24 @@ def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
     assert np.array_equal(recorded.series[topics.VALVE_COMMAND], reference.trace['command_V'])
     assert np.array_equal(recorded.series[topics.TRUTH_STATE][:, 1], reference.trace['true_angle_rad'])
     assert run_metrics(recorded).l2_error_deg <= 0.05
+
+
+def _dropout_run(monkeypatch=None):
+    config = load_rig_config('case1', 'flow_ftc')
+    scenario = config.scenario.to_dict()
+    scenario.pop('sensor_fault')
+    scenario['sensor_dropout'] = {'onset_s': 4.0, 'duration_s': 0.1}
+    from ehra_ros.core.scenario import scenario_from_dict
+
+    return runner.run(dataclasses.replace(config, scenario=scenario_from_dict(scenario)))
+
+
+def test_motion_during_a_dropout_is_accounted_for(monkeypatch):
+    """The NUIO holds through a dropout; flow_ftc adds the motion of the applied command."""
+    accounted = _dropout_run().metrics
+    from ehra_ros.core.controllers import FlowFtc
+
+    monkeypatch.setattr(FlowFtc, 'missed_sample', lambda self, command: None)
+    ignored = _dropout_run().metrics
+    assert accounted.l2_error_deg < 0.03
+    assert ignored.l2_error_deg > 3 * accounted.l2_error_deg  # the NUIO's offset would stay for good

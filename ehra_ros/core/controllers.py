@@ -239,6 +239,9 @@ class FlowFtc:
     The position sensor is never used directly, so a position-sensor fault of any shape
     cannot reach the loop; the angle rests on the (fault-free) velocity sensor, whose
     noise makes it a random walk (about 0.01 deg RMS over 20 s for 0.1 deg/s at 1 kHz).
+    A period without a valid sample (dropout, NaN read-out) is missing from the NUIO's
+    sum for good; ``missed_sample`` adds the motion the valve makes with the command
+    applied meanwhile (the flow law at the last sample's pressures) to q_hat instead.
     The integral absorbs flow-gain errors (k_t, leakage); it is frozen while u saturates
     (anti-windup).  Tried and dropped because they did not pay (README, issue 7): an
     adaptive flow-gain scale, an adaptive leakage coefficient against sqrt|P1 - P2|, and
@@ -253,6 +256,8 @@ class FlowFtc:
         self._b_over_j = m.viscous_friction_N_m_s_rad / m.inertia_kg_m2
         # omega_h^2 = _oil_stiffness (1/V1 + 1/V2)
         self._oil_stiffness = m.bulk_modulus_Pa * m.displacement_m3_rad ** 2 / m.inertia_kg_m2
+        self.missed_motion_rad = 0.0   # angle moved over periods the NUIO did not see
+        self._last_chambers = None     # (P1, P2 [Pa], V1, V2 [m^3]) of the last valid sample
         self.last_disturbance_estimate = 0.0
         self.leakage_estimate = 0.0
 
@@ -262,7 +267,8 @@ class FlowFtc:
         velocity = sample.velocity_rad_s
         if self._first_velocity_rad_s is None:
             self._first_velocity_rad_s = velocity
-        angle = fdi.estimated_angle_rad + 0.5 * period * (velocity - self._first_velocity_rad_s)
+        angle = (fdi.estimated_angle_rad + 0.5 * period * (velocity - self._first_velocity_rad_s)
+                 + self.missed_motion_rad)
         error = r - angle
         area = m.displacement_m3_rad
         v1 = m.chamber_1_initial_volume_m3 + area * angle
@@ -272,19 +278,33 @@ class FlowFtc:
                            + g.position_integral_gain_per_s2 * self.integral_rad_s)
         compression = (r_ddd + self._b_over_j * r_dd) / (self._oil_stiffness * inverse_volumes)
         p1, p2 = sample.chamber_1_pressure_Pa, sample.chamber_2_pressure_Pa
+        self._last_chambers = (p1, p2, v1, v2)
         flow = area * (velocity_demand + compression) + m.nominal_leakage_m5_N_s * (p1 - p2)
-        if flow >= 0.0:
-            drop_1, drop_2 = m.supply_pressure_Pa - p1, p2 - m.return_pressure_Pa
-        else:
-            drop_1, drop_2 = p1 - m.return_pressure_Pa, m.supply_pressure_Pa - p2
-        floor = m.valve_laminar_pressure_Pa
-        root_drop = (math.sqrt(max(drop_1, floor)) / v1 + math.sqrt(max(drop_2, floor)) / v2) / inverse_volumes
-        u = flow / (m.valve_gain_m3_s_V_sqrtPa * root_drop)
+        u = flow / (m.valve_gain_m3_s_V_sqrtPa * self.root_drop(flow >= 0.0, p1, p2, v1, v2))
         limit = m.valve_saturation_V
         if -limit < u < limit:
             self.integral_rad_s += period * error
             return u
         return limit if u > 0.0 else -limit
+
+    def root_drop(self, opening: bool, p1: float, p2: float, v1: float, v2: float) -> float:
+        """R [Pa^0.5]: the valve's flow per (k_t u), both chambers weighted by 1/V (eq 8)."""
+        m = self.model
+        if opening:
+            drop_1, drop_2 = m.supply_pressure_Pa - p1, p2 - m.return_pressure_Pa
+        else:
+            drop_1, drop_2 = p1 - m.return_pressure_Pa, m.supply_pressure_Pa - p2
+        floor = m.valve_laminar_pressure_Pa
+        return (math.sqrt(max(drop_1, floor)) / v1 + math.sqrt(max(drop_2, floor)) / v2) / (1.0 / v1 + 1.0 / v2)
+
+    def missed_sample(self, applied_command_V: float) -> None:
+        """A period without a valid sample, with this command applied [V]: add its motion."""
+        if self._last_chambers is None:
+            return
+        p1, p2, v1, v2 = self._last_chambers
+        m = self.model
+        flow = m.valve_gain_m3_s_V_sqrtPa * applied_command_V * self.root_drop(applied_command_V >= 0.0, p1, p2, v1, v2)
+        self.missed_motion_rad += self.period_s * flow / m.displacement_m3_rad
 
 
 class SafeController:
@@ -309,7 +329,12 @@ class SafeController:
         pending = self._pending_V
         if pending:
             pending.append(command)
-            return pending.popleft()
+            command = pending.popleft()
+        if not self.input_valid:
+            # A controller that keeps its own account of the periods without a sample.
+            missed = getattr(self.inner, 'missed_sample', None)
+            if missed is not None:
+                missed(command)
         return command
 
     def _guarded(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:

@@ -657,10 +657,25 @@ class FlowFtcLanes:
         self.integral_rad_s = np.zeros(s)
         self.first_velocity_rad_s = np.full(s, np.nan)   # q_dot_0: the first valid sample's
         self._first_pending = True
+        self.missed_motion_rad = np.zeros(s)
+        self.last_chambers = np.full((4, s), np.nan)     # P1, P2 [Pa], V1, V2 [m^3] of the last valid sample
         self.leakage_estimate = self.disturbance_estimate = np.zeros(s)
 
     def state_arrays(self) -> list[np.ndarray]:
-        return [self.integral_rad_s, self.first_velocity_rad_s]
+        return [self.integral_rad_s, self.first_velocity_rad_s, self.last_chambers]
+
+    def root_drop(self, opening, p1, p2, v1, v2) -> np.ndarray:
+        drop_1 = np.where(opening, self.ps - p1, p1 - self.pr)
+        drop_2 = np.where(opening, p2 - self.pr, self.ps - p2)
+        return (np.sqrt(np.maximum(drop_1, self.floor)) / v1
+                + np.sqrt(np.maximum(drop_2, self.floor)) / v2) / (1.0 / v1 + 1.0 / v2)
+
+    def missed_samples(self, applied_command_V, missed) -> None:
+        """FlowFtc.missed_sample on the lanes in ``missed`` (those with a last valid sample)."""
+        p1, p2, v1, v2 = self.last_chambers
+        flow = self.kt * applied_command_V * self.root_drop(applied_command_V >= 0.0, p1, p2, v1, v2)
+        lanes = missed & np.isfinite(p1)
+        self.missed_motion_rad[lanes] += (self.period_s * flow / self.area)[lanes]
 
     def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
         g, period = self.gains, self.period_s
@@ -669,7 +684,7 @@ class FlowFtcLanes:
             first = self.first_velocity_rad_s
             np.copyto(first, velocity, where=np.isnan(first))
             self._first_pending = bool(np.isnan(first).any())
-        angle = estimated + 0.5 * period * (velocity - self.first_velocity_rad_s)
+        angle = estimated + 0.5 * period * (velocity - self.first_velocity_rad_s) + self.missed_motion_rad
         error = r - angle
         v1 = self.v01 + self.area * angle
         v2 = self.v02 - self.area * angle
@@ -678,12 +693,8 @@ class FlowFtcLanes:
                            + g.position_integral_gain_per_s2 * self.integral_rad_s)
         compression = (r_ddd + self.b_over_j * r_dd) / (self.oil_stiffness * inverse_volumes)
         flow = self.area * (velocity_demand + compression) + self.c0 * (p1 - p2)
-        opening = flow >= 0.0
-        drop_1 = np.where(opening, self.ps - p1, p1 - self.pr)
-        drop_2 = np.where(opening, p2 - self.pr, self.ps - p2)
-        root_drop = (np.sqrt(np.maximum(drop_1, self.floor)) / v1
-                     + np.sqrt(np.maximum(drop_2, self.floor)) / v2) / inverse_volumes
-        u = flow / (self.kt * root_drop)
+        self.last_chambers[...] = (p1, p2, v1, v2)
+        u = flow / (self.kt * self.root_drop(flow >= 0.0, p1, p2, v1, v2))
         inside = (-self.limit < u) & (u < self.limit)
         self.integral_rad_s += np.where(inside, period * error, 0.0)
         out[...] = np.where(inside, u, np.where(u > 0.0, self.limit, -self.limit))
@@ -825,13 +836,18 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
                 np.copyto(last_command, u)
                 invalid_steps[...] = 0
             else:
-                _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, ref, u, u_sc,
-                                 invalid_steps, last_command, hold_steps)
+                good_sc = _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, ref, u, u_sc,
+                                           invalid_steps, last_command, hold_steps)
             if delay_steps:
                 slot = pending[k % delay_steps]
                 np.copyto(tmp, slot)
                 np.copyto(slot, u)
                 np.copyto(u, tmp)
+            if not valid:  # controllers that account for the periods without a sample
+                for c, controller in enumerate(lane_controllers):
+                    missed = getattr(controller, 'missed_samples', None)
+                    if missed is not None:
+                        missed(u_sc[:, c], ~good_sc[:, c])
             # Metrics of the true angle error at t_k (core.metrics.compute_metrics, online).
             np.subtract(x[0], ref[0], out=error_deg)
             error_deg /= DEG
@@ -897,7 +913,7 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
 
 
 def _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, ref, u, u_sc, invalid_steps,
-                     last_command, hold_steps) -> None:
+                     last_command, hold_steps) -> np.ndarray:
     """core.controllers.SafeController on lanes with a NaN/inf input: inner states kept, the
     last good command held for ``hold_steps`` periods, then 0 V."""
     good = np.isfinite(measured).all(axis=0) & np.isfinite(nuio.selected) & np.isfinite(nuio.x_hat[0])
@@ -914,6 +930,7 @@ def _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, 
     np.copyto(last_command, u, where=good)
     held = np.where(invalid_steps <= hold_steps, last_command, 0.0)
     np.copyto(u, held, where=~good)
+    return good_sc
 
 
 def _record(trace, k, t, x, ref, measured, u, nuio, fs, plant, leak_scen, dist_scen, c_count, lane_controllers,
