@@ -8,7 +8,7 @@ def synthetic_result():
              'cpu_us_per_period_by_node': {'plant': 400.0, 'recorder': 700.0}}
     return {'machine': {'cpus': 2, 'processor': 'x86_64', 'python': '3.11.7', 'platform': 'Linux', 'date': 'today'},
             'ring_us_per_cycle': {'events': 450.0, 'default': 1000.0, 'events_all': [450.0]},
-            'ring_cpu_us_per_cycle': 600.0, 'graph_duration_s': 20.0,
+            'ring_cpu_us_per_cycle': 600.0, 'graph_duration_s': 20.0, 'graph_control_period_s': 1e-3,
             'graph_with_recorder': dict(graph, recorded_min_step_count=20000, steps=20000),
             'graph_without_recorder': dict(graph, us_per_period=800.0, ratio_to_ring=1.78),
             'in_process_case_1ms_s': 0.9, 'in_process_case_0p1ms_s': 6.0, 'sim_table_s': 6.5,

@@ -25,6 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_paper_cases_within_a_hundredth_of_a_degree(case):
     metrics = runner.run_case(case, 'flow_ftc').metrics
     assert metrics.l2_error_deg <= 0.01
+    # ~2e-4 deg measured; without the trapezoidal correction of the NUIO angle it is ~4e-3
+    assert metrics.l2_error_deg <= 1e-3
     assert metrics.max_abs_command_V <= 10.0
     assert metrics.detection_time_s is not None  # the FDI still reports the fault
 
@@ -114,9 +116,17 @@ def test_shipped_gains_keep_a_margin_over_the_mismatch_box():
     gains, period = config.controller.flow_ftc, config.control_period_s
     for delay in range(5):
         assert stability.gain_margin(config.plant, config.controller.model, gains, period, delay) >= 2.0
-    for corner in robustness.CORNERS:
+    for corner in robustness.CORNERS:  # (only k_t and C0 enter the loop linearised at rest)
         model = robustness.study_config('case1', 'flow_ftc', corner).controller.model
         assert stability.spectral_radius(config.plant, model, gains, period, 1) < 1.0, corner
+    assert stability.delay_margin_steps(config.plant, config.controller.model, gains, period) >= 10
+
+
+def test_study_rejects_bad_conditions_instead_of_reporting_divergence():
+    with pytest.raises(ConfigError, match='computation_delay_steps'):
+        robustness.run_one(('case1', 'flow_ftc', 'nominal', robustness.StudyConditions(delay_steps=-1)))
+    with pytest.raises(ConfigError, match='fraction'):
+        robustness.StudyConditions(fraction=1.0)
 
 
 def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):

@@ -133,6 +133,18 @@ def test_vectorised_equals_scalar_with_nan_read_outs(base, design):
     assert np.isnan(lanes.trace['estimated_angle_rad']).sum() == 0   # the NUIO held its estimate
 
 
+def test_vectorised_equals_scalar_when_the_run_starts_on_nan_read_outs(base, design):
+    """Invalid samples from step 0 in one lane only: the controllers' first-sample states
+    (PID's previous error, flow_ftc's q_dot_0) must wait for that lane's first valid one."""
+    from ehra_ros.core.scenario import SensorNanSpec
+
+    picked = _pick_varied(base, SEED, 1.0, count=2)
+    scenarios = [dataclasses.replace(picked[0], scenario=dataclasses.replace(
+        picked[0].scenario, sensor_nan=SensorNanSpec(onset_s=0.0, duration_s=0.01, channel='angle'))), picked[1]]
+    lanes, _ = _check_equal(scenarios, base, design, tuple(LANE_CONTROLLERS))
+    assert np.isfinite(lanes.trace['command_V']).all()
+
+
 def test_scenarios_are_reproducible_and_independent_of_the_count(base):
     whole = generate_scenarios(3, range(30), 20.0, base)
     some = generate_scenarios(3, [4, 17], 20.0, base)

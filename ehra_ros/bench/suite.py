@@ -25,13 +25,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from ..core.config import load_rig_config
 from ..core.metrics import CONTROLLER_ORDER
 
 ROOT = Path(__file__).resolve().parents[2]
 RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
 TARGETS = {'graph_rtf_with_recorder': 1.5, 'ratio_with_recorder': 1.5, 'ratio_without_recorder': 1.3,
            'in_process_case_s': 1.0, 'sim_table_s': 15.0}
-GRAPH_PERIOD_US = 1000.0  # the graph runs at config/rig.yaml's 1 ms control period
 _STEP = re.compile(r'run complete: (\d+) steps, t = [\d.e+-]+ s in ([\d.]+) s wall \(([\d.]+) us/step')
 _RSS = re.compile(r'^\[(\w+)\] peak RSS ([\d.]+) MiB', re.M)
 _CPU = re.compile(r'^\[(\w+)\] peak RSS .*\(([\d.]+) s after start-up\)', re.M)
@@ -134,6 +134,7 @@ def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, 
                               'events_all': ring_events},
         'ring_cpu_us_per_cycle': statistics.median([c for c in ring_cpu if math.isfinite(c)] or [math.nan]),
         'graph_duration_s': duration_s,
+        'graph_control_period_s': load_rig_config().control_period_s,  # run_rig.sh runs rig.yaml's
         'graph_with_recorder': graph_summary(with_rec),
         'graph_without_recorder': graph_summary(without_rec),
         'in_process_case_1ms_s': case_1ms,
@@ -169,7 +170,7 @@ def markdown(result: dict) -> str:
         ('CPU time per period, all graph nodes, with recorder',
          f'{g["cpu_us_per_period"]:.0f} us (floor on {m["cpus"]} cores: {g["cpu_us_per_period"] / m["cpus"]:.0f} us); '
          + ', '.join(f'{k} {v:.0f}' for k, v in sorted(g['cpu_us_per_period_by_node'].items())),
-         f'{g["cpu_us_per_period"] / ring_cpu:.2f} (CPU)', f'<= {GRAPH_PERIOD_US / t["graph_rtf_with_recorder"] * m["cpus"]:.0f} us for the RTF'),
+         f'{g["cpu_us_per_period"] / ring_cpu:.2f} (CPU)', f'<= {result["graph_control_period_s"] * 1e6 / t["graph_rtf_with_recorder"] * m["cpus"]:.0f} us for the RTF'),
         ('peak RSS per node (with recorder)', ', '.join(f'{k} {v:.0f} MiB' for k, v in sorted(g['peak_rss_MiB'].items())),
          '', ''),
     ]

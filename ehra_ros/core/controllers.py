@@ -250,7 +250,7 @@ class FlowFtc:
 
     def __init__(self, gains: FlowFtcParameters, model: PlantParameters, period_s: float):
         self.gains, self.model, self.period_s = gains, model, period_s
-        self.integral_rad_s = 0.0
+        self.position_error_integral = 0.0  # int(e) dt [rad s]
         self._first_velocity_rad_s = None
         m = model
         self._b_over_j = m.viscous_friction_N_m_s_rad / m.inertia_kg_m2
@@ -275,7 +275,7 @@ class FlowFtc:
         v2 = m.chamber_2_initial_volume_m3 - area * angle
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         velocity_demand = (r_d + g.position_error_gain_per_s * error
-                           + g.position_integral_gain_per_s2 * self.integral_rad_s)
+                           + g.position_integral_gain_per_s2 * self.position_error_integral)
         compression = (r_ddd + self._b_over_j * r_dd) / (self._oil_stiffness * inverse_volumes)
         p1, p2 = sample.chamber_1_pressure_Pa, sample.chamber_2_pressure_Pa
         self._last_chambers = (p1, p2, v1, v2)
@@ -283,9 +283,9 @@ class FlowFtc:
         u = flow / (m.valve_gain_m3_s_V_sqrtPa * self.root_drop(flow >= 0.0, p1, p2, v1, v2))
         limit = m.valve_saturation_V
         if -limit < u < limit:
-            self.integral_rad_s += period * error
+            self.position_error_integral += period * error
             return u
-        return limit if u > 0.0 else -limit
+        return min(max(u, -limit), limit)  # saturated (a NaN passes: the plant refuses it)
 
     def root_drop(self, opening: bool, p1: float, p2: float, v1: float, v2: float) -> float:
         """R [Pa^0.5]: the valve's flow per (k_t u), both chambers weighted by 1/V (eq 8)."""
@@ -304,7 +304,8 @@ class FlowFtc:
         p1, p2, v1, v2 = self._last_chambers
         m = self.model
         flow = m.valve_gain_m3_s_V_sqrtPa * applied_command_V * self.root_drop(applied_command_V >= 0.0, p1, p2, v1, v2)
-        self.missed_motion_rad += self.period_s * flow / m.displacement_m3_rad
+        # The inverse of compute's flow law: the valve's flow less the nominal leakage moves the vane.
+        self.missed_motion_rad += self.period_s * (flow - m.nominal_leakage_m5_N_s * (p1 - p2)) / m.displacement_m3_rad
 
 
 class SafeController:

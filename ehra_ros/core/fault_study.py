@@ -141,7 +141,7 @@ def markdown(result: dict) -> str:
              '|---|---|---|---|---|' + '---|' * len(controllers)]
     for fault_class in result['classes']:
         rows = by_class[fault_class]
-        cells = {r['controller']: f'{r["l2_error_deg"]:.3f} / {r["max_abs_command_V"]:.2f}' for r in rows}
+        cells = {r['controller']: f'{r["l2_error_deg"]:.4f} / {r["max_abs_command_V"]:.2f}' for r in rows}
         lines.append(
             f'| `{fault_class}` ({_spec_text(result["specs"][fault_class])}) '
             f'| {_span([r["detection_time_s"] for r in rows], ".3f")} '

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from .config import RigConfig, load_rig_config
 from .controllers import CONTROLLER_TYPES
 from .metrics import controller_rank
+from .parameters import ConfigError
 from .runner import run
 from .scenario import scenario_from_dict
 
@@ -45,6 +46,10 @@ class StudyConditions:
     delay_steps: int = 1           # computation delay [control periods]
     noise_seed: int | None = 1     # None: no sensor noise
     control_period_s: float | None = None  # None: rig.yaml's
+
+    def __post_init__(self):
+        if not 0.0 <= self.fraction < 1.0:
+            raise ConfigError(f'model-error fraction {self.fraction!r} is out of range; allowed [0, 1)')
 
 
 @dataclass
@@ -87,7 +92,9 @@ def run_one(job) -> RobustnessRow:
     config = study_config(case, controller, corner, conditions)
     try:
         m = run(config).metrics
-    except ValueError as exc:  # e.g. a non-finite command: the loop went unstable
+    except ConfigError:
+        raise  # a bad setting is an error, not a result
+    except ValueError as exc:  # a non-finite command: the loop went unstable
         return RobustnessRow(case, controller, corner, math.inf, math.nan, None, 0, f'diverged: {exc}')
     return RobustnessRow(case, controller, corner, m.l2_error_deg, m.max_abs_command_V, m.detection_time_s,
                          m.false_alarms_before_onset)

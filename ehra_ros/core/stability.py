@@ -108,6 +108,15 @@ def spectral_radius(*args, **kwargs) -> float:
     return float(max(abs(np.linalg.eigvals(closed_loop_matrix(*args, **kwargs)))))
 
 
+def delay_margin_steps(plant: PlantParameters, model: PlantParameters, gains: FlowFtcParameters,
+                       period_s: float, upper: int = 200) -> int:
+    """The largest computation delay [periods] up to which the sampled loop stays stable."""
+    for delay in range(upper + 1):
+        if spectral_radius(plant, model, gains, period_s, delay) >= 1.0:
+            return delay - 1
+    return upper
+
+
 def gain_margin(plant: PlantParameters, model: PlantParameters, gains: FlowFtcParameters, period_s: float,
                 delay_steps: int = 0, upper: float = 1000.0) -> float:
     """The factor on (k_p, k_i) at which the sampled loop loses stability (bisection)."""

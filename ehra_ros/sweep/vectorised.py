@@ -654,7 +654,7 @@ class FlowFtcLanes:
         self.kt = ma('valve_gain_m3_s_V_sqrtPa')
         self.floor = ma('valve_laminar_pressure_Pa')
         self.limit = ma('valve_saturation_V')
-        self.integral_rad_s = np.zeros(s)
+        self.position_error_integral = np.zeros(s)     # int(e) dt [rad s]
         self.first_velocity_rad_s = np.full(s, np.nan)   # q_dot_0: the first valid sample's
         self._first_pending = True
         self.missed_motion_rad = np.zeros(s)
@@ -662,7 +662,7 @@ class FlowFtcLanes:
         self.leakage_estimate = self.disturbance_estimate = np.zeros(s)
 
     def state_arrays(self) -> list[np.ndarray]:
-        return [self.integral_rad_s, self.first_velocity_rad_s, self.last_chambers]
+        return [self.position_error_integral, self.first_velocity_rad_s, self.last_chambers]
 
     def root_drop(self, opening, p1, p2, v1, v2) -> np.ndarray:
         drop_1 = np.where(opening, self.ps - p1, p1 - self.pr)
@@ -675,7 +675,7 @@ class FlowFtcLanes:
         p1, p2, v1, v2 = self.last_chambers
         flow = self.kt * applied_command_V * self.root_drop(applied_command_V >= 0.0, p1, p2, v1, v2)
         lanes = missed & np.isfinite(p1)
-        self.missed_motion_rad[lanes] += (self.period_s * flow / self.area)[lanes]
+        self.missed_motion_rad[lanes] += (self.period_s * (flow - self.c0 * (p1 - p2)) / self.area)[lanes]
 
     def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
         g, period = self.gains, self.period_s
@@ -690,14 +690,14 @@ class FlowFtcLanes:
         v2 = self.v02 - self.area * angle
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         velocity_demand = (r_d + g.position_error_gain_per_s * error
-                           + g.position_integral_gain_per_s2 * self.integral_rad_s)
+                           + g.position_integral_gain_per_s2 * self.position_error_integral)
         compression = (r_ddd + self.b_over_j * r_dd) / (self.oil_stiffness * inverse_volumes)
         flow = self.area * (velocity_demand + compression) + self.c0 * (p1 - p2)
         self.last_chambers[...] = (p1, p2, v1, v2)
         u = flow / (self.kt * self.root_drop(flow >= 0.0, p1, p2, v1, v2))
         inside = (-self.limit < u) & (u < self.limit)
-        self.integral_rad_s += np.where(inside, period * error, 0.0)
-        out[...] = np.where(inside, u, np.where(u > 0.0, self.limit, -self.limit))
+        self.position_error_integral += np.where(inside, period * error, 0.0)
+        out[...] = np.where(inside, u, np.minimum(np.maximum(u, -self.limit), self.limit))
 
 
 def _backstepping(adaptive: bool):
@@ -925,6 +925,8 @@ def _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, 
         bad = ~good_sc[:, c]
         for now, before in zip(controller.state_arrays(), saved):
             now[..., bad] = before[..., bad]
+        if bad.any() and hasattr(controller, '_first_pending'):
+            controller._first_pending = True  # a restored lane may still wait for its first sample
     invalid_steps[good] = 0
     invalid_steps[~good] += 1
     np.copyto(last_command, u, where=good)
