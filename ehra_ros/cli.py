@@ -17,7 +17,6 @@ import argparse
 import json
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 
 from .core.controllers import CONTROLLER_TYPES
 from .core.parameters import ConfigError
@@ -40,14 +39,9 @@ def _run_one(job):
 
 def simulate(jobs, workers: int | None = None):
     """Metrics of each (case, controller, period) job, in order, over worker processes."""
-    workers = workers or min(len(jobs), os.cpu_count() or 1)
-    if workers <= 1 or len(jobs) == 1:
-        return [_run_one(job) for job in jobs]
-    from .core.nuio_design import NuioDesignParameters, cached_design
+    from .core.runner import map_runs
 
-    cached_design(NuioDesignParameters())  # solve once before the workers read the cache
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(_run_one, jobs))
+    return map_runs(_run_one, jobs, workers)
 
 
 def cmd_sim(args) -> int:

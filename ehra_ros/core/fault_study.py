@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -22,6 +20,7 @@ from .config import RigConfig, load_rig_config
 from .controllers import CONTROLLER_TYPES
 from .metrics import compute_metrics, controller_rank
 from .parameters import DEG
+from .runner import map_runs, run
 from .scenario import FAULT_SECTIONS, Scenario
 
 BASE_SCENARIO = 'case1'
@@ -63,8 +62,6 @@ def onset_of(scenario: Scenario, fault_class: str) -> float:
 
 def run_one(job) -> dict:
     """One study run; ``job`` = (fault_class, controller, duration_s or None)."""
-    from .runner import run
-
     fault_class, controller, duration_s = job
     config = study_config(fault_class, controller, duration_s)
     trace = run(config).trace
@@ -95,15 +92,7 @@ def run_fault_study(classes=None, controllers=None, duration_s: float | None = N
     classes = tuple(classes) if classes is not None else (BASELINE, *STUDY_CLASSES)
     controllers = tuple(controllers) if controllers is not None else study_controllers()
     jobs = [(c, k, duration_s) for c in classes for k in controllers]
-    workers = workers or min(len(jobs), os.cpu_count() or 1)
-    if workers <= 1 or len(jobs) == 1:
-        rows = [run_one(job) for job in jobs]
-    else:
-        from .nuio_design import cached_design
-
-        cached_design(study_config(classes[0], controllers[0]).nuio_design)  # solve once, workers read the cache
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            rows = list(pool.map(run_one, jobs))
+    rows = map_runs(run_one, jobs, workers)
     scenarios = {c: study_config(c, controllers[0], duration_s).scenario for c in classes}
     return {'base_scenario': BASE_SCENARIO, 'controllers': list(controllers), 'classes': list(classes),
             'duration_s': next(iter(scenarios.values())).duration_s,

@@ -13,15 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 from .config import RigConfig, load_rig_config
 from .controllers import CONTROLLER_TYPES
 from .metrics import controller_rank
 from .parameters import ConfigError
-from .runner import run
+from .runner import map_runs, run
 from .scenario import scenario_from_dict
 
 # The controller-model parameters that are mistuned, in the order of the sign tuples below.
@@ -109,24 +107,7 @@ def run_study(cases=CASES, controllers=CONTROLLER_TYPES, corners=tuple(CORNERS),
         raise ValueError(f'unknown corner(s) {unknown}; known: {list(CORNERS)}')
     jobs = [(case, controller, corner, conditions) for controller in controllers for corner in corners
             for case in cases]
-    workers = workers or min(len(jobs), os.cpu_count() or 1)
-    if workers <= 1:
-        rows = []
-        for job in jobs:
-            rows.append(run_one(job))
-            if progress:
-                progress(len(rows), len(jobs))
-        return rows
-    from .nuio_design import cached_design
-
-    cached_design(load_rig_config().nuio_design)  # solve once before the workers read the cache
-    rows = []
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        for row in pool.map(run_one, jobs):
-            rows.append(row)
-            if progress:
-                progress(len(rows), len(jobs))
-    return rows
+    return map_runs(run_one, jobs, workers, progress)
 
 
 RUNAWAY_DEG = 90.0  # an L2 above this means the vane ran away (the plant has no angle end stop)

@@ -6,6 +6,8 @@ so a graph run in lockstep mode reproduces these numbers to the last bit.
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,3 +82,27 @@ def metrics_of(config: RigConfig, trace) -> RunMetrics:
 
 def run_case(scenario: str, controller_type: str, control_period_s: float | None = None) -> RunResult:
     return run(load_rig_config(scenario, controller_type, control_period_s))
+
+
+def map_runs(function, jobs, workers: int | None = None, progress=None) -> list:
+    """``[function(job) for job in jobs]``, in order, over worker processes (default: one per
+    core; in this process for one worker or one job).  ``function`` must be a top-level
+    function (picklable); ``progress(done, total)`` is called after each result.  The NUIO
+    design is solved here first, so the workers only read it from the cache."""
+    jobs = list(jobs)
+    workers = workers or min(len(jobs), os.cpu_count() or 1)
+    results = []
+
+    def collect(outcomes):
+        for outcome in outcomes:
+            results.append(outcome)
+            if progress is not None:
+                progress(len(results), len(jobs))
+
+    if workers <= 1 or len(jobs) <= 1:
+        collect(map(function, jobs))
+    else:
+        cached_design(load_rig_config().nuio_design)
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            collect(pool.map(function, jobs))
+    return results
