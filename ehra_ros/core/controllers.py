@@ -20,7 +20,6 @@ from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
 
 CONTROLLER_TYPES = ('abtsmc', 'tsmc', 'pidc', 'pid', 'flow_ftc')
-PAPER_CONTROLLER_TYPES = CONTROLLER_TYPES[:4]
 
 
 @dataclass(frozen=True)
@@ -236,8 +235,9 @@ class FlowFtc:
               the valve flow (eqs 4-5) inverted with the MEASURED pressure drops, weighted
               as they enter x3' in eq 8; the pair of drops follows sign(Q_d)
 
-    The position sensor is never used directly, so a position-sensor fault of any shape
-    cannot reach the loop; the angle rests on the (fault-free) velocity sensor, whose
+    The position sensor is never used directly, so a position-sensor fault that still
+    delivers a reading cannot reach the loop (a NaN read-out on any channel puts every
+    controller in SafeController's hold-then-0 V); the angle rests on the velocity sensor, whose
     noise makes it a random walk (about 0.01 deg RMS over 20 s for 0.1 deg/s at 1 kHz).
     A period without a valid sample (dropout, NaN read-out) is missing from the NUIO's
     sum for good; ``missed_sample`` adds the motion the valve makes with the command
