@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import random
+from pathlib import Path
 from typing import Iterable, Optional
 
 #: RTPS well-known port formula (DDSI-RTPS 2.x, Fast DDS defaults):
@@ -17,6 +18,9 @@ from typing import Iterable, Optional
 #: domain can use lies in [PB + DG*id, PB + DG*(id+1)).
 RTPS_PORT_BASE = 7400
 RTPS_DOMAIN_GAIN = 250
+
+#: Fast DDS profiles file in config/ (see the file for why).
+FASTDDS_PROFILE_NAME = 'fastdds_profile.xml'
 
 #: Domain ids we hand out: 1..100 (0 is everybody's default, avoid it).
 DOMAIN_ID_MIN = 1
@@ -68,12 +72,29 @@ def localhost_ros_env(domain_id: Optional[int] = None, base: Optional[dict] = No
     """A copy of ``base`` (default ``os.environ``) set up for a loopback-only run.
 
     ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is forced to LOCALHOST; ``ROS_DOMAIN_ID``
-    is ``domain_id`` if given, else kept if already set, else picked free.
+    is ``domain_id`` if given, else kept if already set, else picked free;
+    ``FASTRTPS_DEFAULT_PROFILES_FILE`` is :func:`fastdds_profile_path` unless a Fast DDS
+    profiles file is already set.
     """
     env = dict(os.environ if base is None else base)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    if not env.get('FASTRTPS_DEFAULT_PROFILES_FILE') and not env.get('FASTDDS_DEFAULT_PROFILES_FILE'):
+        profile = fastdds_profile_path()
+        if profile is not None:
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(domain_id)
     elif not env.get('ROS_DOMAIN_ID'):
         env['ROS_DOMAIN_ID'] = str(pick_free_domain_id())
     return env
+
+
+def fastdds_profile_path() -> Optional[Path]:
+    """config/fastdds_profile.xml (Fast DDS writer defaults: 100 ms heartbeat), if found."""
+    from .core.config import config_dir
+
+    try:
+        path = config_dir() / FASTDDS_PROFILE_NAME
+    except Exception:  # noqa: BLE001 - no config directory: Fast DDS defaults
+        return None
+    return path if path.is_file() else None

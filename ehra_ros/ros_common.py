@@ -41,7 +41,7 @@ import threading
 import time
 import traceback
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Optional, Sequence
+from typing import Any, Callable, Iterable, List, Optional, Sequence
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -300,28 +300,30 @@ _SPIN_POLL_PERIOD_S = 0.1
 ACK_TIMEOUT_S = 2.0
 
 
-def wait_for_acknowledgements(node: Node, timeout_s: float = ACK_TIMEOUT_S) -> bool:
+def wait_for_acknowledgements(node: Node, timeout_s: float = ACK_TIMEOUT_S) -> List[str]:
     """Block until every reliable sample this node published is acknowledged.
 
     A process that exits right after publishing takes its DDS writer history with it:
     a subscriber that lags (the recorder) would never receive the last samples.  One
     deadline covers all publishers, and publishers without subscribers are skipped, so a
-    reader that already left costs at most ``timeout_s`` once.  Returns False if some
-    publisher was still waiting at the deadline (a reader died or hangs).
+    reader that already left costs at most ``timeout_s`` once.  Returns the topics whose
+    samples were still unacknowledged at the deadline (a reader died, hangs or is being
+    repaired): empty when every subscriber has everything.
     """
     from rclpy.duration import Duration
 
     deadline = time.monotonic() + timeout_s
-    acknowledged = True
+    unacknowledged = []
     for publisher in list(node.publishers):
         try:
             if publisher.get_subscription_count() == 0:
                 continue
             remaining = max(deadline - time.monotonic(), 0.0)
-            acknowledged &= bool(publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9))))
+            if not publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining * 1e9))):
+                unacknowledged.append(publisher.topic_name)
         except Exception:  # noqa: BLE001 - context already shut down
-            return False
-    return acknowledged
+            unacknowledged.append(publisher.topic_name)
+    return unacknowledged
 
 
 def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = None, *,
@@ -392,7 +394,10 @@ def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = N
             executor.shutdown()
         except Exception:  # noqa: BLE001 - already shut down
             pass
-        wait_for_acknowledgements(node)
+        unacknowledged = wait_for_acknowledgements(node)
+        if unacknowledged:  # said, never silent: a subscriber (the recorder) may miss these samples
+            print(f'[{node.get_name()}] samples not acknowledged within {ACK_TIMEOUT_S} s on '
+                  f"{', '.join(unacknowledged)}: a subscriber may not have received them", file=sys.stderr, flush=True)
         # Peak memory and CPU time, for users and for `ehra bench` (which reads them from the
         # node logs); nodes that set ``ready_cpu_s`` at the end of their start-up also get
         # the CPU time spent after it (the stepping, for the graph's nodes).

@@ -103,6 +103,12 @@ def test_signal_to_the_script_stops_every_node_and_finalises_the_bag(tmp_path, r
     while time.monotonic() < deadline and not (mcap.exists() and mcap.stat().st_size > 200_000):
         time.sleep(0.1)
     assert mcap.exists(), 'the run did not start recording'
+    if script.poll() is not None:  # nothing to interrupt: say why, with the node logs
+        logs = '\n'.join(f'== {log.name}\n' + log.read_text()[-1500:]
+                         for log in sorted(Path(f'{bag}.logs').glob('*.log')))
+        raise AssertionError(f'the script ended (status {script.returncode}) before the signal, '
+                             f'{time.monotonic() - deadline + 60:.1f} s after start; mcap '
+                             f'{mcap.stat().st_size} bytes\n{script.stderr.read()}\n{logs}')
     script.send_signal(sig)
     _, stderr = script.communicate(timeout=60)
     assert script.returncode == 130, stderr[-2000:]

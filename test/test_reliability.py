@@ -256,8 +256,11 @@ def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp
 def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     pytest.importorskip('rclpy')
     domain_id = pick_free_domain_id()
+    # 2 ms period: at 1 kHz with the recorder the graph needs more CPU than two cores give, so in
+    # realtime the nodes fall behind and commands still queued for the plant can mask a 0.3 s
+    # silence (measured: 3 of 50 loaded 1 kHz runs without a trip; 0 of 25 at 2 ms).
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '2',
-              '--mode', 'realtime')
+              '--mode', 'realtime', '--control-period', '0.002')
     rig.wait_stepping(after_s=0.4)
     controller = node_pid(domain_id, 'controller')
     os.kill(controller, signal.SIGSTOP)
@@ -265,10 +268,12 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     os.kill(controller, signal.SIGCONT)
     assert rig.finish() == 0, rig.stderr  # realtime keeps running: the trips are in the bag
     statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']
-    assert [s.level for s in statuses][:2] == [2, 0]  # ERROR on the trip, OK when commands resumed
+    plant_log = (rig.logs / 'plant.log').read_text()
+    assert [s.level for s in statuses][:2] == [2, 0], f'{statuses}\n{rig.stderr}\n{plant_log}'  # ERROR, then OK
     values = {kv.key: kv.value for kv in statuses[0].values}
     assert values['silent_node'] == 'controller' and values['mode'] == 'realtime'
-    assert read_bag(rig.bag).counts[topics.TRUTH_STATE] == 2000
+    assert read_bag(rig.bag).counts[topics.TRUTH_STATE] == 1000
+    assert 'not acknowledged' not in rig.stderr + plant_log  # the trips reached the recorder in time
 
 
 @pytest.mark.parametrize('node', ['controller', 'fdi', 'fault_injector'])

@@ -84,6 +84,7 @@ def test_make_executor_kinds(context):
 NODE_SCRIPT = textwrap.dedent('''
     import sys
     from rclpy.node import Node
+    from std_msgs.msg import String
     from ehra_ros.ros_common import ParameterSpec, declare_parameters, request_shutdown, run_node
 
     class Probe(Node):
@@ -97,6 +98,8 @@ NODE_SCRIPT = textwrap.dedent('''
             if self.params['stop_after_s'] > 0:
                 self.create_timer(self.params['stop_after_s'], self.stop)
             self.create_timer(0.05, lambda: print('SPINNING', flush=True))
+            publisher = self.create_publisher(String, '/probe/chatter', 10)  # reliable
+            self.create_timer(0.05, lambda: publisher.publish(String(data='hello')))
 
         def stop(self):
             request_shutdown(self, self.params['exit_code_on_stop'])
@@ -144,3 +147,53 @@ def test_run_node_parameter_error_exit_2(ros_domain_id):
     assert stderr.strip() == ("probe: error: node 'probe': parameter 'exit_code_on_stop' = 42 "
                               'is invalid; allowed: int in [0, 9]')
     assert 'FINALIZED' not in stdout
+
+
+LISTENER_SCRIPT = textwrap.dedent('''
+    import rclpy
+    from std_msgs.msg import String
+    rclpy.init()
+    node = rclpy.create_node('listener')
+    node.create_subscription(String, '/probe/chatter', lambda msg: print('RECEIVED', flush=True), 10)
+    rclpy.spin(node)
+''')
+
+
+def test_samples_a_frozen_subscriber_never_acknowledged_are_reported_at_exit(ros_domain_id):
+    """A node whose reliable samples are unacknowledged when it exits says so (data may be lost)."""
+    probe = subprocess.Popen([sys.executable, '-c', NODE_SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env=dict(os.environ))
+    listener = subprocess.Popen([sys.executable, '-c', LISTENER_SCRIPT], stdout=subprocess.PIPE, text=True,
+                                env=dict(os.environ))
+    try:
+        deadline = time.monotonic() + 20
+        while listener.stdout.readline().strip() != 'RECEIVED':
+            assert time.monotonic() < deadline and listener.poll() is None
+        listener.send_signal(signal.SIGSTOP)  # matched, alive, and never acknowledging again
+        time.sleep(0.2)
+        probe.send_signal(signal.SIGINT)
+        _, stderr = probe.communicate(timeout=15)
+    finally:
+        listener.kill()
+        listener.wait()
+        probe.kill()
+    assert probe.returncode == 0, stderr
+    assert '[probe] samples not acknowledged within 2.0 s on /probe/chatter' in stderr
+
+
+def test_fastdds_profile_is_used_and_parses(ros_domain_id):
+    from ehra_ros.dds_env import fastdds_profile_path, localhost_ros_env
+
+    env = localhost_ros_env(ros_domain_id, base={k: v for k, v in os.environ.items()
+                                                 if 'PROFILES_FILE' not in k})
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(fastdds_profile_path())
+
+    def fastdds_output(profile: str) -> str:  # Fast DDS prints its XML parser errors on stdout
+        run = subprocess.run([sys.executable, '-c', NODE_SCRIPT, '--ros-args', '-p', 'stop_after_s:=0.2'],
+                             env={**env, 'FASTRTPS_DEFAULT_PROFILES_FILE': profile}, capture_output=True,
+                             text=True, timeout=30)
+        assert run.returncode == 0, run.stderr
+        return run.stdout + run.stderr
+
+    assert 'XMLPARSER' not in fastdds_output(env['FASTRTPS_DEFAULT_PROFILES_FILE'])
+    assert 'XMLPARSER' in fastdds_output(os.devnull)  # the check can see a profile Fast DDS rejects
