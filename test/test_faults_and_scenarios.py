@@ -236,3 +236,14 @@ def test_sensor_fault_first_queried_long_after_onset_matches_the_closed_form():
     fault = SensorFault(spec)
     assert fault.value_at(10.0) == pytest.approx(closed_form_sensor_fault(spec, 10.0), abs=1e-9)
     assert fault.value_at(10.001) == pytest.approx(closed_form_sensor_fault(spec, 10.001), abs=1e-9)
+
+
+def test_faults_whose_onset_is_after_the_run_are_named():
+    from ehra_ros.core.scenario import FAULT_SECTIONS, faults_after_the_run
+
+    case3 = load_scenario(resolve_scenario('case3'))  # sensor fault 4 s, disturbance 2 s, leakage 8 s
+    specs = {name: getattr(case3, name) for name in FAULT_SECTIONS}
+    assert faults_after_the_run(specs, 20.0) == []
+    assert faults_after_the_run(specs, 5.0) == ['leakage (onset 8 s)']
+    assert faults_after_the_run(specs, 4.0) == ['sensor_fault (onset 4 s)', 'leakage (onset 8 s)']
+    assert faults_after_the_run({**specs, 'leakage': None}, 3.0) == ['sensor_fault (onset 4 s)']

@@ -212,6 +212,14 @@ def check_fault_spec(name: str, spec, source: str) -> None:
                               f'got {getattr(spec, field_name)!r}')
 
 
+def faults_after_the_run(specs: Mapping[str, Any], duration_s: float) -> list[str]:
+    """'name (onset X s)' of each present fault (spec not None) whose onset is at or after the
+    end of a ``duration_s`` run: it never acts.  Allowed (a shortened run of a paper case cuts
+    off its late faults), but worth a warning."""
+    return [f'{name} (onset {spec.onset_s:g} s)' for name, spec in specs.items()
+            if spec is not None and getattr(spec, 'onset_s', None) is not None and spec.onset_s >= duration_s]
+
+
 def scenario_from_dict(data: Any, source: str = '<scenario>') -> Scenario:
     if not isinstance(data, Mapping):
         raise ConfigError(f'{source}: a scenario must be a mapping, got {type(data).__name__}')

@@ -20,7 +20,7 @@ from .. import topics
 from ..core.faults import FaultInjector
 from ..core.parameters import ConfigError
 from ..core.plant import SensorSample
-from ..core.scenario import FAULT_SECTIONS, check_fault_spec
+from ..core.scenario import FAULT_SECTIONS, check_fault_spec, faults_after_the_run
 from ..ros_common import STEP_QOS, ParameterSpec, declare_parameters, run_node
 from .graph_support import Announcer, LayoutPublisher, dataclass_from_parameters, dataclass_specs, \
     declare_rig_parameters, subscribe_layout, subscriber_need
@@ -62,7 +62,12 @@ class FaultInjectorNode(Node):
         return specs
 
     def apply(self, values: dict) -> None:
-        self.injector.configure(**self.specs_from(values))
+        specs = self.specs_from(values)
+        self.injector.configure(**specs)
+        late = faults_after_the_run(specs, self.rig.scenario.duration_s)
+        if late:
+            self.get_logger().warning(f'never active: the run ends at t = {self.rig.scenario.duration_s:g} s, '
+                                      f"before the onset of {', '.join(late)}")
 
     def on_set_parameters(self, parameters) -> SetParametersResult:
         values = dict(self.values)
