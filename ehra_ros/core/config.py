@@ -66,8 +66,8 @@ def section(flat: Mapping[str, Any], prefix: str) -> dict[str, Any]:
 def controller_config_from(flat: Mapping[str, Any], source: str = '') -> ControllerConfig:
     return ControllerConfig(
         controller_type=str(flat.get('controller_type', 'abtsmc')),
-        invalid_input_hold_s=float(flat.get('invalid_input_hold_s', 0.02)),
-        computation_delay_steps=flat.get('computation_delay_steps', 0),
+        invalid_input_hold_s=float(flat.get('invalid_input_hold_s', ControllerConfig.invalid_input_hold_s)),
+        computation_delay_steps=flat.get('computation_delay_steps', ControllerConfig.computation_delay_steps),
         backstepping=dataclass_subset(BacksteppingParameters, section(flat, 'backstepping'), source),
         pid=dataclass_subset(PidParameters, section(flat, 'pid'), source),
         flow_ftc=dataclass_subset(FlowFtcParameters, section(flat, 'flow_ftc'), source),

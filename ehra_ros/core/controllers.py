@@ -361,12 +361,20 @@ class ControllerConfig:
     """Everything a controller is built from (controller.yaml)."""
 
     controller_type: str = 'abtsmc'
-    invalid_input_hold_s: float = 0.02  # [s] hold the last command this long on a bad sample, then 0 V
-    computation_delay_steps: int = 0    # the command of sample k is applied at sample k + this
+    invalid_input_hold_s: float = info(0.02, 'on a NaN/inf input hold the last command this long, then 0 V [s]',
+                                       0.0, 10.0)
+    computation_delay_steps: int = info(0, 'the command of sample k is applied at sample k + this '
+                                        '[control periods]', 0, 100)
     backstepping: BacksteppingParameters = field(default_factory=BacksteppingParameters)
     pid: PidParameters = field(default_factory=PidParameters)
     flow_ftc: FlowFtcParameters = field(default_factory=FlowFtcParameters)
     model: PlantParameters = field(default_factory=PlantParameters)
+
+    def __post_init__(self):
+        delay = self.computation_delay_steps
+        if isinstance(delay, bool) or not isinstance(delay, int):
+            raise ConfigError(f'parameter computation_delay_steps = {delay!r} must be an integer [control periods]')
+        validate(self)
 
 
 def make_controller(config: ControllerConfig, period_s: float) -> SafeController:
@@ -379,10 +387,4 @@ def make_controller(config: ControllerConfig, period_s: float) -> SafeController
         inner = FlowFtc(config.flow_ftc, config.model, period_s)
     else:
         raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')
-    if not 0.0 <= config.invalid_input_hold_s <= 10.0:
-        raise ConfigError(f'parameter invalid_input_hold_s = {config.invalid_input_hold_s!r} is out of range; '
-                          'allowed [0, 10] s')
-    delay = config.computation_delay_steps
-    if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay <= 100:
-        raise ConfigError(f'parameter computation_delay_steps = {delay!r} is out of range; allowed integers [0, 100]')
-    return SafeController(inner, period_s, config.invalid_input_hold_s, delay)
+    return SafeController(inner, period_s, config.invalid_input_hold_s, config.computation_delay_steps)

@@ -25,7 +25,7 @@ from ..core.observer import FdiOutput
 from ..core.parameters import PlantParameters
 from ..core.plant import SensorSample
 from ..ros_common import STEP_QOS, ParameterSpec, declare_parameters, run_node
-from .graph_support import Announcer, LayoutPublisher, declare_dataclass, declare_rig_parameters, \
+from .graph_support import Announcer, LayoutPublisher, dataclass_specs, declare_dataclass, declare_rig_parameters, \
     subscribe_layout, subscriber_need
 
 
@@ -34,11 +34,8 @@ class Controller(Node):
         super().__init__('controller')
         self.rig = declare_rig_parameters(self)
         values = declare_parameters(self, [
-            ParameterSpec('controller_type', 'abtsmc', f'one of {", ".join(CONTROLLER_TYPES)}'),
-            ParameterSpec('invalid_input_hold_s', 0.02, 'on a NaN/inf input hold the last command this long, '
-                          'then 0 V [s]', 0.0, 10.0),
-            ParameterSpec('computation_delay_steps', 0, 'the command of sample k is applied at sample k + this '
-                          '[control periods]', 0, 100)])
+            ParameterSpec('controller_type', ControllerConfig.controller_type, f'one of {", ".join(CONTROLLER_TYPES)}'),
+            *dataclass_specs(ControllerConfig, only=('invalid_input_hold_s', 'computation_delay_steps'))])
         config = ControllerConfig(
             controller_type=values['controller_type'], invalid_input_hold_s=values['invalid_input_hold_s'],
             computation_delay_steps=values['computation_delay_steps'],

@@ -51,12 +51,15 @@ def declare_rig_parameters(node) -> RigSettings:
     return RigSettings(values['control_period_s'], str(path), scenario, values['recording'])
 
 
-def dataclass_specs(cls, prefix: str = '', defaults=None) -> list[ParameterSpec]:
-    """One ParameterSpec per field of a core parameter dataclass (description and range)."""
+def dataclass_specs(cls, prefix: str = '', defaults=None, only=None) -> list[ParameterSpec]:
+    """One ParameterSpec per field of a core parameter dataclass (description and range);
+    ``only``: just the fields of these names."""
     instance = defaults if defaults is not None else cls()
     infos = parameter_infos(cls)
     specs = []
     for f in fields(cls):
+        if only is not None and f.name not in only:
+            continue
         value = getattr(instance, f.name)
         if isinstance(value, tuple):
             value = [float(v) for v in value]
