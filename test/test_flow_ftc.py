@@ -178,3 +178,28 @@ def test_motion_during_a_dropout_is_accounted_for(monkeypatch):
     ignored = _dropout_run().metrics
     assert accounted.l2_error_deg < 0.03
     assert ignored.l2_error_deg > 3 * accounted.l2_error_deg  # the NUIO's offset would stay for good
+
+
+def _run_case3(controller: str, angle_nan: bool, duration_s: float = 8.0):
+    from ehra_ros.core.scenario import SensorNanSpec
+
+    config = load_rig_config('case3', controller)
+    scenario = dataclasses.replace(config.scenario, duration_s=duration_s, sensor_nan=SensorNanSpec(
+        onset_s=5.0, duration_s=1.0, channel='angle') if angle_nan else None)
+    return runner.run(dataclasses.replace(config, scenario=scenario))
+
+
+def test_an_angle_read_out_failure_does_not_reach_flow_ftc():
+    """1 s of NaN angle read-outs after the sensor fault was flagged: the NUIO's x_hat_1 goes on
+    (it never reads the angle), so flow_ftc tracks as without the failure; the paper's ABTSMC,
+    which reads it, holds 20 ms and then centres the valve."""
+    clean, failed = _run_case3('flow_ftc', False), _run_case3('flow_ftc', True)
+    window = (failed.trace['time_s'] >= 5.0) & (failed.trace['time_s'] < 6.0)
+    assert np.isnan(failed.trace['measured_angle_rad'][window]).all()
+    assert np.all(failed.trace['command_V'][window] != 0.0)
+    assert failed.metrics.l2_error_deg == pytest.approx(clean.metrics.l2_error_deg, rel=1e-6)
+    assert failed.metrics.l2_error_deg < 0.001
+    paper = _run_case3('abtsmc', True)
+    centred = window & (failed.trace['time_s'] >= 5.02 + 1e-9)
+    assert np.all(paper.trace['command_V'][centred] == 0.0)
+    assert paper.metrics.l2_error_deg > 1.5 * _run_case3('abtsmc', False).metrics.l2_error_deg  # 2.46 vs 1.18 deg

@@ -225,15 +225,15 @@ def _observer(design):
     return Nuio(design, FdiParameters(), PlantParameters(), PERIOD)
 
 
-def test_nan_sample_holds_the_outputs(design):
+def test_nan_velocity_holds_the_outputs(design):
+    """The z update reads the velocity: without it everything is held, z frozen."""
     observer = _observer(design)
     outputs = [observer.update(SensorSample(k * PERIOD, 0.01 * k * PERIOD, 0.01, 5.1e6, 4.9e6)) for k in range(50)]
     last = outputs[-1]
     assert last.sensor_valid and math.isfinite(last.estimated_angle_rad)
-    for field in range(1, 5):
-        bad = list(SensorSample(0.05, 0.0005, 0.01, 5.1e6, 4.9e6))
-        bad[field] = math.nan
-        held = observer.update(SensorSample(*bad))
+    assert observer.z_channels == {1}  # the velocity channel alone, with the paper's C and our design
+    for _ in range(3):
+        held = observer.update(SensorSample(0.05, 0.0005, math.nan, 5.1e6, 4.9e6))
         assert held.sensor_valid is False
         assert held.time_s == 0.05
         assert held[1:5] == last[1:5]                     # estimates, flag and selected angle held
@@ -241,6 +241,42 @@ def test_nan_sample_holds_the_outputs(design):
     resumed = observer.update(SensorSample(0.05, 0.0005, 0.01, 5.1e6, 4.9e6))
     assert resumed.sensor_valid and math.isfinite(resumed.fault_estimate_rad)
     assert resumed.estimated_angle_rad == pytest.approx(last.estimated_angle_rad + PERIOD * 0.01, abs=1e-15)
+
+
+@pytest.mark.parametrize('field', ['angle_rad', 'chamber_1_pressure_Pa', 'chamber_2_pressure_Pa'])
+def test_nan_angle_or_pressure_keeps_the_dead_reckoned_angle(design, field):
+    """x_hat_1 does not read the angle or the pressures: it goes on through their NaN read-outs, with
+    no offset afterwards.  f_s_hat = z4 + y1 needs the angle only: held on an angle NaN (and the flag
+    with it), live on a pressure NaN."""
+    reference, observer = _observer(design), _observer(design)
+    window = range(50, 55)
+    before = None
+    for k in range(70):
+        sample = SensorSample(k * PERIOD, 0.01 * k * PERIOD + (0.2 if k >= 20 else 0.0), 0.01, 5.1e6, 4.9e6)
+        expected = reference.update(sample)
+        got = observer.update(sample._replace(**{field: math.nan}) if k in window else sample)
+        assert got.estimated_angle_rad == pytest.approx(expected.estimated_angle_rad, abs=1e-15)
+        if k not in window:
+            assert got.sensor_valid and got.fault_estimate_rad == pytest.approx(expected.fault_estimate_rad, abs=1e-12)
+            before = got
+            continue
+        assert got.sensor_valid is False
+        if field == 'angle_rad':
+            assert got.fault_estimate_rad == before.fault_estimate_rad
+            assert got.fault_detected is before.fault_detected is True   # a 0.2 rad offset since k = 20
+            assert got.selected_angle_rad == got.estimated_angle_rad     # eq 23 with the held flag
+        else:
+            assert got.fault_estimate_rad == pytest.approx(expected.fault_estimate_rad, abs=1e-12)
+            assert got.selected_angle_rad == got.estimated_angle_rad
+
+
+def test_nan_angle_before_detection_leaves_no_selected_angle(design):
+    observer = _observer(design)
+    for k in range(5):
+        observer.update(SensorSample(k * PERIOD, 0.0, 0.0, 5e6, 5e6))
+    out = observer.update(SensorSample(5 * PERIOD, math.nan, 0.0, 5e6, 5e6))
+    assert not out.fault_detected and math.isnan(out.selected_angle_rad)   # eq 23 would pick the sensor
+    assert out.estimated_angle_rad == 0.0
 
 
 def test_nan_before_the_first_valid_sample(design):

@@ -122,15 +122,27 @@ def test_vectorised_equals_scalar_with_computation_delay(base, design):
 
 def test_vectorised_equals_scalar_with_nan_read_outs(base, design):
     """sensor_nan (not drawn by the generator, supported by the injector): one channel NaN
-    for 30 ms, velocity in one scenario and chamber 2 pressure in the other."""
+    for 30 ms, velocity, chamber 2 pressure and the angle in three scenarios."""
     from ehra_ros.core.scenario import SensorNanSpec
 
-    picked = _pick_varied(base, SEED, 1.5, count=2)
+    channels = ('velocity', 'chamber_2_pressure', 'angle')
+    picked = _pick_varied(base, SEED, 1.5, count=3)
     scenarios = [dataclasses.replace(sc, scenario=dataclasses.replace(
         sc.scenario, sensor_nan=SensorNanSpec(onset_s=0.6, duration_s=0.03, channel=channel)))
-        for sc, channel in zip(picked, ('velocity', 'chamber_2_pressure'))]
-    lanes, _ = _check_equal(scenarios, base, design, tuple(LANE_CONTROLLERS))
-    assert np.isnan(lanes.trace['estimated_angle_rad']).sum() == 0   # the NUIO held its estimate
+        for sc, channel in zip(picked, channels)]
+    controllers = tuple(LANE_CONTROLLERS)
+    lanes, _ = _check_equal(scenarios, base, design, controllers)
+    assert np.isnan(lanes.trace['estimated_angle_rad']).sum() == 0   # the NUIO held or went on
+    # After the 20 ms hold the valve is centred, except for flow_ftc on the angle failure (it
+    # does not read the angle; the NUIO's x_hat_1 goes on).
+    late = (lanes.trace['time_s'][:, 0, 0] >= 0.6225) & (lanes.trace['time_s'][:, 0, 0] < 0.63)
+    for s, channel in enumerate(channels):
+        for c, controller in enumerate(controllers):
+            commands = lanes.trace['command_V'][late, s, c]
+            if channel == 'angle' and controller == 'flow_ftc':
+                assert np.all(commands != 0.0)
+            else:
+                assert np.all(commands == 0.0), (channel, controller)
 
 
 def test_vectorised_equals_scalar_when_the_run_starts_on_nan_read_outs(base, design):

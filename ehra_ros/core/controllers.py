@@ -236,8 +236,9 @@ class FlowFtc:
               as they enter x3' in eq 8; the pair of drops follows sign(Q_d)
 
     The position sensor is never used directly, so a position-sensor fault that still
-    delivers a reading cannot reach the loop (a NaN read-out on any channel puts every
-    controller in SafeController's hold-then-0 V); the angle rests on the velocity sensor, whose
+    delivers a reading cannot reach the loop, and neither can an angle read-out failure
+    (NaN): the NUIO's x_hat_1 goes on without it (a NaN velocity or pressure puts it in
+    SafeController's hold-then-0 V like every controller); the angle rests on the velocity sensor, whose
     noise makes it a random walk (about 0.01 deg RMS over 20 s for 0.1 deg/s at 1 kHz).
     A period without a valid sample (dropout, NaN read-out) is missing from the NUIO's
     sum for good; ``missed_sample`` adds the motion the valve makes with the command
@@ -247,6 +248,9 @@ class FlowFtc:
     adaptive flow-gain scale, an adaptive leakage coefficient against sqrt|P1 - P2|, and
     velocity-error feedback.
     """
+
+    #: Neither the measured nor the selected angle is read (SafeController does not wait for them).
+    reads_angle_channel = False
 
     def __init__(self, gains: FlowFtcParameters, model: PlantParameters, period_s: float):
         self.gains, self.model, self.period_s = gains, model, period_s
@@ -313,7 +317,10 @@ class SafeController:
 
     On such a sample the inner controller is not called (its states stay clean), the last
     good command is held for ``hold_s`` and then the valve is centred (0 V);
-    ``input_valid`` is False meanwhile.  Good samples pass straight through.
+    ``input_valid`` is False meanwhile.  Good samples pass straight through.  The inputs
+    checked are the ones the inner controller reads: all of them, unless it says
+    ``reads_angle_channel = False`` (flow_ftc), when the measured and the selected angle
+    may be NaN (the NUIO's x_hat_1 goes on through an angle-only read-out failure).
     """
 
     def __init__(self, inner, period_s: float, hold_s: float, delay_steps: int = 0):
@@ -324,6 +331,7 @@ class SafeController:
         self.input_valid = True
         # Computation delay: the command computed from sample k leaves at sample k + delay.
         self._pending_V = collections.deque([0.0] * delay_steps)
+        self._reads_angle = getattr(inner, 'reads_angle_channel', True)
 
     def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
         command = self._guarded(sample, fdi, reference)
@@ -340,9 +348,9 @@ class SafeController:
 
     def _guarded(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
         finite = math.isfinite
-        if (finite(fdi.selected_angle_rad) and finite(fdi.estimated_angle_rad) and finite(sample.angle_rad)
-                and finite(sample.velocity_rad_s) and finite(sample.chamber_1_pressure_Pa)
-                and finite(sample.chamber_2_pressure_Pa)):
+        if ((not self._reads_angle or (finite(fdi.selected_angle_rad) and finite(sample.angle_rad)))
+                and finite(fdi.estimated_angle_rad) and finite(sample.velocity_rad_s)
+                and finite(sample.chamber_1_pressure_Pa) and finite(sample.chamber_2_pressure_Pa)):
             self.input_valid = True
             self.invalid_steps = 0
             self.last_command_V = self.inner.compute(sample, fdi, reference)

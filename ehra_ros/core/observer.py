@@ -7,6 +7,14 @@ observer never needs the valve command u.  Started at z_0 = [y1, 0, 0, -y1] (no 
 at t = 0), the output error stays exactly 0 and x_hat_1 is the dead-reckoned angle
 y1(0) + T sum(y2): the only information on q that a sensor fault with unknown input zeta
 leaves (see nuio_design).  Units: angles rad, x3 = A (P1 - P2) / J [rad/s^2].
+
+A NaN/inf read-out: the z update reads only the channels of ``z_channels`` (with the
+paper's C and our design, I - C N = 0 and N passes only y2 into xi_1 = x_hat_2: the
+velocity alone).  While those are valid, z and every x_hat_i whose row of N reads only
+valid channels keep updating, the invalid channels taken as 0 (their coefficients in
+the update are zero); f_s_hat = z4 + y1 needs the angle, so on an angle-only failure it
+and the flag are held and x_hat_1 goes on.  With a z channel invalid, or before the
+first fully valid sample, the whole output is held.
 """
 from __future__ import annotations
 
@@ -53,6 +61,10 @@ class Nuio:
         self._l = [(i, j, float(design.L[i][j])) for i in range(4) for j in range(3) if design.L[i][j] != 0.0]
         self._c = [(r, i, float(design.C[r][i])) for r in range(3) for i in range(4) if design.C[r][i] != 0.0]
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
+        self.z_channels = z_update_channels(design)
+        # Channels each published estimate reads through N: x_hat_1 and f_s_hat = x_hat_4.
+        self._angle_channels = {j for j in range(3) if design.N[0][j] != 0.0}
+        self._fault_channels = {j for j in range(3) if design.N[3][j] != 0.0}
         self._z = None
         self._last = None
 
@@ -63,10 +75,35 @@ class Nuio:
 
     def update(self, sample: SensorSample) -> FdiOutput:
         y = self.outputs_y(sample)
-        if not (math.isfinite(y[0]) and math.isfinite(y[1]) and math.isfinite(y[2])):
-            return self._held(sample.time_s)
+        finite = math.isfinite
+        if not (finite(y[0]) and finite(y[1]) and finite(y[2])):
+            return self._partial_update(sample.time_s, y)
         if self._z is None:
             self._z = [y[0], 0.0, 0.0, -y[0]]
+        x_hat = self._step(y)
+        fault = x_hat[3]
+        detected = abs(fault) >= self.threshold_rad
+        out = FdiOutput(sample.time_s, x_hat[0], fault, detected, x_hat[0] if detected else y[0], True)
+        self._last = out
+        return out
+
+    def _partial_update(self, time_s: float, y) -> FdiOutput:
+        """A sample with a NaN/inf channel: update what the valid channels allow (module doc)."""
+        invalid = {j for j in range(3) if not math.isfinite(y[j])}
+        if self._z is None or invalid & self.z_channels or invalid & self._angle_channels:
+            return self._held(time_s)
+        x_hat = self._step([0.0 if j in invalid else y[j] for j in range(3)])
+        if invalid & self._fault_channels:
+            fault, detected = self._last.fault_estimate_rad, self._last.fault_detected
+        else:
+            fault = x_hat[3]
+            detected = abs(fault) >= self.threshold_rad
+        out = FdiOutput(time_s, x_hat[0], fault, detected, x_hat[0] if detected else y[0], False)
+        self._last = out
+        return out
+
+    def _step(self, y) -> list:
+        """x_hat_k = z_k + N y_k, then z_{k+1}; returns x_hat_k."""
         z = self._z
         x_hat = list(z)
         for i, j, value in self._n:
@@ -80,13 +117,24 @@ class Nuio:
             z[i] += period * value * xi_1
         for i, j, value in self._l:
             z[i] += period * value * innovation[j]
-        fault = x_hat[3]
-        detected = abs(fault) >= self.threshold_rad
-        out = FdiOutput(sample.time_s, x_hat[0], fault, detected, x_hat[0] if detected else y[0], True)
-        self._last = out
-        return out
+        return x_hat
 
     def _held(self, time_s: float) -> FdiOutput:
         if self._last is None:
             return FdiOutput(time_s, math.nan, 0.0, False, math.nan, False)
         return self._last._replace(time_s=time_s, sensor_valid=False)
+
+
+def z_update_channels(design: NuioDesign) -> set:
+    """Output channels j (0-based: 0 angle, 1 velocity, 2 pressure term) the z update reads.
+
+    z_{k+1} - z_k = T (M xi_1 + L (I - C N) y_k - L C z_k) with xi_1 = x_hat_2 = z_2 + (N y_k)_2
+    (1-based there): channel j matters where column j of L (I - C N) or N[1][j] is non-zero.
+    """
+    used = {j for j in range(3) if design.N[1][j] != 0.0}
+    for j in range(3):
+        # column j of (I - C N), then of L (I - C N)
+        column = [(1.0 if r == j else 0.0) - sum(design.C[r][i] * design.N[i][j] for i in range(4)) for r in range(3)]
+        if any(abs(sum(design.L[i][r] * column[r] for r in range(3))) > 1e-12 for i in range(4)):
+            used.add(j)
+    return used

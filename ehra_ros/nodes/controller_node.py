@@ -4,7 +4,8 @@ Pairs each measured sample with the FDI's flag and estimated angle for that samp
 queues: exactly one of each per step, reliable QoS), forms x_bar_1 of eq 23 and
 publishes the valve command [V] and its internal estimates.
 
-Bad data: a NaN/inf input (sensor read-out, FDI estimate) never reaches the valve: the
+Bad data: a NaN/inf input the controller reads (sensor read-out, FDI estimate; flow_ftc reads no
+angle channel) never reaches the valve: the
 SafeController holds the last good command for ``invalid_input_hold_s``, then 0 V.  The
 controller flags it in its state (input_valid = 0) and, on each change, with a
 DiagnosticStatus 'ehra/controller/input' on /diagnostics (WARN when invalid, OK when valid).

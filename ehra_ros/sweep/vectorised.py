@@ -31,6 +31,7 @@ import numpy as np
 from ..core.config import RigConfig
 from ..core.controllers import BacksteppingParameters, ControllerConfig, PidParameters
 from ..core.nuio_design import NuioDesign
+from ..core.observer import z_update_channels
 from ..core.parameters import DEG, PlantParameters
 from ..core.plant import MIN_VOLUME_FRACTION, check_step
 from ..core.runner import TRACE_FIELDS
@@ -445,6 +446,9 @@ class LaneNuio:
         self._l = [(i, j, float(design.L[i][j])) for i in range(4) for j in range(3) if design.L[i][j] != 0.0]
         self._c = [(r, i, float(design.C[r][i])) for r in range(3) for i in range(4) if design.C[r][i] != 0.0]
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
+        # core.observer.Nuio's partial update: the channels z reads, and those each x_hat_i reads via N.
+        self._z_channels = sorted(z_update_channels(design) | {j for j in range(3) if design.N[0][j] != 0.0})
+        self._row_channels = [[j for j in range(3) if design.N[i][j] != 0.0] for i in range(4)]
         self.z = np.zeros((4, lanes))
         self._uninitialised = np.ones(lanes, dtype=bool)   # no valid sample yet: z not started
         self._pending_start = True
@@ -466,9 +470,17 @@ class LaneNuio:
         y[2] *= self._pressure_to_x3
         z, x_hat, innovation = self.z, self.x_hat, self.innovation
         all_valid = bool(np.isfinite(y.sum()))
-        if not all_valid:   # a NaN/inf read-out: those lanes repeat their last output, z frozen
-            valid = np.isfinite(y).all(axis=0)
+        if not all_valid:
+            # A NaN/inf read-out.  Lanes whose z (and x_hat_1) channels are valid update with the
+            # invalid channels as 0 and hold the estimates reading them (f_s_hat and the flag on an
+            # angle failure); the other lanes (or not yet started) repeat their last output, z frozen.
+            finite_y = np.isfinite(y)
+            valid = finite_y.all(axis=0)
+            partial = ~valid & finite_y[self._z_channels].all(axis=0) & ~self._uninitialised
+            frozen = ~valid & ~partial
             held = [a.copy() for a in (z, x_hat, self.detected, self.selected)]
+            angle_reading = y[0].copy()
+            np.copyto(y, 0.0, where=~finite_y & partial)
         if self._pending_start:
             start = self._uninitialised if all_valid else self._uninitialised & valid
             z[0][start] = y[0][start]
@@ -492,9 +504,15 @@ class LaneNuio:
         np.copyto(self.selected, y[0])
         np.copyto(self.selected, x_hat[0], where=self.detected)
         if not all_valid:
-            invalid = ~valid
             for now, before in zip((z, x_hat, self.detected, self.selected), held):
-                now[..., invalid] = before[..., invalid]
+                now[..., frozen] = before[..., frozen]
+            if partial.any():
+                for i, channels in enumerate(self._row_channels):
+                    stale = partial & ~finite_y[channels].all(axis=0)
+                    x_hat[i][stale] = held[1][i][stale]
+                    if i == 3:  # the flag follows f_s_hat
+                        self.detected[stale] = held[2][stale]
+                self.selected[partial] = np.where(self.detected, x_hat[0], angle_reading)[partial]
 
 
 # --------------------------------------------------------------------------- controllers
@@ -639,6 +657,8 @@ class PidLanes:
 
 class FlowFtcLanes:
     """core.controllers.FlowFtc on one controller's lanes (the NUIO angle, trapezoid-corrected)."""
+
+    reads_angle_channel = False  # as FlowFtc
 
     def __init__(self, gains, models: list[PlantParameters], period_s: float):
         self.gains, self.period_s = gains, period_s
@@ -916,8 +936,14 @@ def _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, 
                      last_command, hold_steps) -> np.ndarray:
     """core.controllers.SafeController on lanes with a NaN/inf input: inner states kept, the
     last good command held for ``hold_steps`` periods, then 0 V."""
-    good = np.isfinite(measured).all(axis=0) & np.isfinite(nuio.selected) & np.isfinite(nuio.x_hat[0])
-    good_sc = good.reshape(u_sc.shape)
+    # The inputs each controller reads (SafeController): flow_ftc reads neither angle reading.
+    without_angle = np.isfinite(measured[1:]).all(axis=0) & np.isfinite(nuio.x_hat[0])
+    every_input = without_angle & np.isfinite(measured[0]) & np.isfinite(nuio.selected)
+    good_sc = every_input.reshape(u_sc.shape).copy()
+    for c, controller in enumerate(lane_controllers):
+        if not getattr(controller, 'reads_angle_channel', True):
+            good_sc[:, c] = without_angle.reshape(u_sc.shape)[:, c]
+    good = good_sc.reshape(-1)
     for c, controller in enumerate(lane_controllers):
         saved = [a.copy() for a in controller.state_arrays()]
         controller.compute(meas_sc[0, :, c], meas_sc[1, :, c], meas_sc[2, :, c], meas_sc[3, :, c],
