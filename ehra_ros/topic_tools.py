@@ -9,8 +9,11 @@ exist for the pip-wheel venv, which ships rclpy without ros2cli.
   every publisher (transient_local when they all are, so latched run info is received),
   prints each message as YAML-style text separated by ``---``.
 * hz: subscribes raw (no deserialisation, cheap at 1 kHz), prints the average rate over
-  the last ``window`` messages once a second, by receipt time on the wall clock (steady)
-  or, with ``--clock sim``, on the latest /clock received (sim time).
+  the last ``window`` messages once a second, by receipt time on the wall clock or, with
+  ``--clock sim``, on the latest /clock received before each message (sim time).  Receipt
+  times are the middleware's reception stamps (message info), not the time the Python
+  callback ran: a busy machine delays callbacks and delivers them in bursts, which would
+  distort the rate by as much as the delay (seen: 126 Hz read for a 100 Hz topic).
 """
 from __future__ import annotations
 
@@ -116,6 +119,54 @@ class RateWindow:
                 'window': len(periods)}
 
 
+def reception_stamp_ns(info: dict | None) -> int:
+    """The middleware's reception stamp [ns, system clock] from a subscription's message
+    info; now if the rmw provides none (0)."""
+    stamp = info.get('received_timestamp') if info else 0
+    return stamp if stamp else time.time_ns()
+
+
+class SimTimeOfReceipt:
+    """Sim time [s] of each message: the latest /clock received at or before its reception.
+
+    Both go by middleware reception stamps [ns], so callbacks run late or out of order
+    between the two subscriptions do not matter.  A message is resolved once a /clock
+    received after it has been seen (until then a /clock received earlier may still be
+    waiting in its queue).  Pure bookkeeping.
+    """
+
+    def __init__(self):
+        self.clock_receipts_ns: deque[int] = deque()
+        self.clock_times_s: deque[float] = deque()
+        self.pending_receipts_ns: deque[int] = deque()
+
+    def add_clock(self, received_ns: int, clock_s: float) -> None:
+        if self.clock_receipts_ns and received_ns < self.clock_receipts_ns[-1]:
+            received_ns = self.clock_receipts_ns[-1]       # keep the stamps sorted (equal stamps: later wins)
+        self.clock_receipts_ns.append(received_ns)
+        self.clock_times_s.append(clock_s)
+
+    def add_message(self, received_ns: int) -> None:
+        self.pending_receipts_ns.append(received_ns)
+
+    def resolve(self) -> list[float]:
+        """Sim times [s] of the messages resolvable now, in reception order."""
+        resolved = []
+        if not self.clock_receipts_ns:
+            return resolved
+        newest_clock_ns = self.clock_receipts_ns[-1]
+        while self.pending_receipts_ns and self.pending_receipts_ns[0] <= newest_clock_ns:
+            received_ns = self.pending_receipts_ns.popleft()
+            # drop clocks superseded before this message (messages come in reception order)
+            while len(self.clock_receipts_ns) > 1 and self.clock_receipts_ns[1] <= received_ns:
+                self.clock_receipts_ns.popleft()
+                self.clock_times_s.popleft()
+            if self.clock_receipts_ns[0] <= received_ns:
+                resolved.append(self.clock_times_s[0])
+            # else: received before any /clock we saw: no sim time for it
+        return resolved
+
+
 # --- rclpy side ------------------------------------------------------------------------------
 
 class _Session:
@@ -133,6 +184,7 @@ class _Session:
         self.node = rclpy.create_node(f'{name}_{_unique_suffix()}', context=self.context,
                                       parameter_overrides=[Parameter('use_sim_time', value=use_sim_time)],
                                       start_parameter_services=False)
+        # Not the EventsExecutor: hz callbacks take message info, on which it fails in rclpy 7.1.6.
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -246,39 +298,42 @@ def topic_hz(topic: str, window: int = 1000, clock: str = 'wall', duration_s: fl
              timeout_s: float = 10.0, report_period_s: float = 1.0, out: TextIO = sys.stdout) -> dict | None:
     """Print the average rate of ``topic`` once per ``report_period_s`` of wall time.
 
-    clock 'wall': receipt times on the steady clock; 'sim': the latest /clock received at
-    receipt (sim time; requires a /clock publisher).  Runs for ``duration_s`` of wall time
-    (0 = until Ctrl-C) and returns the last statistics (None if < 2 messages arrived).
+    clock 'wall': middleware reception stamps (system clock); 'sim': the latest /clock
+    received before each message (sim time; requires a /clock publisher).  Runs for
+    ``duration_s`` of wall time (0 = until Ctrl-C) and returns the last statistics (None if
+    < 2 messages arrived).
     """
     if clock not in ('wall', 'sim'):
         raise TopicToolError(f"clock must be 'wall' or 'sim', not {clock!r}")
     rates = RateWindow(window)
     received = [0]
-    latest_clock_s = [None]
+    sim_times = SimTimeOfReceipt()
+    start_ns = time.time_ns()      # wall stamps relative to it: float seconds keep ns resolution
     last = [None]
     with _Session('ehra_topic_hz') as session:
         msgtype, profiles = _wait_for_publishers(session, topic, timeout_s)
         if clock == 'sim':
             from rosgraph_msgs.msg import Clock as ClockMsg
 
-            def on_clock(raw: bytes) -> None:
+            def on_clock(raw: bytes, info: dict) -> None:
                 layout = _CLOCK_LE if raw[1] == 1 else _CLOCK_BE
                 seconds, nanoseconds = layout.unpack_from(raw, 4)
-                latest_clock_s[0] = seconds + nanoseconds * 1e-9
                 if topic == '/clock':
-                    rates.add(latest_clock_s[0])
+                    rates.add(seconds + nanoseconds * 1e-9)
                     received[0] += 1
+                else:
+                    sim_times.add_clock(reception_stamp_ns(info), seconds + nanoseconds * 1e-9)
 
             _, clock_profiles = _wait_for_publishers(session, '/clock', timeout_s)
             session.node.create_subscription(ClockMsg, '/clock', on_clock, compatible_qos(clock_profiles, 1000),
                                              raw=True)
 
-        def on_message(_raw: bytes) -> None:
+        def on_message(_raw: bytes, info: dict) -> None:
             received[0] += 1
             if clock == 'wall':
-                rates.add(time.monotonic())
-            elif latest_clock_s[0] is not None:
-                rates.add(latest_clock_s[0])
+                rates.add((reception_stamp_ns(info) - start_ns) * 1e-9)
+            else:
+                sim_times.add_message(reception_stamp_ns(info))
 
         if not (clock == 'sim' and topic == '/clock'):
             session.node.create_subscription(import_message_class(msgtype), topic, on_message,
@@ -288,6 +343,8 @@ def topic_hz(topic: str, window: int = 1000, clock: str = 'wall', duration_s: fl
             while time.monotonic() < end and session.context.ok():
                 before = received[0]
                 session.spin_for(min(report_period_s, end - time.monotonic()))
+                for sim_time_s in sim_times.resolve():
+                    rates.add(sim_time_s)
                 stats = rates.statistics()
                 if stats is None or received[0] == before:
                     print(f'{topic}: no new messages', file=out, flush=True)

@@ -179,6 +179,29 @@ def test_sigterm_finalizes_bag(source, tmp_path):
     assert len(read_with_rosbags(bag_path)[ARRAY_TOPIC]) == 5
 
 
+def test_wall_time_stamps_without_sim_time(source, tmp_path):
+    """Without sim time a message is stamped with the wall time [ns] it was taken at."""
+    bag_path = tmp_path / 'bag'
+    recorder = start_recorder(bag_path, 'use_sim_time:=false')
+    try:
+        source.wait_for_recorder()
+        before_ns = time.time_ns()
+        source.publish_steps(10, period_s=0.02)
+        after_ns = time.time_ns()
+        time.sleep(0.2)
+        recorder.send_signal(signal.SIGTERM)
+        _, stderr = recorder.communicate(timeout=10)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+    assert recorder.returncode == 0, stderr
+    stamps = [stamp for stamp, _ in read_with_rosbags(bag_path)[ARRAY_TOPIC]]
+    assert len(stamps) == 10 and stamps == sorted(stamps)
+    assert before_ns <= stamps[0] and stamps[-1] <= after_ns + 100_000_000
+    periods_s = sorted((b - a) * 1e-9 for a, b in zip(stamps, stamps[1:]))
+    assert periods_s[len(periods_s) // 2] == pytest.approx(0.02, abs=0.005)
+
+
 def test_sigkill_leaves_flushed_chunks_readable(source, tmp_path):
     bag_path = tmp_path / 'bag'
     recorder = start_recorder(bag_path, 'chunk_flush_period_s:=0.1')

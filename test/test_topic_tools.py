@@ -4,6 +4,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 import yaml
@@ -114,3 +115,48 @@ def test_yaml_text_and_rate_window_without_ros_traffic():
         window.add(t)
     stats = window.statistics()
     assert stats['window'] == 3 and stats['rate_hz'] == pytest.approx(3 / 0.4)
+
+
+def test_sim_time_of_receipt_goes_by_reception_stamps_not_callback_order():
+    from ehra_ros.topic_tools import SimTimeOfReceipt
+
+    stamper = SimTimeOfReceipt()
+    stamper.add_message(5)                        # received before any /clock: no sim time
+    # a burst: both subscriptions' callbacks run late; the messages' callback runs first
+    for received_ns in (110, 210, 310):
+        stamper.add_message(received_ns)
+    assert stamper.resolve() == []                # no /clock processed yet: wait, do not guess
+    for received_ns, clock_s in ((100, 1.0), (200, 2.0), (300, 3.0)):
+        stamper.add_clock(received_ns, clock_s)
+    assert stamper.resolve() == [1.0, 2.0]        # 310 waits: a /clock received before it may still be queued
+    stamper.add_clock(400, 4.0)
+    stamper.add_message(400)                      # received together with a /clock: that clock
+    assert stamper.resolve() == [3.0, 4.0]
+    assert len(stamper.clock_receipts_ns) == 1    # superseded clocks are dropped
+
+
+def test_hz_is_not_fooled_by_callbacks_run_late(publisher, monkeypatch):
+    """A busy hz process (here: 0.3 s before its first spin) gets the backlog in one burst.
+
+    By callback time that compresses the window and reads ~120 Hz for this 100 Hz topic (a CI
+    run read 126); by the middleware's reception stamps the rate stays right.
+    """
+    import io
+
+    from ehra_ros import topic_tools
+
+    spin_for = topic_tools._Session.spin_for
+    delayed = []
+
+    def busy_then_spin(self, seconds, until=lambda: False):
+        if not delayed and any(True for _ in self.node.subscriptions):   # subscribed, not spun yet
+            delayed.append(True)
+            time.sleep(0.3)
+        return spin_for(self, seconds, until)
+
+    monkeypatch.setattr(topic_tools._Session, 'spin_for', busy_then_spin)
+    out = io.StringIO()
+    stats = topic_tools.topic_hz('/ehra/test/array', duration_s=1.6, out=out)
+    assert delayed, 'the busy spell did not happen'
+    assert stats is not None, out.getvalue()
+    assert stats['rate_hz'] == pytest.approx(WALL_RATE_HZ, rel=0.05), out.getvalue()

@@ -11,7 +11,11 @@ into one rosbag2 bag (MCAP storage, format version 9), written with rosbags.
   depth) or leaves unknown filled in, so the metadata never says ``unknown``.
 * Message timestamp = sim time at receipt (latest ``/clock`` seen, ns) when
   ``use_sim_time`` is true and a ``/clock`` message has been received (sim time
-  0 included), otherwise wall time. The clock is parsed from the raw ``/clock``
+  0 included), otherwise wall time when the callback runs. (rosbag2 since Jazzy
+  takes the middleware's reception stamp from the message info instead, which a
+  busy recorder's late callbacks do not shift; rclpy 7.1.6's EventsExecutor fails
+  on callbacks that take message info, ``SystemError: null argument to internal
+  routine``, so this node cannot yet.) The clock is parsed from the raw ``/clock``
   bytes in this node's own callback, so a message is always stamped with the
   last ``/clock`` this node processed before it, independent of the order in
   which the executor serves rclpy's TimeSource subscription.
@@ -40,7 +44,6 @@ or ``python -m ehra_ros.nodes.recorder_node --ros-args -p bag_path:=/tmp/bag``.
 from __future__ import annotations
 
 import datetime
-import importlib
 import json
 import struct
 import sys
@@ -58,6 +61,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ehra_ros.ros_common import ParameterSpec, declare_parameters, request_shutdown, run_node
+from ehra_ros.topic_tools import import_message_class
 
 #: Everything under this namespace is recorded ...
 RECORDED_NAMESPACE = '/ehra'
@@ -100,12 +104,6 @@ def is_recorded_topic(topic: str) -> bool:
     """True for ``/ehra``, ``/ehra/...``, ``/clock`` and ``/diagnostics``."""
     return (topic == RECORDED_NAMESPACE or topic.startswith(RECORDED_NAMESPACE + '/')
             or topic in RECORDED_EXTRA_TOPICS)
-
-
-def import_message_class(msgtype: str):
-    """``'std_msgs/msg/Float64'`` -> the generated Python class."""
-    package, interface, name = msgtype.split('/')
-    return getattr(importlib.import_module(f'{package}.{interface}'), name)
 
 
 def _qos_time(duration) -> QosTime:
