@@ -30,6 +30,10 @@ from .bag_analysis import BagError, read_bag
 
 #: Default replay speed: what the recorder keeps up with (it records ~11 messages per step).
 DEFAULT_RATE = 0.5
+#: Wall time [s] the player waits at the end for every reliable sample to be acknowledged
+#: (it is then in the recorder's reader cache, which the recorder drains when it stops): a
+#: recorder lagging on a loaded machine still gets every sample.  Ends as soon as all are.
+PLAYER_EXIT_ACK_WAIT_S = 20.0
 #: Wall time [s] the recorder gets to stop by itself after the player ended.
 RECORDER_STOP_WAIT_S = 15.0
 FDI_OUTPUTS = (topics.FAULT_FLAG, topics.ESTIMATED_ANGLE, topics.FAULT_ESTIMATE)
@@ -121,7 +125,8 @@ def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), 
             '-p', "exclude_run_info_of:=['fdi']", '-p', "wait_for_nodes:=['fdi']",
             '-p', 'min_subscribers:=1', '-p', f"min_subscribers_per_topic:=['{topics.MEASURED_SENSORS}:=2']",
             '-p', f'lockstep_topic:={topics.MEASURED_SENSORS}', '-p', f'lockstep_reply_topic:={topics.FAULT_ESTIMATE}',
-            '-p', 'wait_strict:=true', '-p', 'wait_for_subscribers_s:=60.0'],
+            '-p', 'wait_strict:=true', '-p', 'wait_for_subscribers_s:=60.0',
+            '-p', f'exit_linger_s:={PLAYER_EXIT_ACK_WAIT_S!r}'],
     }
     (logs / 'commands.txt').write_text(''.join(f'{name}: {" ".join(cmd)}\n' for name, cmd in commands.items()))
     processes = {}

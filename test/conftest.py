@@ -22,16 +22,20 @@ def _next_domain_id() -> int:
 
 @pytest.fixture
 def ros_domain_id(monkeypatch) -> int:
-    """A fresh ROS_DOMAIN_ID, also exported (with LOCALHOST discovery) to subprocesses."""
-    from ehra_ros.dds_env import domain_id_in_use
+    """A fresh ROS_DOMAIN_ID, also exported (with LOCALHOST discovery and our Fast DDS
+    profile, as scripts/ros_env.sh sets them) to subprocesses: `pytest` run directly
+    behaves as under scripts/test.sh."""
+    from ehra_ros.dds_env import domain_id_in_use, localhost_ros_env
 
     domain_id = _next_domain_id()
     for _ in range(_DOMAIN_ID_COUNT):  # skip ids some other process is using right now
         if not domain_id_in_use(domain_id):
             break
         domain_id = _next_domain_id()
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    environment = localhost_ros_env(domain_id)
+    for name in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'FASTRTPS_DEFAULT_PROFILES_FILE'):
+        if name in environment:
+            monkeypatch.setenv(name, environment[name])
     return domain_id
 
 

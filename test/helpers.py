@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,41 @@ def processes_on_domain(domain_id: int) -> list[int]:
         except OSError:
             continue
     return found
+
+
+def wait_for_output_line(stream, text: str, timeout_s: float) -> bool:
+    """True once a line of ``stream`` (a child's stdout) contains ``text``; False at EOF or after
+    ``timeout_s``.  Reads on a daemon thread: a child that prints nothing cannot hang the test."""
+    import queue
+    import threading
+
+    lines: queue.Queue = queue.Queue()
+
+    def read() -> None:
+        for line in stream:
+            lines.put(line)
+        lines.put(None)                         # EOF
+
+    threading.Thread(target=read, daemon=True).start()
+    deadline = time.monotonic() + timeout_s
+    while (remaining := deadline - time.monotonic()) > 0:
+        try:
+            line = lines.get(timeout=remaining)
+        except queue.Empty:
+            return False
+        if line is None:
+            return False
+        if text in line:
+            return True
+    return False
+
+
+def assert_no_orphans(domain_id: int, timeout_s: float = 5.0) -> None:
+    """No process is left on ``domain_id`` (polled: exiting processes get ``timeout_s``)."""
+    deadline = time.monotonic() + timeout_s
+    while processes_on_domain(domain_id) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert processes_on_domain(domain_id) == []
 
 
 def spin_until(executor, condition, timeout_s=20.0):
@@ -89,14 +125,17 @@ class FaultInjectorProbe:
         self._message = Float64MultiArray
         self.raw_pub = self.node.create_publisher(Float64MultiArray, topics.RAW_SENSORS, STEP_QOS)
         self.measured = []
+        self._measured_topic = topics.MEASURED_SENSORS
         self.node.create_subscription(Float64MultiArray, topics.MEASURED_SENSORS,
                                       lambda msg: self.measured.append(list(msg.data)), STEP_QOS)
         self.client = self.node.create_client(SetParameters, '/fault_injector/set_parameters')
         self._request = SetParameters.Request
 
     def __enter__(self):
+        # both directions discovered: its reader of our raw samples, our reader of its output
         if not spin_until(self.executor, lambda: self.client.service_is_ready()
-                          and self.raw_pub.get_subscription_count() > 0):
+                          and self.raw_pub.get_subscription_count() > 0
+                          and self.node.count_publishers(self._measured_topic) > 0):
             self.__exit__()
             raise AssertionError('fault_injector did not come up')
         return self

@@ -18,7 +18,7 @@ from ehra_ros import topics  # noqa: E402
 from ehra_ros.bag_analysis import read_bag, run_metrics  # noqa: E402
 from ehra_ros.core.config import load_rig_config  # noqa: E402
 from ehra_ros.core.runner import run  # noqa: E402
-from helpers import processes_on_domain  # noqa: E402
+from helpers import assert_no_orphans  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
@@ -120,8 +120,7 @@ def test_signal_to_the_script_stops_every_node_and_finalises_the_bag(tmp_path, r
     assert summary is not None and summary.statistics.message_count > 0
     recorded = read_bag(bag)
     assert recorded.counts[topics.TRUTH_STATE] > 100
-    time.sleep(0.5)
-    assert processes_on_domain(ros_domain_id) == []
+    assert_no_orphans(ros_domain_id)
 
 
 NODE_MODULES = {

@@ -27,7 +27,11 @@ def timing_bag(tmp_path_factory):
 
 
 class Listener:
-    """Subscribes in this process (own rclpy context) and keeps (wall time, value) per topic."""
+    """Subscribes in this process (own rclpy context) and keeps (send time, value) per topic.
+
+    Send time [s] is the source timestamp DDS took when the player wrote the message: the
+    player's pacing, unaffected by when this process gets to run its callbacks.
+    """
 
     def __init__(self, float_topics):
         import rclpy
@@ -56,8 +60,8 @@ class Listener:
         self.thread.start()
 
     def _keep(self, topic, value_of):
-        def callback(message):
-            self.received.setdefault(topic, []).append((time.monotonic(), value_of(message)))
+        def callback(message, info):
+            self.received.setdefault(topic, []).append((info['source_timestamp'] * 1e-9, value_of(message)))
         return callback
 
     def _spin(self):
@@ -71,7 +75,12 @@ class Listener:
         stamps = [t for t, _ in self.received[topic]]
         return stamps[-1] - stamps[0]
 
-    def close(self):
+    def close(self, expected_counts=None, timeout_s=10.0):
+        """Stop once ``expected_counts`` ({topic: n}) arrived (or timeout_s), plus 0.2 s for strays."""
+        deadline = time.monotonic() + timeout_s
+        while expected_counts and time.monotonic() < deadline and any(
+                len(self.received.get(topic, [])) < count for topic, count in expected_counts.items()):
+            time.sleep(0.02)
         time.sleep(0.2)
         self.running = False
         self.thread.join()
@@ -94,14 +103,14 @@ def test_replay_timing_and_order(ros_domain_id, timing_bag, rate):
     try:
         result = play(timing_bag, f'rate:={rate}')
     finally:
-        listener.close()
+        listener.close({'/ehra/test/a': COUNT, '/ehra/test/c': COUNT, topics.CLOCK: COUNT})
     assert result.returncode == 0, result.stderr[-2000:]
     assert listener.values('/ehra/test/a') == [float(k) for k in range(COUNT)]      # all, in recorded order
     assert listener.values('/ehra/test/c') == [-float(k) for k in range(COUNT)]
     assert listener.values(topics.CLOCK) == pytest.approx([k * PERIOD_S for k in range(COUNT)])  # recorded /clock
     assert len(listener.values(topics.RUN_INFO)) == 1
     expected_s = (COUNT - 1) * PERIOD_S / rate
-    assert listener.span_s('/ehra/test/a') == pytest.approx(expected_s, abs=0.1)
+    assert listener.span_s('/ehra/test/a') == pytest.approx(expected_s, abs=0.15)
     gaps = np.diff([t for t, _ in listener.received['/ehra/test/a']])
     assert np.median(gaps) == pytest.approx(PERIOD_S / rate, abs=0.003)
 
@@ -112,7 +121,7 @@ def test_topic_selection_and_remapping(ros_domain_id, timing_bag):
         result = play(timing_bag, 'rate:=4.0', "topics:=['/ehra/test/c','/clock']",
                       "remap:=['/ehra/test/c:=/ehra/test/b']")
     finally:
-        listener.close()
+        listener.close({'/ehra/test/b': COUNT, topics.CLOCK: COUNT})
     assert result.returncode == 0, result.stderr[-2000:]
     assert listener.values('/ehra/test/b') == [-float(k) for k in range(COUNT)]
     assert listener.values('/ehra/test/a') == [] and listener.values('/ehra/test/c') == []

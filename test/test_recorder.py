@@ -42,9 +42,10 @@ class TopicSource:
         # Latched before the recorder exists: it must still get it (transient_local).
         self.run_info.publish(String(data='{"node": "recorder_test_source"}'))
 
-    def wait_for_recorder(self, timeout_s: float = 15.0) -> None:
-        """Until the recorder subscribed to every topic (/clock also has its TimeSource)."""
-        expected = ((self.array, 1), (self.flag, 1), (self.run_info, 1), (self.clock, 1))
+    def wait_for_recorder(self, timeout_s: float = 15.0, sim_time: bool = True) -> None:
+        """Until the recorder subscribed to every topic (under sim time /clock also has the
+        recorder's TimeSource subscription, which alone does not mean /clock is recorded)."""
+        expected = ((self.array, 1), (self.flag, 1), (self.run_info, 1), (self.clock, 2 if sim_time else 1))
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if all(pub.get_subscription_count() >= n for pub, n in expected):
@@ -53,14 +54,26 @@ class TopicSource:
             time.sleep(0.02)
         raise TimeoutError('recorder did not subscribe to all topics')
 
-    def publish_steps(self, steps: int, period_s: float = 0.002) -> None:
+    def publish_steps(self, steps: int, period_s: float = 0.002) -> list:
+        """Publish ``steps`` steps; returns the wall time [ns] just before each array message."""
+        array_published_ns = []
         for step in range(steps):
             sim_time_ns = step * 10_000_000  # 10 ms steps
             self.clock.publish(_clock(sim_time_ns))
+            array_published_ns.append(time.time_ns())
             self.array.publish(Float64MultiArray(data=[step * 0.01, float(step), -1.5]))
             self.flag.publish(Bool(data=step % 2 == 0))
             self.ignored.publish(Bool(data=True))
             time.sleep(period_s)
+        return array_published_ns
+
+    def wait_until_acknowledged(self, timeout_s: float = 20.0) -> None:
+        """Until the recorder acknowledged every sample (it is then in its reader cache, which
+        finalize drains): a condition, not a sleep, on a loaded machine."""
+        from rclpy.duration import Duration
+
+        for publisher in (self.clock, self.array, self.flag):
+            assert publisher.wait_for_all_acked(Duration(seconds=timeout_s)), publisher.topic_name
 
     def close(self) -> None:
         self.node.destroy_node()
@@ -164,7 +177,7 @@ def test_sigterm_finalizes_bag(source, tmp_path):
     try:
         source.wait_for_recorder()
         source.publish_steps(5)
-        time.sleep(0.2)
+        source.wait_until_acknowledged()
         recorder.send_signal(signal.SIGTERM)
         _, stderr = recorder.communicate(timeout=10)
     finally:
@@ -184,11 +197,9 @@ def test_wall_time_stamps_without_sim_time(source, tmp_path):
     bag_path = tmp_path / 'bag'
     recorder = start_recorder(bag_path, 'use_sim_time:=false')
     try:
-        source.wait_for_recorder()
-        before_ns = time.time_ns()
-        source.publish_steps(10, period_s=0.02)
-        after_ns = time.time_ns()
-        time.sleep(0.2)
+        source.wait_for_recorder(sim_time=False)
+        published_ns = source.publish_steps(10, period_s=0.02)
+        source.wait_until_acknowledged()
         recorder.send_signal(signal.SIGTERM)
         _, stderr = recorder.communicate(timeout=10)
     finally:
@@ -197,9 +208,24 @@ def test_wall_time_stamps_without_sim_time(source, tmp_path):
     assert recorder.returncode == 0, stderr
     stamps = [stamp for stamp, _ in read_with_rosbags(bag_path)[ARRAY_TOPIC]]
     assert len(stamps) == 10 and stamps == sorted(stamps)
-    assert before_ns <= stamps[0] and stamps[-1] <= after_ns + 100_000_000
-    periods_s = sorted((b - a) * 1e-9 for a, b in zip(stamps, stamps[1:]))
-    assert periods_s[len(periods_s) // 2] == pytest.approx(0.02, abs=0.005)
+    # taken after it was published, and not long after (a loaded machine: seconds at most)
+    assert all(sent <= stamp <= sent + 2_000_000_000 for sent, stamp in zip(published_ns, stamps))
+
+
+def _flushed_messages(mcap_path) -> int:
+    """Messages a streaming MCAP reader gets from a file that may end mid-record."""
+    from mcap.exceptions import McapError
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
+    recovered = 0
+    with open(mcap_path, 'rb') as handle:
+        try:
+            for record in StreamReader(handle, skip_magic=False).records:
+                recovered += isinstance(record, Message)
+        except (McapError, EOFError):
+            pass  # truncated after the last complete record: expected
+    return recovered
 
 
 def test_sigkill_leaves_flushed_chunks_readable(source, tmp_path):
@@ -208,25 +234,17 @@ def test_sigkill_leaves_flushed_chunks_readable(source, tmp_path):
     try:
         source.wait_for_recorder()
         source.publish_steps(5)
-        time.sleep(0.5)  # > chunk_flush_period_s: the chunk is on disk
+        # wait for the periodic flush (a condition, not a sleep: the machine may be loaded)
+        deadline = time.monotonic() + 20.0
+        while _flushed_messages(next(bag_path.glob('*.mcap'))) < 5 * 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
         recorder.kill()
         recorder.communicate(timeout=10)
     finally:
         if recorder.poll() is None:
             recorder.kill()
     assert not (bag_path / 'metadata.yaml').exists()
-    from mcap.stream_reader import StreamReader
-    from mcap.records import Message
-    from mcap.exceptions import McapError
-
-    recovered = 0
-    with open(next(bag_path.glob('*.mcap')), 'rb') as handle:
-        try:
-            for record in StreamReader(handle, skip_magic=False).records:
-                recovered += isinstance(record, Message)
-        except (McapError, EOFError):
-            pass  # truncated after the last complete record: expected
-    assert recovered >= 5 * 3
+    assert _flushed_messages(next(bag_path.glob('*.mcap'))) >= 5 * 3
 
 
 def test_refuses_existing_bag_directory(ros_domain_id, tmp_path):

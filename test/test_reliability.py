@@ -22,7 +22,7 @@ import pytest
 from ehra_ros import topics
 from ehra_ros.bag_analysis import BagError, read_bag
 from ehra_ros.dds_env import domain_port_range, localhost_ros_env, pick_free_domain_id
-from helpers import processes_on_domain  # noqa: E402
+from helpers import assert_no_orphans, processes_on_domain  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
@@ -104,13 +104,6 @@ def in_process(scenario: str, controller: str, duration_s: float):
     config = load_rig_config(scenario, controller)
     config = dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=duration_s))
     return run(config)
-
-
-def assert_no_orphans(domain_id: int) -> None:
-    deadline = time.monotonic() + 5
-    while processes_on_domain(domain_id) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert processes_on_domain(domain_id) == []
 
 
 def listing(directory: Path) -> list[str]:
@@ -241,13 +234,17 @@ def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp
     assert rig.finish() == 1, rig.stderr
     assert 'watchdog' in rig.stderr and "silent node: controller" in rig.stderr
     fired = rig.first_line_time("node 'plant' failed (status 5)")
-    # default 2 s wall in lockstep, then up to 2 s waiting for the frozen reader's acknowledgements
-    assert 2.0 <= fired - frozen_at < 6.5
+    # The script reports it after the 2 s watchdog, up to 2 s waiting for the frozen reader's
+    # acknowledgements and the teardown: bounded loosely (a loaded machine); the watchdog's
+    # own timing is the silence it measured, below.
+    assert 2.0 <= fired - frozen_at < 20.0
     statuses = [s for array in _diagnostics(rig.bag) for s in array.status]
     errors = [s for s in statuses if s.name == 'ehra/plant/watchdog']
     assert len(errors) == 1 and errors[0].level == 2  # ERROR
     values = {kv.key: kv.value for kv in errors[0].values}
     assert values['silent_node'] == 'controller' and values['applied_command_V'] == '0.0'
+    silence_s = float(values['silence'].split()[0])      # '2.05 s wall time'
+    assert values['silence'].endswith('s wall time') and 2.0 < silence_s < 3.0, values['silence']
     recorded = read_bag(rig.bag)  # finalized
     assert 0 < recorded.counts[topics.TRUTH_STATE] < 3000
     assert_no_orphans(domain_id)
@@ -332,9 +329,10 @@ def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
     truth = recorded.series[topics.TRUTH_STATE]
     n = len(truth)
     assert n > 100
-    # All step topics hold the steps up to the last flushed chunk (a chunk ends mid-step).
+    # All step topics hold the steps up to the last flushed chunk (a chunk ends mid-step; a
+    # sample DDS had to repair arrives up to one 100 ms heartbeat later, ~100 steps here).
     for topic in topics.STEP_TOPICS:
-        assert abs(recorded.counts[topic] - n) <= 10, (topic, recorded.counts[topic], n)
+        assert abs(recorded.counts[topic] - n) <= 150, (topic, recorded.counts[topic], n)
     reference = in_process('case1', 'pid', 3.0)
     assert np.array_equal(truth[:, 1], reference.trace['true_angle_rad'][:n])
     from ehra_ros.cli import main
@@ -490,7 +488,10 @@ def test_two_graphs_on_two_domains_match_the_runner_and_stay_on_loopback(tmp_pat
             control.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(interface[1]))
             control.sendto(b'ehra capture control', ('239.255.0.1', 9))
             control.close()
-            time.sleep(0.3)
+            deadline = time.monotonic() + 5.0       # until the capture thread has read it
+            while time.monotonic() < deadline and ('239.255.0.1', 9) not in {
+                    (dst, dport) for _, _, dst, dport in list(capture.packets)}:
+                time.sleep(0.05)
     finally:
         if capture is not None:
             capture.close()

@@ -4,6 +4,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 
@@ -15,6 +16,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from ehra_ros.ros_common import (LATCHED_QOS, ParameterError, ParameterSpec,  # noqa: E402
                                  declare_parameters, make_executor)
+from helpers import wait_for_output_line  # noqa: E402
 
 SPECS = (
     ParameterSpec('gain', 1.5, 'controller gain [-]', min=0.0, max=10.0),
@@ -115,16 +117,21 @@ def run_probe(*parameters, stop_signal=None):
     command = [sys.executable, '-c', NODE_SCRIPT, '--ros-args']
     for parameter in parameters:
         command += ['-p', parameter]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               env=dict(os.environ))
-    if stop_signal is not None:
-        deadline = time.monotonic() + 10
-        line = ''
-        while 'SPINNING' not in line and time.monotonic() < deadline:
-            line = process.stdout.readline()
-        process.send_signal(stop_signal)
-    stdout, stderr = process.communicate(timeout=15)
-    return process.returncode, stdout, stderr
+    with tempfile.TemporaryFile('w+') as stdout_file:      # polled: a silent probe cannot hang the test
+        process = subprocess.Popen(command, stdout=stdout_file, stderr=subprocess.PIPE, text=True,
+                                   env=dict(os.environ))
+        if stop_signal is not None:
+            deadline = time.monotonic() + 10
+            while 'SPINNING' not in _read_all(stdout_file) and time.monotonic() < deadline:
+                time.sleep(0.02)
+            process.send_signal(stop_signal)
+        _, stderr = process.communicate(timeout=15)
+        return process.returncode, _read_all(stdout_file), stderr
+
+
+def _read_all(stream) -> str:
+    stream.seek(0)
+    return stream.read()
 
 
 @pytest.mark.parametrize('stop_signal', [signal.SIGINT, signal.SIGTERM])
@@ -166,9 +173,7 @@ def test_samples_a_frozen_subscriber_never_acknowledged_are_reported_at_exit(ros
     listener = subprocess.Popen([sys.executable, '-c', LISTENER_SCRIPT], stdout=subprocess.PIPE, text=True,
                                 env=dict(os.environ))
     try:
-        deadline = time.monotonic() + 20
-        while listener.stdout.readline().strip() != 'RECEIVED':
-            assert time.monotonic() < deadline and listener.poll() is None
+        assert wait_for_output_line(listener.stdout, 'RECEIVED', 20.0), 'the listener received nothing'
         listener.send_signal(signal.SIGSTOP)  # matched, alive, and never acknowledging again
         time.sleep(0.2)
         probe.send_signal(signal.SIGINT)

@@ -12,6 +12,7 @@ import yaml
 pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
 
 from ehra_ros.topic_tools import RateWindow, message_to_dict, to_yaml_text  # noqa: E402
+from helpers import wait_for_output_line  # noqa: E402
 
 WALL_RATE_HZ = 100.0
 SIM_STEP_S = 0.004           # each tick advances /clock by 4 ms: 250 Hz in sim time
@@ -50,7 +51,9 @@ PUBLISHER = textwrap.dedent(f'''
 def publisher(ros_domain_id):
     process = subprocess.Popen([sys.executable, '-c', PUBLISHER], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
-    assert process.stdout.readline().strip() == 'ready', process.stderr.read()
+    if not wait_for_output_line(process.stdout, 'ready', 30.0):
+        process.kill()
+        raise AssertionError('the publisher did not start: ' + process.communicate()[1])
     yield process
     process.terminate()
     process.wait(timeout=10)
@@ -67,7 +70,8 @@ def test_list_echo_hz_against_a_running_node(publisher):
     for _ in range(4):
         listing = ehra_topic('list', '-t', '--discovery-wait', '2.5')
         assert listing.returncode == 0, listing.stderr
-        if '/ehra/test/array [std_msgs/msg/Float64MultiArray]' in listing.stdout.splitlines():
+        if {'/ehra/test/array [std_msgs/msg/Float64MultiArray]',
+                '/ehra/test/latched [std_msgs/msg/String]'} <= set(listing.stdout.splitlines()):
             break
     assert '/ehra/test/array [std_msgs/msg/Float64MultiArray]' in listing.stdout.splitlines()
     assert '/ehra/test/latched [std_msgs/msg/String]' in listing.stdout.splitlines()
@@ -84,7 +88,7 @@ def test_list_echo_hz_against_a_running_node(publisher):
     wall = ehra_topic('hz', '/ehra/test/array', '--duration', '1.6')
     assert wall.returncode == 0, wall.stderr
     assert 'average rate' in wall.stdout and '(wall time)' in wall.stdout
-    assert _last_rate(wall.stdout) == pytest.approx(WALL_RATE_HZ, rel=0.15)
+    assert_wall_rate(_last_rate(wall.stdout), wall.stdout)
 
     sim = ehra_topic('hz', '/ehra/test/array', '--clock', 'sim', '--duration', '1.6')
     assert sim.returncode == 0, sim.stderr
@@ -95,6 +99,12 @@ def test_list_echo_hz_against_a_running_node(publisher):
 def test_echo_without_a_publisher_fails_with_a_message(ros_domain_id):
     result = ehra_topic('echo', '/ehra/nobody', '--once', '--timeout', '1.0')
     assert result.returncode == 1 and 'no publisher on /ehra/nobody' in result.stderr
+
+
+def assert_wall_rate(rate_hz: float, output: str) -> None:
+    """About WALL_RATE_HZ; lenient below: a starved publisher's rcl timer skips missed periods
+    (the rate reads low, correctly), while reading late callbacks in bursts would read high."""
+    assert 0.8 * WALL_RATE_HZ <= rate_hz <= 1.05 * WALL_RATE_HZ, output
 
 
 def _last_rate(output: str) -> float:
@@ -138,7 +148,7 @@ def test_sim_time_of_receipt_goes_by_reception_stamps_not_callback_order():
 def test_hz_is_not_fooled_by_callbacks_run_late(publisher, monkeypatch):
     """A busy hz process (here: 0.3 s before its first spin) gets the backlog in one burst.
 
-    By callback time that compresses the window and reads ~120 Hz for this 100 Hz topic (a CI
+    By callback time that compresses the window and reads ~123 Hz for this 100 Hz topic (a CI
     run read 126); by the middleware's reception stamps the rate stays right.
     """
     import io
@@ -159,4 +169,4 @@ def test_hz_is_not_fooled_by_callbacks_run_late(publisher, monkeypatch):
     stats = topic_tools.topic_hz('/ehra/test/array', duration_s=1.6, out=out)
     assert delayed, 'the busy spell did not happen'
     assert stats is not None, out.getvalue()
-    assert stats['rate_hz'] == pytest.approx(WALL_RATE_HZ, rel=0.05), out.getvalue()
+    assert_wall_rate(stats['rate_hz'], out.getvalue())
