@@ -135,10 +135,14 @@ class SimTimeOfReceipt:
     waiting in its queue).  Pure bookkeeping.
     """
 
+    #: Bound on kept stamps (~100 s at 1 kHz): a topic that goes on while /clock stops (or the
+    #: reverse) cannot grow them without limit; the oldest go first.
+    MAX_KEPT = 100_000
+
     def __init__(self):
-        self.clock_receipts_ns: deque[int] = deque()
-        self.clock_times_s: deque[float] = deque()
-        self.pending_receipts_ns: deque[int] = deque()
+        self.clock_receipts_ns: deque[int] = deque(maxlen=self.MAX_KEPT)
+        self.clock_times_s: deque[float] = deque(maxlen=self.MAX_KEPT)     # appended in pairs with the above
+        self.pending_receipts_ns: deque[int] = deque(maxlen=self.MAX_KEPT)
 
     def add_clock(self, received_ns: int, clock_s: float) -> None:
         if self.clock_receipts_ns and received_ns < self.clock_receipts_ns[-1]:

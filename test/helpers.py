@@ -84,7 +84,6 @@ def assert_no_orphans(domain_id: int, timeout_s: float = 5.0) -> None:
 
 def spin_until(executor, condition, timeout_s=20.0):
     """Spin ``executor`` until ``condition()`` holds or ``timeout_s`` passes; its last value."""
-    import time
 
     deadline = time.monotonic() + timeout_s
     while not condition() and time.monotonic() < deadline:
@@ -125,17 +124,18 @@ class FaultInjectorProbe:
         self._message = Float64MultiArray
         self.raw_pub = self.node.create_publisher(Float64MultiArray, topics.RAW_SENSORS, STEP_QOS)
         self.measured = []
-        self._measured_topic = topics.MEASURED_SENSORS
         self.node.create_subscription(Float64MultiArray, topics.MEASURED_SENSORS,
                                       lambda msg: self.measured.append(list(msg.data)), STEP_QOS)
         self.client = self.node.create_client(SetParameters, '/fault_injector/set_parameters')
         self._request = SetParameters.Request
 
     def __enter__(self):
+        from ehra_ros import topics
+
         # both directions discovered: its reader of our raw samples, our reader of its output
         if not spin_until(self.executor, lambda: self.client.service_is_ready()
                           and self.raw_pub.get_subscription_count() > 0
-                          and self.node.count_publishers(self._measured_topic) > 0):
+                          and self.node.count_publishers(topics.MEASURED_SENSORS) > 0):
             self.__exit__()
             raise AssertionError('fault_injector did not come up')
         return self

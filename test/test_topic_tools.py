@@ -170,3 +170,15 @@ def test_hz_is_not_fooled_by_callbacks_run_late(publisher, monkeypatch):
     assert delayed, 'the busy spell did not happen'
     assert stats is not None, out.getvalue()
     assert_wall_rate(stats['rate_hz'], out.getvalue())
+
+
+def test_sim_time_of_receipt_is_bounded_when_clock_stops():
+    from ehra_ros.topic_tools import SimTimeOfReceipt
+
+    stamper = SimTimeOfReceipt()
+    stamper.add_clock(0, 0.0)
+    for received_ns in range(1, SimTimeOfReceipt.MAX_KEPT + 11):   # the topic goes on, /clock does not
+        stamper.add_message(received_ns)
+    assert len(stamper.pending_receipts_ns) == SimTimeOfReceipt.MAX_KEPT
+    stamper.add_clock(10**9, 1.0)
+    assert stamper.resolve() == [0.0] * SimTimeOfReceipt.MAX_KEPT     # sim time stood still for them
