@@ -96,28 +96,47 @@ def _rising_edges(flag: np.ndarray) -> int:
     return int(flag[0]) + int(np.count_nonzero(flag[1:] & ~flag[:-1]))
 
 
+def _optional(value, spec: str) -> str:
+    return '-' if value is None else format(value, spec)
+
+
+def _detection_text(r: RunMetrics) -> str:
+    return 'never' if r.detection_time_s is None else f'{r.detection_time_s:.3f}'
+
+
+#: (title, width, text of a run) per column; every column right-aligned to its width.
+_MAIN_COLUMNS = (
+    ('L2 [deg]', 9, lambda r: f'{r.l2_error_deg:.4g}'),
+    ('paper', 7, lambda r: _optional(r.paper_l2_error_deg, '.2f')),
+    ('IAE [deg s]', 11, lambda r: f'{r.iae_deg_s:.3f}'),
+    ('max|e| [deg]', 12, lambda r: f'{r.max_abs_error_deg:.3f}'),
+    ('detect [s]', 10, _detection_text),
+    ('max|u| [V]', 10, lambda r: f'{r.max_abs_command_V:.2f}'),
+)
+_FDI_COLUMNS = (
+    ('detect [s]', 10, _detection_text),
+    ('false alarms', 12, lambda r: f'{r.false_alarms_before_onset:d}'),
+    ('f_s_hat RMSE [deg]', 18, lambda r: _optional(r.fault_estimate_rmse_deg, '.4f')),
+    ('duration [s]', 12, lambda r: f'{r.duration_s:.3f}'),
+    ('samples', 8, lambda r: f'{r.samples:d}'),
+)
+
+
 def format_table(rows: list[RunMetrics]) -> str:
     """Text table: one row per run, our L2 beside the paper's."""
-    header = (f'{"case":>4} {"controller":<10} {"L2 [deg]":>9} {"paper":>7} {"IAE [deg s]":>11} '
-              f'{"max|e| [deg]":>12} {"detect [s]":>10} {"max|u| [V]":>10}')
-    lines = [header, '-' * len(header)]
-    for r in rows:
-        paper = '-' if r.paper_l2_error_deg is None else f'{r.paper_l2_error_deg:.2f}'
-        detect = 'never' if r.detection_time_s is None else f'{r.detection_time_s:.3f}'
-        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {r.l2_error_deg:>9.4g} '
-                     f'{paper:>7} {r.iae_deg_s:>11.3f} {r.max_abs_error_deg:>12.3f} {detect:>10} '
-                     f'{r.max_abs_command_V:>10.2f}')
-    return '\n'.join(lines)
+    return _run_table(_MAIN_COLUMNS, rows)
 
 
 def format_fdi_table(rows: list[RunMetrics]) -> str:
     """The FDI metrics the main table leaves out: detection, false alarms, f_s estimate RMSE."""
-    header = (f'{"case":>4} {"controller":<10} {"detect [s]":>10} {"false alarms":>12} '
-              f'{"f_s_hat RMSE [deg]":>18} {"duration [s]":>12} {"samples":>8}')
+    return _run_table(_FDI_COLUMNS, rows)
+
+
+def _run_table(columns, rows: list[RunMetrics]) -> str:
+    """Header, rule, and per run its case and controller followed by ``columns``."""
+    header = f'{"case":>4} {"controller":<10} ' + ' '.join(f'{title:>{width}}' for title, width, _ in columns)
     lines = [header, '-' * len(header)]
     for r in rows:
-        detect = 'never' if r.detection_time_s is None else f'{r.detection_time_s:.3f}'
-        rmse = '-' if r.fault_estimate_rmse_deg is None else f'{r.fault_estimate_rmse_deg:.4f}'
-        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {detect:>10} '
-                     f'{r.false_alarms_before_onset:>12d} {rmse:>18} {r.duration_s:>12.3f} {r.samples:>8d}')
+        cells = ' '.join(f'{text(r):>{width}}' for _, width, text in columns)
+        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {cells}')
     return '\n'.join(lines)
