@@ -262,8 +262,6 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--json', action='store_true', help='JSON list of per-run metrics')
     sim.add_argument('--workers', type=int, default=None, help='processes for --table (default: cores)')
     sim.set_defaults(func=cmd_sim)
-    from .sweep.vectorised import LANE_CONTROLLERS
-
     sweep = sub.add_parser('sweep', help='Monte Carlo sweep of random scenarios, vectorised in-process (no ROS)')
     sweep.add_argument('--scenarios', type=int, default=100, metavar='N', help='random scenarios (default 100)')
     sweep.add_argument('--seed', type=int, default=0, metavar='S', help='seed; scenario i depends on (S, i) only')
@@ -271,9 +269,10 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument('--out', default=None, metavar='DIR',
                        help='write sweep_results.csv, summary, meta and PNG plots into DIR (default: print only)')
     sweep.add_argument('--duration', type=float, default=20.0, metavar='S', help='simulated time per run [s]')
-    sweep.add_argument('--controllers', nargs='+', choices=tuple(LANE_CONTROLLERS), default=list(LANE_CONTROLLERS),
+    # every controller type is vectorised (test_sweep checks it): no import of the sweep here
+    sweep.add_argument('--controllers', nargs='+', choices=CONTROLLER_TYPES, default=list(CONTROLLER_TYPES),
                        metavar='NAME', help=f'controllers to run on every scenario (default all: '
-                                            f'{" ".join(LANE_CONTROLLERS)})')
+                                            f'{" ".join(CONTROLLER_TYPES)})')
     sweep.add_argument('--model-mismatch', type=float, default=0.2, metavar='FRACTION',
                        help='controller-model J, B, beta_e, k_t, C0 scaled by U(1-F, 1+F) (default 0.2)')
     sweep.add_argument('--shard-scenarios', type=int, default=None, metavar='K',

@@ -96,7 +96,7 @@ def _check_equal(scenarios, base, design, controllers):
 
 
 def test_every_core_controller_is_vectorised():
-    assert set(CONTROLLER_TYPES) <= set(LANE_CONTROLLERS)
+    assert tuple(LANE_CONTROLLERS) == CONTROLLER_TYPES   # also what `ehra sweep --controllers` offers
 
 
 def test_vectorised_lanes_equal_scalar_runner(base, design):

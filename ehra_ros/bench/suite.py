@@ -25,7 +25,6 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..core.config import load_rig_config
 from ..core.metrics import CONTROLLER_ORDER
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -84,6 +83,7 @@ def sim_table_seconds() -> float:
 
 def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, ring_cycles: int = 5000,
               progress=print) -> dict:
+    from ..core.config import load_rig_config   # here: the cli imports this module to build its parser
     from .ring import run_ring
 
     ring_events, ring_cpu, ring_default, with_rec, without_rec = [], [], [], [], []

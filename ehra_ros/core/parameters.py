@@ -122,6 +122,18 @@ def reject_unknown(values: Mapping[str, Any], known: set[str], source: str) -> N
         raise ConfigError(f'{source}: unknown parameter(s) {", ".join(unknown)}')
 
 
+
+#: Controller-model parameters mistuned against the true plant (the robustness study's
+#: corners and the sweep's random mismatch): J, B, beta_e, k_t, C0.
+MISMATCHED_MODEL_FIELDS = ('inertia_kg_m2', 'viscous_friction_N_m_s_rad', 'bulk_modulus_Pa',
+                           'valve_gain_m3_s_V_sqrtPa', 'nominal_leakage_m5_N_s')
+
+
+def mistuned_model(model, factors):
+    """``model`` (a PlantParameters) with each named field multiplied by its factor
+    (``factors``: (field name, factor) pairs)."""
+    return dataclasses.replace(model, **{name: getattr(model, name) * factor for name, factor in factors})
+
 @dataclass(frozen=True)
 class PlantParameters:
     """EHRA and servo-valve (paper Table 1, SI units), plus integrator settings.

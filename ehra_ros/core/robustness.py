@@ -15,17 +15,18 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from .config import RigConfig, load_rig_config
+from typing import TYPE_CHECKING
+
 from .controllers import CONTROLLER_TYPES
 from .metrics import controller_rank
-from .parameters import ConfigError
-from .runner import map_runs, run
+from .parameters import MISMATCHED_MODEL_FIELDS, ConfigError, mistuned_model
 from .scenario import scenario_from_dict
 
-# The controller-model parameters that are mistuned, in the order of the sign tuples below.
-MISMATCH_PARAMETERS = ('inertia_kg_m2', 'viscous_friction_N_m_s_rad', 'bulk_modulus_Pa',
-                       'valve_gain_m3_s_V_sqrtPa', 'nominal_leakage_m5_N_s')
-# Corner name -> sign of the error of (J, B, beta_e, k_t, C0) in the controller's model.
+if TYPE_CHECKING:
+    from .config import RigConfig
+
+# Corner name -> sign of the error of (J, B, beta_e, k_t, C0) in the controller's model, in
+# the order of MISMATCHED_MODEL_FIELDS.
 CORNERS = {
     'nominal': (0, 0, 0, 0, 0),
     'all +20%': (1, 1, 1, 1, 1),
@@ -65,6 +66,8 @@ class RobustnessRow:
 def study_config(case: str, controller: str, corner: str, conditions: StudyConditions = StudyConditions(),
                  directory=None) -> RigConfig:
     """The RigConfig of one study run (scenario, delay and mistuned controller model)."""
+    from .config import load_rig_config     # here, not at import: the cli builds its parser from CASES/CORNERS
+
     base = load_rig_config('case3' if case == FAULT_FREE else case, controller, conditions.control_period_s,
                            directory)
     scenario = base.scenario.to_dict()
@@ -75,10 +78,8 @@ def study_config(case: str, controller: str, corner: str, conditions: StudyCondi
     if conditions.noise_seed is not None:
         scenario['sensor_noise'] = {'seed': int(conditions.noise_seed)}
     signs = CORNERS[corner]
-    model = base.controller.model
-    model = dataclasses.replace(model, **{
-        name: getattr(model, name) * (1.0 + sign * conditions.fraction)
-        for name, sign in zip(MISMATCH_PARAMETERS, signs)})
+    model = mistuned_model(base.controller.model, ((name, 1.0 + sign * conditions.fraction)
+                                                   for name, sign in zip(MISMATCHED_MODEL_FIELDS, signs)))
     controller_config = dataclasses.replace(base.controller, model=model,
                                             computation_delay_steps=conditions.delay_steps)
     return dataclasses.replace(base, scenario=scenario_from_dict(scenario, f'{case} (robustness study)'),
@@ -86,6 +87,8 @@ def study_config(case: str, controller: str, corner: str, conditions: StudyCondi
 
 
 def run_one(job) -> RobustnessRow:
+    from .runner import run
+
     case, controller, corner, conditions = job
     config = study_config(case, controller, corner, conditions)
     try:
@@ -105,6 +108,8 @@ def run_study(cases=CASES, controllers=CONTROLLER_TYPES, corners=tuple(CORNERS),
     unknown = [c for c in corners if c not in CORNERS]
     if unknown:
         raise ValueError(f'unknown corner(s) {unknown}; known: {list(CORNERS)}')
+    from .runner import map_runs
+
     jobs = [(case, controller, corner, conditions) for controller in controllers for corner in corners
             for case in cases]
     return map_runs(run_one, jobs, workers, progress)

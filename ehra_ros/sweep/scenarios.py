@@ -19,16 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.config import RigConfig
-from ..core.parameters import PlantParameters
+from ..core.parameters import MISMATCHED_MODEL_FIELDS, PlantParameters, mistuned_model
 from ..core.plant import check_step
 from ..core.scenario import (FAULT_SECTIONS, PRESSURE_CHANNELS, SEED_MAX, DisturbanceSpec, LeakageSpec,
                              PositionBiasSpec, PositionDriftSpec, PositionNoiseBurstSpec, PositionStuckSpec,
                              PressureBiasSpec, Scenario, SensorDropoutSpec, SensorFaultSpec, SensorNoiseSpec,
                              SineReference)
-
-#: Controller-model parameters that are mismatched against the true plant (field names).
-MISMATCHED_MODEL_FIELDS = ('inertia_kg_m2', 'viscous_friction_N_m_s_rad', 'bulk_modulus_Pa',
-                           'valve_gain_m3_s_V_sqrtPa', 'nominal_leakage_m5_N_s')
 
 #: The fault class of a scenario without any sensor fault.
 NO_SENSOR_FAULT = 'none'
@@ -225,8 +221,7 @@ def draw_scenario(seed: int, index: int, duration_s: float, reference: SineRefer
     rng = streams['model']
     m = ranges.model_mismatch_fraction
     factors = tuple((name, float(rng.uniform(1.0 - m, 1.0 + m))) for name in MISMATCHED_MODEL_FIELDS)
-    model = dataclasses.replace(controller_model, **{name: getattr(controller_model, name) * factor
-                                                     for name, factor in factors})
+    model = mistuned_model(controller_model, factors)
     parts = ', '.join(k for k in fields if k != 'sensor_noise') or 'fault-free'
     if 'sensor_noise' in fields:
         parts += ', with sensor noise'
