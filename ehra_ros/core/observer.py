@@ -45,26 +45,41 @@ class FdiOutput(NamedTuple):
     sensor_valid: bool              # False while a read-out is NaN/inf (estimates held)
 
 
+class NuioTerms(NamedTuple):
+    """The design's matrices as sparse (row, column, value) lists, for Nuio and the sweep's
+    LaneNuio alike: the matrices are mostly zeros, and the update runs once per control period."""
+    m_col1: list          # (i, M[i][0])
+    n: list               # (i, j, N[i][j])
+    l: list               # (i, j, L[i][j])
+    c: list               # (r, i, C[r][i])
+    row_channels: list    # per row i of N: the output channels j it reads (N[i][j] != 0)
+
+    @classmethod
+    def of(cls, design: NuioDesign) -> 'NuioTerms':
+        if any(abs(design.M[i][j]) > 1e-12 for i in range(4) for j in (1, 2, 3)):
+            raise ValueError('NUIO needs M with zero columns 2-4 (it would then need u and f, g)')
+        return cls(
+            m_col1=[(i, float(design.M[i][0])) for i in range(4) if design.M[i][0] != 0.0],
+            n=[(i, j, float(design.N[i][j])) for i in range(4) for j in range(3) if design.N[i][j] != 0.0],
+            l=[(i, j, float(design.L[i][j])) for i in range(4) for j in range(3) if design.L[i][j] != 0.0],
+            c=[(r, i, float(design.C[r][i])) for r in range(3) for i in range(4) if design.C[r][i] != 0.0],
+            row_channels=[{j for j in range(3) if design.N[i][j] != 0.0} for i in range(4)])
+
+
 class Nuio:
     """The observer with its fault detector; ``update(measured)`` once per sample."""
 
     def __init__(self, design: NuioDesign, params: FdiParameters, model: PlantParameters, period_s: float):
-        if any(abs(design.M[i][j]) > 1e-12 for i in range(4) for j in (1, 2, 3)):
-            raise ValueError('NUIO needs M with zero columns 2-4 (it would then need u and f, g)')
+        terms = NuioTerms.of(design)
         self.params = params
         self.period_s = period_s
         self.threshold_rad = params.threshold_deg * DEG
-        # Sparse (row, column, value) lists: the matrices are mostly zeros, and this loop
-        # runs once per control period.
-        self._m_col1 = [(i, float(design.M[i][0])) for i in range(4) if design.M[i][0] != 0.0]
-        self._n = [(i, j, float(design.N[i][j])) for i in range(4) for j in range(3) if design.N[i][j] != 0.0]
-        self._l = [(i, j, float(design.L[i][j])) for i in range(4) for j in range(3) if design.L[i][j] != 0.0]
-        self._c = [(r, i, float(design.C[r][i])) for r in range(3) for i in range(4) if design.C[r][i] != 0.0]
+        self._m_col1, self._n, self._l, self._c = terms.m_col1, terms.n, terms.l, terms.c
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
         self.z_channels = z_update_channels(design)
         # Channels each published estimate reads through N: x_hat_1 and f_s_hat = x_hat_4.
-        self._angle_channels = {j for j in range(3) if design.N[0][j] != 0.0}
-        self._fault_channels = {j for j in range(3) if design.N[3][j] != 0.0}
+        self._angle_channels = terms.row_channels[0]
+        self._fault_channels = terms.row_channels[3]
         self._z = None
         self._last = None
 

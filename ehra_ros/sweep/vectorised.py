@@ -31,7 +31,7 @@ import numpy as np
 from ..core.config import RigConfig
 from ..core.controllers import BacksteppingParameters, ControllerConfig, PidParameters
 from ..core.nuio_design import NuioDesign
-from ..core.observer import z_update_channels
+from ..core.observer import NuioTerms, z_update_channels
 from ..core.parameters import DEG, PlantParameters
 from ..core.plant import MIN_VOLUME_FRACTION, check_step
 from ..core.runner import TRACE_FIELDS
@@ -437,18 +437,14 @@ class LaneNuio:
 
     def __init__(self, design: NuioDesign, threshold_deg: float, model: PlantParameters, period_s: float,
                  lanes: int):
-        if any(abs(design.M[i][j]) > 1e-12 for i in range(4) for j in (1, 2, 3)):
-            raise ValueError('NUIO needs M with zero columns 2-4')
+        terms = NuioTerms.of(design)
         self.period_s = period_s
         self.threshold_rad = threshold_deg * DEG
-        self._m_col1 = [(i, float(design.M[i][0])) for i in range(4) if design.M[i][0] != 0.0]
-        self._n = [(i, j, float(design.N[i][j])) for i in range(4) for j in range(3) if design.N[i][j] != 0.0]
-        self._l = [(i, j, float(design.L[i][j])) for i in range(4) for j in range(3) if design.L[i][j] != 0.0]
-        self._c = [(r, i, float(design.C[r][i])) for r in range(3) for i in range(4) if design.C[r][i] != 0.0]
+        self._m_col1, self._n, self._l, self._c = terms.m_col1, terms.n, terms.l, terms.c
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
         # core.observer.Nuio's partial update: the channels z reads, and those each x_hat_i reads via N.
-        self._z_channels = sorted(z_update_channels(design) | {j for j in range(3) if design.N[0][j] != 0.0})
-        self._row_channels = [[j for j in range(3) if design.N[i][j] != 0.0] for i in range(4)]
+        self._z_channels = sorted(z_update_channels(design) | terms.row_channels[0])
+        self._row_channels = [sorted(channels) for channels in terms.row_channels]
         self.z = np.zeros((4, lanes))
         self._uninitialised = np.ones(lanes, dtype=bool)   # no valid sample yet: z not started
         self._pending_start = True
