@@ -18,9 +18,9 @@ import numpy as np
 
 from .config import RigConfig, load_rig_config
 from .controllers import CONTROLLER_TYPES
-from .metrics import compute_metrics, controller_rank
+from .metrics import controller_rank
 from .parameters import DEG
-from .runner import map_runs, run
+from .runner import map_runs, metrics_of, run
 from .scenario import FAULT_SECTIONS, Scenario
 
 BASE_SCENARIO = 'case1'
@@ -66,11 +66,7 @@ def run_one(job) -> dict:
     config = study_config(fault_class, controller, duration_s)
     trace = run(config).trace
     onset = onset_of(config.scenario, fault_class)
-    metrics = compute_metrics(
-        time_s=trace['time_s'], true_angle_rad=trace['true_angle_rad'], reference_rad=trace['reference_rad'],
-        command_V=trace['command_V'], fault_flag=trace['fault_flag'], fault_estimate_rad=trace['fault_estimate_rad'],
-        true_sensor_fault_rad=trace['true_sensor_fault_rad'], sample_period_s=config.control_period_s,
-        sensor_fault_onset_s=onset, scenario_name=config.scenario.name, controller=controller)
+    metrics = metrics_of(config, trace, sensor_fault_onset_s=onset)   # counted from this class's onset
     after = trace['time_s'] >= onset
     estimate_deg = trace['fault_estimate_rad'][after] / DEG
     finite = all(bool(np.all(np.isfinite(trace[k]))) for k in ('true_angle_rad', 'command_V', 'fault_estimate_rad'))

@@ -70,13 +70,20 @@ def run(config: RigConfig) -> RunResult:
     return RunResult(config, trace, metrics_of(config, trace))
 
 
-def metrics_of(config: RigConfig, trace) -> RunMetrics:
-    fault = config.scenario.sensor_fault
+_SENSOR_FAULT_ONSET = object()
+
+
+def metrics_of(config: RigConfig, trace, sensor_fault_onset_s=_SENSOR_FAULT_ONSET) -> RunMetrics:
+    """The run's metrics; false alarms and detection count from ``sensor_fault_onset_s`` [s]
+    (default: the scenario's sensor_fault onset, None without one)."""
+    if sensor_fault_onset_s is _SENSOR_FAULT_ONSET:
+        fault = config.scenario.sensor_fault
+        sensor_fault_onset_s = None if fault is None else fault.onset_s
     return compute_metrics(
         time_s=trace['time_s'], true_angle_rad=trace['true_angle_rad'], reference_rad=trace['reference_rad'],
         command_V=trace['command_V'], fault_flag=trace['fault_flag'], fault_estimate_rad=trace['fault_estimate_rad'],
         true_sensor_fault_rad=trace['true_sensor_fault_rad'], sample_period_s=config.control_period_s,
-        sensor_fault_onset_s=None if fault is None else fault.onset_s, scenario_name=config.scenario.name,
+        sensor_fault_onset_s=sensor_fault_onset_s, scenario_name=config.scenario.name,
         controller=config.controller.controller_type)
 
 
