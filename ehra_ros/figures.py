@@ -23,7 +23,8 @@ from .core.metrics import controller_rank
 from .core.parameters import DEG
 
 CONTROLLER_LABELS = {'pid': 'PID', 'pidc': 'PIDC', 'tsmc': 'TSMC', 'abtsmc': 'ABTSMC (proposed)'}
-CONTROLLER_COLOURS = {'pid': 'tab:orange', 'pidc': 'tab:green', 'tsmc': 'tab:purple', 'abtsmc': 'tab:blue'}
+CONTROLLER_COLOURS = {'pid': 'tab:orange', 'pidc': 'tab:green', 'tsmc': 'tab:purple', 'abtsmc': 'tab:blue',
+                      'flow_ftc': 'tab:red'}
 ONSET_STYLES = {'sensor_fault': dict(color='0.25', linestyle='--', linewidth=1.1),
                 'disturbance': dict(color='tab:brown', linestyle='--', linewidth=1.1),
                 'leakage': dict(color='tab:pink', linestyle='-.', linewidth=1.3)}

@@ -96,6 +96,14 @@ def test_figures_are_written_for_each_figure(known_bags, tmp_path, capsys):
     assert 'figure: ' in capsys.readouterr().out
 
 
+def test_every_controller_type_has_its_own_figure_colour():
+    from ehra_ros.core.controllers import CONTROLLER_TYPES
+    from ehra_ros.figures import CONTROLLER_COLOURS
+
+    colours = [CONTROLLER_COLOURS.get(c) for c in CONTROLLER_TYPES]
+    assert None not in colours and len(set(colours)) == len(colours), CONTROLLER_COLOURS
+
+
 # --- a bag recorded by the node graph -------------------------------------------------------
 
 def test_project_bag_decodes_with_mcap_and_mcap_ros2_support(case1_abtsmc_graph_bag):

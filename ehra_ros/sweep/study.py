@@ -377,10 +377,7 @@ def write_plots(result: SweepResult, out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     controllers = sorted(result.controllers, key=controller_rank)
-    # figures.py's colours, and for controllers it has none for, tab10 colours it does not use.
-    spare = iter(c for c in (f'tab:{n}' for n in ('red', 'olive', 'cyan', 'brown', 'pink', 'gray'))
-                 if c not in CONTROLLER_COLOURS.values())
-    colours = {c: CONTROLLER_COLOURS.get(c) or next(spare, None) for c in controllers}
+    colours = {c: CONTROLLER_COLOURS.get(c) for c in controllers}      # figures.py's, one per controller type
     written = []
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for c in controllers:
