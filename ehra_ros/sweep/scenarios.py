@@ -120,7 +120,7 @@ def _uniform(rng: np.random.Generator, bounds) -> float:
 
 def _draw_sensor_fault(rng: np.random.Generator, duration_s: float, ranges: SweepRanges) -> dict:
     """Eq 7 position-sensor fault f_s' = -k_s f_s + zeta(t)."""
-    sign = 1.0 if rng.random() < 0.5 else -1.0
+    sign = _sign(rng)
     return {'sensor_fault': SensorFaultSpec(
         onset_s=_uniform(rng, ranges.sensor_fault_onset_fraction) * duration_s,
         decay_rate_per_s=_uniform(rng, ranges.sensor_fault_decay_rate_per_s),
@@ -133,9 +133,10 @@ def _sign(rng: np.random.Generator) -> float:
     return 1.0 if rng.random() < 0.5 else -1.0
 
 
-def _onset_and_window(rng, duration_s, ranges) -> dict:
+def _onset_and_window(rng, duration_s, ranges, window_fraction=None) -> dict:
+    """onset and duration [s]; the window as a fraction of the run (default ranges.window_fraction)."""
     return {'onset_s': _uniform(rng, ranges.sensor_fault_onset_fraction) * duration_s,
-            'duration_s': _uniform(rng, ranges.window_fraction) * duration_s}
+            'duration_s': _uniform(rng, window_fraction or ranges.window_fraction) * duration_s}
 
 
 def _draw_stuck(rng, duration_s, ranges) -> dict:
@@ -159,9 +160,7 @@ def _draw_burst(rng, duration_s, ranges) -> dict:
 
 
 def _draw_dropout(rng, duration_s, ranges) -> dict:
-    return {'sensor_dropout': SensorDropoutSpec(
-        onset_s=_uniform(rng, ranges.sensor_fault_onset_fraction) * duration_s,
-        duration_s=_uniform(rng, ranges.dropout_fraction) * duration_s)}
+    return {'sensor_dropout': SensorDropoutSpec(**_onset_and_window(rng, duration_s, ranges, ranges.dropout_fraction))}
 
 
 def _draw_pressure_bias(rng, duration_s, ranges) -> dict:

@@ -32,10 +32,11 @@ from ..core.config import RigConfig
 from ..core.controllers import BacksteppingParameters, ControllerConfig, PidParameters
 from ..core.nuio_design import NuioDesign
 from ..core.observer import NuioTerms, z_update_channels
-from ..core.parameters import DEG, PlantParameters
+from ..core.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
+from ..core.parameters import DEG, MPA, PlantParameters
 from ..core.plant import MIN_VOLUME_FRACTION, check_step
 from ..core.runner import TRACE_FIELDS
-from ..core.faults import SensorFault
+from ..core.scenario import PRESSURE_CHANNELS, SENSOR_CHANNELS
 from .scenarios import SweepScenario, sensor_fault_onset_s
 
 
@@ -322,9 +323,6 @@ class LaneInjector:
     NOISE_CHUNK_STEPS = 1000
 
     def __init__(self, scenarios: list[SweepScenario], control_period_s: float, controllers: int):
-        from ..core.faults import NOISE_DRAWS_PER_STEP, noise_generator
-        from ..core.parameters import MPA
-
         self.faults = ScenarioFaults(scenarios, control_period_s)
         self.scenarios, self.controllers = len(scenarios), controllers
         sc_of = [sc.scenario for sc in scenarios]
@@ -343,11 +341,10 @@ class LaneInjector:
         self.pbias_Pa = np.zeros((2, self.scenarios))
         for i, c in enumerate(sc_of):
             if c.pressure_bias is not None:
-                self.pbias_Pa[0 if c.pressure_bias.channel == 'chamber_1' else 1, i] = c.pressure_bias.bias_MPa * MPA
+                self.pbias_Pa[PRESSURE_CHANNELS.index(c.pressure_bias.channel), i] = c.pressure_bias.bias_MPa * MPA
         self.stuck_onset, self.stuck_end, self.has_stuck = _window(scenarios, 'position_stuck')
         self.nan_onset, self.nan_end, self.has_nan = _window(scenarios, 'sensor_nan')
-        channels = ('angle', 'velocity', 'chamber_1_pressure', 'chamber_2_pressure')
-        self.nan_channel = np.array([0 if c.sensor_nan is None else channels.index(c.sensor_nan.channel)
+        self.nan_channel = np.array([0 if c.sensor_nan is None else SENSOR_CHANNELS.index(c.sensor_nan.channel)
                                      for c in sc_of])
         self.dropout_onset, self.dropout_end, self.has_dropout = _window(scenarios, 'sensor_dropout')
         # Noise: scale (S, 4) [rad, rad/s, Pa, Pa] per standard normal, generators of the noisy scenarios.
