@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -100,10 +100,7 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
     reject_unknown(plant, field_names(PlantParameters), 'plant.yaml')
     model_names = field_names(PlantParameters, 'model.')
     reject_unknown(fdi, field_names(FdiParameters) | field_names(NuioDesignParameters) | model_names, 'fdi.yaml')
-    reject_unknown(controller, {'controller_type', 'invalid_input_hold_s', 'computation_delay_steps'} | model_names
-                   | field_names(BacksteppingParameters, 'backstepping.') | field_names(PidParameters, 'pid.')
-                   | field_names(FlowFtcParameters, 'flow_ftc.'),
-                   'controller.yaml')
+    reject_unknown(controller, flat_field_names(ControllerConfig), 'controller.yaml')
     if controller_type is not None:
         controller['controller_type'] = controller_type
     period = float(control_period_s if control_period_s is not None else rig['control_period_s'])
@@ -123,6 +120,15 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
 def field_names(cls, prefix: str = '') -> set[str]:
     """'<prefix><field>' for every field of a parameter dataclass (the keys a file may hold)."""
     return {prefix + f.name for f in fields(cls)}
+
+
+def flat_field_names(cls) -> set[str]:
+    """The keys a flat file may hold for ``cls``: its plain fields, and '<section>.<field>' for
+    each nested parameter section (a field with a default_factory)."""
+    names = set()
+    for f in fields(cls):
+        names |= {f.name} if f.default_factory is MISSING else field_names(f.default_factory, f.name + '.')
+    return names
 
 
 def dataclass_defaults(cls) -> dict[str, Any]:
