@@ -23,6 +23,7 @@ regularised square roots are taken through masks only when some lane is inside t
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 from dataclasses import dataclass
 from typing import Callable
 
@@ -235,26 +236,23 @@ class ScenarioFaults:
             raise ValueError(f'control period {control_period_s} s above the sensor fault\'s RK4 step '
                              f'{SensorFault.MAX_STEP_S} s: the vectorised injector takes one step per period')
         s = len(scenarios)
-
-        def arr(getter):
-            return np.array([getter(sc.scenario) for sc in scenarios], dtype=float).reshape(s)
-
         inf = math.inf
-        sf = lambda name, none: arr(lambda c: none if c.sensor_fault is None else getattr(c.sensor_fault, name))  # noqa: E731
-        self.sensor_onset_s = sf('onset_s', inf)
-        self.decay_rate_per_s = sf('decay_rate_per_s', 0.0)
-        self.zeta_offset_deg_s = sf('zeta_offset_deg_s', 0.0)
-        self.zeta_amplitude_deg_s = sf('zeta_amplitude_deg_s', 0.0)
-        self.zeta_omega_rad_s = 2.0 * math.pi * sf('zeta_frequency_hz', 0.0)
+
+        def field_of(section, name, none=0.0):
+            return _per_scenario(scenarios, section, attrgetter(name), none)
+
+        self.sensor_onset_s = field_of('sensor_fault', 'onset_s', inf)
+        self.decay_rate_per_s = field_of('sensor_fault', 'decay_rate_per_s')
+        self.zeta_offset_deg_s = field_of('sensor_fault', 'zeta_offset_deg_s')
+        self.zeta_amplitude_deg_s = field_of('sensor_fault', 'zeta_amplitude_deg_s')
+        self.zeta_omega_rad_s = 2.0 * math.pi * field_of('sensor_fault', 'zeta_frequency_hz')
         self.has_sensor_fault = np.isfinite(self.sensor_onset_s)
-        lk = lambda name, none: arr(lambda c: none if c.leakage is None else getattr(c.leakage, name))  # noqa: E731
-        self.leakage_onset_s = lk('onset_s', inf)
-        self.leakage_max = lk('coefficient_m4_sqrtN_s', 0.0)
-        self.leakage_growth_per_s = lk('growth_rate_per_s', 0.0)
-        ds = lambda name, none: arr(lambda c: none if c.disturbance is None else getattr(c.disturbance, name))  # noqa: E731
-        self.disturbance_onset_s = ds('onset_s', inf)
-        self.disturbance_a = ds('viscous_gain_per_s', 0.0)
-        self.disturbance_b = ds('coulomb_rad_s2', 0.0)
+        self.leakage_onset_s = field_of('leakage', 'onset_s', inf)
+        self.leakage_max = field_of('leakage', 'coefficient_m4_sqrtN_s')
+        self.leakage_growth_per_s = field_of('leakage', 'growth_rate_per_s')
+        self.disturbance_onset_s = field_of('disturbance', 'onset_s', inf)
+        self.disturbance_a = field_of('disturbance', 'viscous_gain_per_s')
+        self.disturbance_b = field_of('disturbance', 'coulomb_rad_s2')
         self.sensor_fault_rad = np.zeros(s)
         self._time_s = self.sensor_onset_s.copy()      # time of the integrated f_s value
         self._zeta_at_time = np.where(self.has_sensor_fault, self.zeta(self.sensor_onset_s), 0.0)
@@ -302,12 +300,17 @@ class ScenarioFaults:
                 np.where(on, self.disturbance_b[scenario_slice], 0.0))
 
 
+def _per_scenario(scenarios, section: str, value, none=0.0) -> np.ndarray:
+    """``value(spec)`` per scenario of a scenario section, ``none`` where it has none (float)."""
+    return np.array([none if (spec := getattr(sc.scenario, section)) is None else value(spec)
+                     for sc in scenarios], dtype=float)
+
+
 def _window(scenarios, section: str):
     """(onset_s, end_s, present) per scenario of a windowed fault section [onset, onset + duration)."""
-    specs = [getattr(sc.scenario, section) for sc in scenarios]
-    onset = np.array([math.inf if x is None else x.onset_s for x in specs])
-    end = np.array([math.inf if x is None else x.onset_s + x.duration_s for x in specs])
-    return onset, end, np.array([x is not None for x in specs])
+    onset = _per_scenario(scenarios, section, attrgetter('onset_s'), math.inf)
+    end = _per_scenario(scenarios, section, lambda x: x.onset_s + x.duration_s, math.inf)
+    return onset, end, np.array([getattr(sc.scenario, section) is not None for sc in scenarios], dtype=bool)
 
 
 class LaneInjector:
@@ -327,16 +330,12 @@ class LaneInjector:
         self.scenarios, self.controllers = len(scenarios), controllers
         sc_of = [sc.scenario for sc in scenarios]
 
-        def spec_values(section, getter, none=0.0):
-            return np.array([none if getattr(c, section, None) is None else getter(getattr(c, section))
-                             for c in sc_of], dtype=float)
-
         self.drift_onset, self.drift_end, self.has_drift = _window(scenarios, 'position_drift')
-        self.drift_rate_rad_s = spec_values('position_drift', lambda x: x.rate_deg_s * DEG)
+        self.drift_rate_rad_s = _per_scenario(scenarios, 'position_drift', lambda x: x.rate_deg_s * DEG)
         self.bias_onset, self.bias_end, self.has_bias = _window(scenarios, 'position_bias')
-        self.bias_rad = spec_values('position_bias', lambda x: x.bias_deg * DEG)
+        self.bias_rad = _per_scenario(scenarios, 'position_bias', lambda x: x.bias_deg * DEG)
         self.burst_onset, self.burst_end, self.has_burst = _window(scenarios, 'position_noise_burst')
-        self.burst_std_rad = spec_values('position_noise_burst', lambda x: x.std_deg * DEG)
+        self.burst_std_rad = _per_scenario(scenarios, 'position_noise_burst', lambda x: x.std_deg * DEG)
         self.pbias_onset, self.pbias_end, self.has_pbias = _window(scenarios, 'pressure_bias')
         self.pbias_Pa = np.zeros((2, self.scenarios))
         for i, c in enumerate(sc_of):
