@@ -1,19 +1,44 @@
-"""Reading recorded runs (rosbag2, MCAP) back into time series and metrics (no rclpy).
+"""Reading recorded runs (rosbag2, MCAP) back into step-indexed signals and metrics (no rclpy).
 
-Bags are read with rosbags.  The step topics carry exactly one message per control step,
-in step order, so the k-th message of each belongs to sample k; the layout topics also
-carry the sample time as their first field, which is checked.
+Bags are read with rosbags and decoded with ehra_ros.cdr.  Every step signal becomes an
+array indexed by the control step k (NaN where the bag has no message for that step):
+
+* contract 2 (ehra_ros.contract; the recorder writes custom data ``ehra.contract_version``):
+  a message's step comes from its sample time (header stamp, the Float64MultiArray's
+  first field, or for the FDI's headerless flag and f_s_hat the log time, which the
+  recorder set to the stamp of their estimated angle), k = round(t / T); the three reading
+  messages of a sample are joined by that stamp;
+* contract 1 (bags recorded before it, ehra_ros.contract_v1) and any topic recorded in its
+  contract-1 type: the k-th message of a step topic is step k.
+
+A message that does not decode is skipped and counted (``RecordedRun.notes``).
 """
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from . import topics
+from . import cdr, contract, contract_v1
 from .core.metrics import RunMetrics, compute_metrics
+
+# Step signals (keys of RecordedRun.series): arrays indexed by the control step.
+TRUTH = 'truth'                    # (k, 6): t, angle, velocity, P1, P2, reference [s, rad, rad/s, Pa, Pa, rad]
+MEASURED = 'measured'              # (k, 5): t, angle, velocity, P1, P2 as the FDI and controller got them
+COMMAND = 'command_V'              # (k,)
+ESTIMATED_ANGLE = 'estimated_angle_rad'
+FAULT_FLAG = 'fault_flag'          # (k,) 1.0 / 0.0
+FAULT_ESTIMATE = 'fault_estimate_rad'
+TRUTH_FAULTS = 'truth_faults'      # (k, 4) contract.TRUTH_FAULT_FIELDS
+CONTROLLER_STATE = 'controller_state'  # (k, 7) contract.CONTROLLER_STATE_FIELDS
+ACTUATOR_FAULTS = 'actuator_faults'    # (k, 4) contract.ACTUATOR_FAULT_FIELDS
+STEP_SIGNALS = (TRUTH, MEASURED, COMMAND, ESTIMATED_ANGLE, FAULT_FLAG, FAULT_ESTIMATE, TRUTH_FAULTS,
+                CONTROLLER_STATE, ACTUATOR_FAULTS)
+
+CONTRACT_VERSION_KEY = 'ehra.contract_version'
 
 
 class BagError(RuntimeError):
@@ -24,10 +49,12 @@ class BagError(RuntimeError):
 class RecordedRun:
     path: Path
     run_info: dict[str, dict]                    # node name -> its announced run info
-    series: dict[str, np.ndarray]                # topic -> (messages x fields) or (messages,)
-    counts: dict[str, int]
+    series: dict[str, np.ndarray]                # step signal -> (steps x fields) or (steps,)
+    counts: dict[str, int]                       # topic -> messages
     closed: bool = True                          # writer finalised (False: recovered by reindex)
     notes: list[str] = field(default_factory=list)
+    contract_version: int = 1
+    log_time_offsets_ns: dict[str, int] = field(default_factory=dict)  # topic -> max |log time - sample time|
 
     @property
     def scenario(self) -> dict:
@@ -39,18 +66,59 @@ class RecordedRun:
 
     @property
     def control_period_s(self) -> float:
-        for info in self.run_info.values():
-            if 'rig' in info:
-                return float(info['rig']['control_period_s'])
-        raise BagError(f'bag {self.path} holds no run info with the control period')
+        return _control_period_s(self.run_info, self.path)
 
 
-_SCALAR_TYPES = {'std_msgs/msg/Float64', 'std_msgs/msg/Bool'}
+def _control_period_s(run_info: dict, path) -> float:
+    for info in run_info.values():
+        if 'rig' in info:
+            return float(info['rig']['control_period_s'])
+    raise BagError(f'bag {path} holds no run info with the control period')
+
+
+class _TopicData:
+    """The decoded messages of one topic: (step key, values) in bag order."""
+
+    def __init__(self, msgtype: str):
+        self.msgtype = msgtype
+        self.keys: list = []      # sample stamp [ns] (by-stamp topics) or None (by order)
+        self.values: list = []
+
+
+def _decoder(topic: str, msgtype: str, version: int):
+    """raw, log time -> (sample stamp ns or None, values) for a step topic, or None if not one."""
+    entry = contract.BY_NAME.get(topic)
+    by_stamp = version >= 2 and entry is not None and entry.msgtype == msgtype
+    if msgtype == 'sensor_msgs/msg/JointState':
+        joint = contract.VALVE_JOINT if topic == contract.VALVE_COMMAND else contract.VANE_JOINT
+
+        def joint_state(raw, _log):
+            msg = cdr.decode_joint_state(raw)
+            return msg.stamp_ns, (msg.value(joint, 'position'), msg.value(joint, 'velocity'),
+                                  msg.value(joint, 'effort'))
+        return joint_state
+    if msgtype == 'sensor_msgs/msg/FluidPressure':
+        def pressure(raw, _log):
+            msg = cdr.decode_fluid_pressure(raw)
+            return msg.stamp_ns, (msg.fluid_pressure_Pa,)
+        return pressure
+    if msgtype == 'std_msgs/msg/Float64MultiArray' and (topic in contract.LAYOUTS or topic in contract_v1.LAYOUTS):
+        size = len(contract.LAYOUTS.get(topic) or contract_v1.LAYOUTS[topic])
+
+        def array(raw, _log):
+            _, values = cdr.decode_float64_array(raw)
+            if len(values) != size:
+                raise cdr.CdrError(f'{len(values)} values, expected {size}')
+            return (round(values[0] * 1e9) if by_stamp else None), values
+        return array
+    if msgtype in ('std_msgs/msg/Float64', 'std_msgs/msg/Bool') and (entry is not None and entry.is_step):
+        decode = cdr.decode_float64 if msgtype.endswith('Float64') else cdr.decode_bool
+        return lambda raw, log: ((log if by_stamp else None), (float(decode(raw)),))
+    return None
 
 
 def read_bag(path: str | Path) -> RecordedRun:
     from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
 
     path = Path(path)
     if not path.exists():
@@ -64,69 +132,175 @@ def read_bag(path: str | Path) -> RecordedRun:
     from .bag_tools import recovery_note
 
     recovered = recovery_note(path)
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    values: dict[str, list] = {}
     run_info: dict[str, dict] = {}
+    data: dict[str, _TopicData] = {}
+    counts: dict[str, int] = {}
+    skipped: dict[str, int] = {}
+    offsets: dict[str, int] = {}
     try:
         with Reader(path) as reader:
-            for connection, _timestamp, raw in reader.messages():
+            version = _contract_version(path)
+            decoders = {c.id: _decoder(c.topic, c.msgtype, version) for c in reader.connections}
+            for connection, timestamp, raw in reader.messages():
                 topic = connection.topic
-                if topic == topics.RUN_INFO:
-                    info = json.loads(typestore.deserialize_cdr(raw, connection.msgtype).data)
-                    run_info[info.get('node', '?')] = info
-                elif topic in topics.LAYOUTS:
-                    values.setdefault(topic, []).append(_float64_array(raw, len(topics.LAYOUTS[topic]), typestore,
-                                                                       connection.msgtype))
-                elif connection.msgtype in _SCALAR_TYPES:
-                    values.setdefault(topic, []).append(float(typestore.deserialize_cdr(raw, connection.msgtype).data))
-                else:
-                    values.setdefault(topic, []).append(None)
+                counts[topic] = counts.get(topic, 0) + 1
+                try:
+                    if topic == contract.RUN_INFO:
+                        info = json.loads(cdr.decode_string(raw))
+                        run_info[str(info.get('node', '?'))] = info
+                        continue
+                    decode = decoders[connection.id]
+                    if decode is None:
+                        continue
+                    key, values = decode(raw, timestamp)
+                except (cdr.CdrError, ValueError, AttributeError):
+                    skipped[topic] = skipped.get(topic, 0) + 1
+                    continue
+                entry = data.get(topic)
+                if entry is None:
+                    entry = data[topic] = _TopicData(connection.msgtype)
+                entry.keys.append(key)
+                entry.values.append(values)
+                if key is not None:
+                    offsets[topic] = max(offsets.get(topic, 0), abs(timestamp - key))
     except BagError:
         raise
     except Exception as exc:  # noqa: BLE001 - rosbags raises several types for damaged bags
         raise BagError(f'bag {path} cannot be read: {exc}') from exc
-    series = {t: np.array(v, dtype=float) for t, v in values.items() if v and v[0] is not None}
-    counts = {t: len(v) for t, v in values.items()}
-    run = RecordedRun(path, run_info, series, counts, closed=recovered is None)
+    run = RecordedRun(path, run_info, {}, counts, closed=recovered is None, contract_version=version,
+                      log_time_offsets_ns=offsets)
+    if skipped:
+        run.notes.append('malformed messages skipped: ' + ', '.join(f'{t}: {n}' for t, n in sorted(skipped.items())))
     if recovered is not None:
         run.notes.append(f'bag was NOT closed cleanly: recovered by `ehra bag reindex` ({recovered})')
+    if data:
+        run.series = _step_signals(data, _control_period_s(run_info, path) if run_info else None)
     return run
 
 
-def _float64_array(raw: bytes, size: int, typestore, msgtype: str) -> np.ndarray:
-    """The data of a Float64MultiArray: the fast path of topics.trailing_doubles, else rosbags."""
-    values = topics.trailing_doubles(raw, size)
-    if values is None:
-        return np.asarray(typestore.deserialize_cdr(raw, msgtype).data, dtype=float)
-    return np.array(values)
+def _contract_version(path: Path) -> int:
+    """The contract a bag was recorded with (the recorder's custom data; 1 before it said)."""
+    import yaml
+
+    try:
+        info = yaml.safe_load((path / 'metadata.yaml').read_text()) or {}
+        custom = (info.get('rosbag2_bagfile_information') or {}).get('custom_data') or {}
+        return int(custom.get(CONTRACT_VERSION_KEY, 1))
+    except (OSError, ValueError, TypeError, AttributeError, yaml.YAMLError):
+        return 1
+
+
+def _step_signals(data: dict[str, _TopicData], period_s: float | None) -> dict[str, np.ndarray]:
+    """Every step signal the bag has, as arrays indexed by the control step."""
+    if period_s is None:
+        period_s = 1.0
+    period_ns = period_s * 1e9
+    columns: dict[str, dict[int, tuple]] = {}
+    for topic, entry in data.items():
+        by_step = {}
+        for index, (key, values) in enumerate(zip(entry.keys, entry.values)):
+            by_step[index if key is None else round(key / period_ns)] = values
+        columns[topic] = by_step
+    steps = 1 + max((max(c) for c in columns.values() if c), default=-1)
+
+    def gather(topic: str, width: int, pick=None) -> np.ndarray | None:
+        by_step = columns.get(topic)
+        if by_step is None:
+            return None
+        out = np.full((steps, width), math.nan)
+        for k, values in by_step.items():
+            out[k] = values if pick is None else pick(values)
+        return out
+
+    series: dict[str, np.ndarray] = {}
+
+    def joined(topics_: tuple[str, ...], reference: str | None) -> np.ndarray | None:
+        """t, angle, velocity, P1, P2 (and q_d) from the reading messages of one stamp; t is NaN
+        for a step that misses one of them (the readings themselves may be NaN: read-out
+        failures)."""
+        names = topics_ + ((reference,) if reference else ())
+        if any(t not in columns for t in names):
+            return None
+        joint, p1, p2 = gather(topics_[0], 3), gather(topics_[1], 1), gather(topics_[2], 1)
+        block = [np.arange(steps)[:, None] * period_s, joint[:, :2], p1, p2]
+        if reference:
+            block.append(gather(reference, 3)[:, :1])
+        result = np.hstack(block)
+        for name in names:
+            present = np.zeros(steps, dtype=bool)
+            present[list(columns[name])] = True
+            result[~present, 0] = math.nan
+        return result
+
+    truth = gather(contract_v1.TRUTH_STATE, 6)
+    series_truth = truth if truth is not None else joined(contract.RAW_SENSOR_TOPICS, contract.REFERENCE)
+    if series_truth is not None:
+        series[TRUTH] = series_truth
+    measured = gather(contract_v1.MEASURED_SENSORS, 5)
+    if measured is None:
+        measured = joined(contract.MEASURED_SENSOR_TOPICS, None)
+    if measured is not None:
+        series[MEASURED] = measured
+    for name, topic in ((COMMAND, contract.VALVE_COMMAND), (ESTIMATED_ANGLE, contract.ESTIMATED_ANGLE)):
+        entry = data.get(topic)
+        if entry is None:
+            continue
+        if entry.msgtype == 'sensor_msgs/msg/JointState':
+            field_index = 2 if topic == contract.VALVE_COMMAND else 0
+            series[name] = gather(topic, 1, lambda v, i=field_index: (v[i],))[:, 0]
+        else:
+            series[name] = gather(topic, 1)[:, 0]
+    for name, topic in ((FAULT_FLAG, contract.FAULT_FLAG), (FAULT_ESTIMATE, contract.FAULT_ESTIMATE)):
+        if topic in columns:
+            series[name] = gather(topic, 1)[:, 0]
+    for name, topic in ((TRUTH_FAULTS, contract.TRUTH_FAULTS), (CONTROLLER_STATE, contract.CONTROLLER_STATE),
+                        (ACTUATOR_FAULTS, contract.ACTUATOR_FAULTS)):
+        if topic in columns:
+            series[name] = gather(topic, len(contract.LAYOUTS[topic]))
+    return series
+
+
+def complete_steps(run: RecordedRun, signals: tuple[str, ...]) -> int:
+    """Steps 0 .. n-1 for which every one of ``signals`` has a value (a missing one ends it)."""
+    present = np.ones(min(len(run.series[s]) for s in signals), dtype=bool)
+    for name in signals:
+        values = run.series[name][:len(present)]
+        present &= ~np.isnan(values if values.ndim == 1 else values[:, 0])
+    missing = np.flatnonzero(~present)
+    return int(missing[0]) if len(missing) else len(present)
 
 
 def run_metrics(run: RecordedRun) -> RunMetrics:
     """The paper's metrics of a recorded run (same function as the in-process runner)."""
-    required = (topics.TRUTH_STATE, topics.TRUTH_FAULTS, topics.VALVE_COMMAND, topics.FAULT_FLAG,
-                topics.FAULT_ESTIMATE)
+    required = (TRUTH, TRUTH_FAULTS, COMMAND, FAULT_FLAG, FAULT_ESTIMATE)
     missing = [t for t in required if t not in run.series]
     if missing:
-        raise BagError(f'bag {run.path} lacks topic(s) {", ".join(missing)}')
-    n = min(len(run.series[t]) for t in required)
-    if any(len(run.series[t]) != n for t in required):
-        run.notes.append('step topics have unequal counts ' + ', '.join(
-            f'{t}={len(run.series[t])}' for t in required) + f'; analysing the first {n} steps')
+        raise BagError(f'bag {run.path} lacks the step signal(s) {", ".join(missing)}')
+    n = complete_steps(run, required)
+    longest = max(len(run.series[t]) for t in required)
+    if n < longest:
+        run.notes.append(f'steps after {n} lack messages (' + ', '.join(
+            f'{t}: {int(np.sum(~np.isnan(_first_column(run.series[t]))))}' for t in required)
+            + f'); analysing the first {n} steps')
     expected = _expected_steps(run)
     if expected is not None and n < expected:
         run.notes.append(f'incomplete bag: only {n} of {expected} steps are complete (messages were lost '
                          f'while recording, or the run was cut short); metrics of the first {n}')
-    truth = run.series[topics.TRUTH_STATE][:n]
-    faults = run.series[topics.TRUTH_FAULTS][:n]
+    truth = run.series[TRUTH][:n]
+    faults = run.series[TRUTH_FAULTS][:n]
     if np.abs(truth[:, 0] - faults[:, 0]).max(initial=0.0) > 1e-9:
         raise BagError(f'bag {run.path}: truth topics are not aligned by sample time')
     onset = run.scenario.get('sensor_fault', {}).get('onset_s') if run.scenario.get('sensor_fault') else None
     return compute_metrics(
         time_s=truth[:, 0], true_angle_rad=truth[:, 1], reference_rad=truth[:, 5],
-        command_V=run.series[topics.VALVE_COMMAND][:n], fault_flag=run.series[topics.FAULT_FLAG][:n] > 0.5,
-        fault_estimate_rad=run.series[topics.FAULT_ESTIMATE][:n], true_sensor_fault_rad=faults[:, 1],
+        command_V=run.series[COMMAND][:n], fault_flag=run.series[FAULT_FLAG][:n] > 0.5,
+        fault_estimate_rad=run.series[FAULT_ESTIMATE][:n], true_sensor_fault_rad=faults[:, 1],
         sample_period_s=run.control_period_s, sensor_fault_onset_s=onset,
         scenario_name=str(run.scenario.get('name', '?')), controller=run.controller_type)
+
+
+def _first_column(values: np.ndarray) -> np.ndarray:
+    return values if values.ndim == 1 else values[:, 0]
 
 
 def _expected_steps(run: RecordedRun) -> int | None:
@@ -163,30 +337,29 @@ class StepSeries:
 
 
 def step_series(run: RecordedRun) -> StepSeries:
-    """The step topics of ``run`` cut to their common length (truth state is required)."""
-    if topics.TRUTH_STATE not in run.series:
-        raise BagError(f'bag {run.path} lacks topic {topics.TRUTH_STATE}')
-    present = [t for t in topics.STEP_TOPICS if t in run.series]
-    n = min(len(run.series[t]) for t in present)
-    truth = run.series[topics.TRUTH_STATE][:n]
+    """The step signals of ``run`` cut to the steps the truth has (truth is required)."""
+    if TRUTH not in run.series:
+        raise BagError(f'bag {run.path} lacks the true state (raw readings and reference)')
+    n = complete_steps(run, (TRUTH,))
+    truth = run.series[TRUTH][:n]
 
-    def column(topic, index=None):
-        if topic not in run.series:
+    def column(name, index=None):
+        if name not in run.series:
             return None
-        values = run.series[topic][:n]
+        values = run.series[name][:n]
         return values if index is None else values[:, index]
 
     return StepSeries(
         time_s=truth[:, 0], true_angle_rad=truth[:, 1], reference_rad=truth[:, 5],
         chamber_1_pressure_Pa=truth[:, 3], chamber_2_pressure_Pa=truth[:, 4],
-        measured_angle_rad=column(topics.MEASURED_SENSORS, 1), command_V=column(topics.VALVE_COMMAND),
-        fault_flag=None if topics.FAULT_FLAG not in run.series else column(topics.FAULT_FLAG) > 0.5,
-        estimated_angle_rad=column(topics.ESTIMATED_ANGLE), fault_estimate_rad=column(topics.FAULT_ESTIMATE),
-        true_sensor_fault_rad=column(topics.TRUTH_FAULTS, 1),
-        leakage_coefficient_m4_sqrtN_s=column(topics.TRUTH_FAULTS, 2),
-        true_disturbance_rad_s2=column(topics.TRUTH_FAULTS, 3),
-        disturbance_estimate_rad_s2=column(topics.CONTROLLER_STATE, 3),
-        leakage_estimate_rad_s3=column(topics.CONTROLLER_STATE, 4))
+        measured_angle_rad=column(MEASURED, 1), command_V=column(COMMAND),
+        fault_flag=None if FAULT_FLAG not in run.series else column(FAULT_FLAG) > 0.5,
+        estimated_angle_rad=column(ESTIMATED_ANGLE), fault_estimate_rad=column(FAULT_ESTIMATE),
+        true_sensor_fault_rad=column(TRUTH_FAULTS, 1),
+        leakage_coefficient_m4_sqrtN_s=column(TRUTH_FAULTS, 2),
+        true_disturbance_rad_s2=column(TRUTH_FAULTS, 3),
+        disturbance_estimate_rad_s2=column(CONTROLLER_STATE, 3),
+        leakage_estimate_rad_s3=column(CONTROLLER_STATE, 4))
 
 
 def fault_onsets_s(run: RecordedRun) -> dict[str, float]:

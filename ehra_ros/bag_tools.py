@@ -196,10 +196,10 @@ def recovery_note(path: str | Path) -> str | None:
 
 def bag_has_step_data(path: str | Path) -> bool:
     """True if the bag holds any /clock or step-topic message (read tolerant of a missing summary)."""
-    from . import topics
+    from . import contract, contract_v1
 
     path = Path(path)
-    step_topics = {topics.CLOCK, *topics.STEP_TOPICS}
+    step_topics = {contract.CLOCK, *contract.STEP_TOPICS, *contract_v1.STEP_TOPICS}
     for mcap_path in list(path.glob('*.mcap')) + list(path.glob(f'*.mcap{UNCLOSED_SUFFIX}')):
         try:
             _, channels, messages, _ = read_unclosed_mcap(mcap_path)

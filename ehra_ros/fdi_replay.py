@@ -25,7 +25,7 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
-from . import topics
+from . import contract
 from .bag_analysis import BagError, read_bag
 
 #: Default replay speed: what the recorder keeps up with (it records ~11 messages per step).
@@ -36,7 +36,7 @@ DEFAULT_RATE = 0.5
 PLAYER_EXIT_ACK_WAIT_S = 20.0
 #: Wall time [s] the recorder gets to stop by itself after the player ended.
 RECORDER_STOP_WAIT_S = 15.0
-FDI_OUTPUTS = (topics.FAULT_FLAG, topics.ESTIMATED_ANGLE, topics.FAULT_ESTIMATE)
+FDI_OUTPUTS = tuple(t.name for t in contract.published_by('fdi'))
 
 
 class FdiReplayError(RuntimeError):
@@ -73,7 +73,7 @@ def last_clock_s(bag: Path) -> float:
     typestore = get_typestore(Stores.ROS2_JAZZY)
     latest = None
     with Reader(bag) as reader:
-        clock = [c for c in reader.connections if c.topic == topics.CLOCK]
+        clock = [c for c in reader.connections if c.topic == contract.CLOCK]
         if not clock:
             raise FdiReplayError(f'bag {bag} has no /clock: the fdi replay needs the recorded sim time')
         for connection, _, raw in reader.messages(connections=clock):
@@ -123,8 +123,11 @@ def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), 
             '--ros-args', '-p', f'bag_path:={bag}', '-p', f'rate:={float(rate)!r}',
             '-p', f'exclude_topics:={_list_parameter(FDI_OUTPUTS)}',
             '-p', "exclude_run_info_of:=['fdi']", '-p', "wait_for_nodes:=['fdi']",
-            '-p', 'min_subscribers:=1', '-p', f"min_subscribers_per_topic:=['{topics.MEASURED_SENSORS}:=2']",
-            '-p', f'lockstep_topic:={topics.MEASURED_SENSORS}', '-p', f'lockstep_reply_topic:={topics.FAULT_ESTIMATE}',
+            '-p', 'min_subscribers:=1',
+            '-p', 'min_subscribers_per_topic:=' + _list_parameter(f'{t}:=2' for t in contract.MEASURED_SENSOR_TOPICS),
+            '-p', f'lockstep_topics:={_list_parameter(contract.MEASURED_SENSOR_TOPICS)}',
+            '-p', f'lockstep_reply_topic:={contract.FAULT_ESTIMATE}',
+            '-p', f'upgrade_contract_v1:={"true" if run.contract_version < 2 else "false"}',
             '-p', 'wait_strict:=true', '-p', 'wait_for_subscribers_s:=60.0',
             '-p', f'exit_linger_s:={PLAYER_EXIT_ACK_WAIT_S!r}'],
     }
@@ -180,7 +183,7 @@ def _check_complete(out_bag: Path) -> None:
         replayed = read_bag(out_bag)
     except BagError as exc:
         raise FdiReplayError(str(exc)) from None
-    measured = replayed.counts.get(topics.MEASURED_SENSORS, 0)
+    measured = min(replayed.counts.get(t, 0) for t in contract.MEASURED_SENSOR_TOPICS)
     short = {t: replayed.counts.get(t, 0) for t in FDI_OUTPUTS if replayed.counts.get(t, 0) != measured}
     if short:
         raise FdiReplayError(f'{out_bag}: {measured} measured samples but fdi outputs {json.dumps(short)}')

@@ -254,9 +254,9 @@ def write_figures(runs: list[RecordedRun], directory: str | Path) -> list[Path]:
 
 
 def _has_controller_estimates(run: RecordedRun) -> bool:
-    from . import topics
+    from .bag_analysis import CONTROLLER_STATE, TRUTH_FAULTS
 
-    state = run.series.get(topics.CONTROLLER_STATE)
-    if state is None or topics.TRUTH_FAULTS not in run.series:
+    state = run.series.get(CONTROLLER_STATE)
+    if state is None or TRUTH_FAULTS not in run.series:
         return False
     return run.controller_type == 'abtsmc' or bool(np.any(state[:, 3:5] != 0.0))

@@ -59,6 +59,7 @@ except ImportError:  # pragma: no cover - older rclpy
 
 __all__ = [
     'EVENTS_EXECUTOR_AVAILABLE',
+    'EVENTS_QOS',
     'LATCHED_QOS',
     'LATCHED_READER_QOS',
     'ParameterError',
@@ -104,6 +105,18 @@ LATCHED_READER_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+
+#: Events (``/diagnostics``): reliable, a few messages deep (rare, must reach the recorder).
+EVENTS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=50,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: The contract's QoS names (ehra_ros.contract.QOS_*) -> (publisher, subscriber) profiles.
+QOS_BY_NAME = {'step': (STEP_QOS, STEP_QOS), 'latched': (LATCHED_QOS, LATCHED_READER_QOS),
+               'events': (EVENTS_QOS, EVENTS_QOS)}
 
 # --------------------------------------------------------------------- executor
 

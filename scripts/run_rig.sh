@@ -178,11 +178,12 @@ trap on_signal INT TERM
 trap 'for n in "${!PIDS[@]}"; do kill -KILL -- "-${PIDS[$n]}" 2>/dev/null; done' EXIT
 
 echo "ehra rig: $SCENARIO, $CONTROLLER, $MODE, ROS_DOMAIN_ID=$ROS_DOMAIN_ID, bag $BAG" >&2
+echo "ehra rig: nodes started as '$(node_cmd '<node>')', parameters from $PARAM_DIR" >&2
 [ "$RECORD" = 1 ] && start_node recorder -p "bag_path:=$BAG" -p "run_label:=$LABEL" \
     -p "stop_after_clock_s:=$RUN_SECONDS" -p "stop_wait_for_publishers_s:=20.0"
 start_node controller --params-file "$PARAM_DIR/controller.yaml" -p "controller_type:=$CONTROLLER"
 start_node fdi --params-file "$PARAM_DIR/fdi.yaml"
-start_node fault_injector
+start_node fault_injector --params-file "$PARAM_DIR/plant.yaml"
 start_node plant --params-file "$PARAM_DIR/plant.yaml" -p "mode:=$MODE"
 
 # --- supervise: every node is polled each 0.1 s ------------------------------------------

@@ -1,8 +1,9 @@
 """controller node: ABTSMC (default), TSMC, PIDC, PID or flow_ftc from ehra_ros.core.controllers.
 
-Pairs each measured sample with the FDI's flag and estimated angle for that sample (FIFO
-queues: exactly one of each per step, reliable QoS), forms x_bar_1 of eq 23 and
-publishes the valve command [V] and its internal estimates.
+Pairs each measured sample (its three reading messages) with the FDI's estimated angle of
+the same stamp and the fault flag published right after that estimate (ehra_ros.contract,
+ehra_ros.messages), forms x_bar_1 of eq 23 and publishes the valve command [V] stamped
+with the sample's time (sensor_msgs/JointState, effort) and its internal estimates.
 
 Bad data: a NaN/inf input the controller reads (sensor read-out, FDI estimate; flow_ftc reads no
 angle channel) never reaches the valve: the
@@ -12,22 +13,19 @@ DiagnosticStatus 'ehra/controller/input' on /diagnostics (WARN when invalid, OK 
 """
 from __future__ import annotations
 
-import collections
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
-from std_msgs.msg import Bool, Float64
 
-from .. import topics
+from .. import cdr, contract, messages
 from ..core.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, FlowFtcParameters, \
     PidParameters, make_controller
 from ..core.observer import FdiOutput
 from ..core.parameters import PlantParameters
 from ..core.plant import SensorSample
-from ..ros_common import STEP_QOS, ParameterSpec, declare_parameters, run_node
-from .graph_support import Announcer, LayoutPublisher, dataclass_specs, declare_dataclass, declare_rig_parameters, \
-    subscribe_layout, subscriber_need
+from ..ros_common import ParameterSpec, declare_parameters, run_node
+from .graph_support import Announcer, GraphIo, dataclass_specs, declare_dataclass, declare_rig_parameters
 
 
 class Controller(Node):
@@ -46,50 +44,42 @@ class Controller(Node):
             model=declare_dataclass(self, PlantParameters, 'model.'))
         self.controller = make_controller(config, self.rig.control_period_s)
         self.reference = self.rig.scenario.reference
-        self.measured = collections.deque()
-        self.flags = collections.deque()
-        self.angles = collections.deque()
-        self.command_pub = self.create_publisher(Float64, topics.VALVE_COMMAND, STEP_QOS)
-        self.state_pub = LayoutPublisher(self, topics.CONTROLLER_STATE, STEP_QOS)
-        subscribe_layout(self, topics.MEASURED_SENSORS, self.on_measured, STEP_QOS)
-        self.create_subscription(Bool, topics.FAULT_FLAG, self.on_flag, STEP_QOS)
-        self.create_subscription(Float64, topics.ESTIMATED_ANGLE, self.on_angle, STEP_QOS)
-        self.command = Float64()
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 50)
+        self.io = GraphIo(self, self.rig, 'controller')
+        self.command_pub = self.io.publishers[contract.VALVE_COMMAND]
+        self.state_pub = self.io.publishers[contract.CONTROLLER_STATE]
+        self.state_encode = messages.LayoutCodec(contract.CONTROLLER_STATE).encode
+        self.diagnostics_pub = self.io.publisher(contract.DIAGNOSTICS)
+        # The flag (headerless) belongs to the estimated angle published just before it.
+        self.fdi_pairing = messages.OrderedPairing()
+        self.feed = self.io.subscribe_readings(contract.MEASURED_SENSOR_TOPICS, self.compute, extra_parts=('fdi',))
+        self.io.subscribe(contract.ESTIMATED_ANGLE, self.on_angle)
+        self.io.subscribe(contract.FAULT_FLAG, self.on_flag)
         self.input_valid = True
-        recording = self.rig.recording
-        self.announcer = Announcer(self, self.rig, [
-            (self.command_pub, subscriber_need(1, recording)),
-            (self.state_pub.publisher, subscriber_need(0, recording)),
-            (self.diagnostics_pub, subscriber_need(0, recording)),
-        ], {'controller': config})
+        self.announcer = Announcer(self, self.rig, self.io.requirements(), {'controller': config})
 
-    def on_measured(self, values) -> None:
-        self.measured.append(SensorSample(*values))
-        self.try_compute()
+    def on_angle(self, raw: bytes) -> None:
+        self.feed_fdi(self.fdi_pairing.add_stamp(*messages.decode_joint_position(raw)))
 
-    def on_flag(self, msg: Bool) -> None:
-        self.flags.append(msg.data)
-        self.try_compute()
+    def on_flag(self, raw: bytes) -> None:
+        self.feed_fdi(self.fdi_pairing.add_value(cdr.decode_bool(raw)))
 
-    def on_angle(self, msg: Float64) -> None:
-        self.angles.append(msg.data)
-        self.try_compute()
+    def feed_fdi(self, pairs) -> None:
+        for stamp, estimate, detected in pairs:
+            self.feed('fdi', stamp, (estimate, detected))
 
-    def try_compute(self) -> None:
-        while self.measured and self.flags and self.angles:
-            sample, detected, estimate = self.measured.popleft(), self.flags.popleft(), self.angles.popleft()
-            fdi = FdiOutput(sample.time_s, estimate, float('nan'), detected,
-                            estimate if detected else sample.angle_rad, True)
-            reference = self.reference(sample.time_s)
-            u = self.controller.compute(sample, fdi, reference)
-            self.command.data = u
-            self.command_pub.publish(self.command)
-            self.state_pub.publish([sample.time_s, fdi.selected_angle_rad, reference[0],
-                                    *self.controller.estimates(), float(detected),
-                                    float(self.controller.input_valid)])
-            if self.controller.input_valid != self.input_valid:
-                self.report_input(sample, estimate, u)
+    def compute(self, time_s: float, parts: dict) -> None:
+        sample = messages.sample_of(time_s, parts)
+        estimate, detected = parts['fdi']
+        fdi = FdiOutput(sample.time_s, estimate, float('nan'), detected,
+                        estimate if detected else sample.angle_rad, True)
+        reference = self.reference(sample.time_s)
+        u = self.controller.compute(sample, fdi, reference)
+        self.command_pub.publish(messages.encode_command(sample.time_s, u))
+        self.state_pub.publish(self.state_encode([sample.time_s, fdi.selected_angle_rad, reference[0],
+                                                  *self.controller.estimates(), float(detected),
+                                                  float(self.controller.input_valid)]))
+        if self.controller.input_valid != self.input_valid:
+            self.report_input(sample, estimate, u)
 
     def report_input(self, sample: SensorSample, estimate: float, command_V: float) -> None:
         self.input_valid = valid = self.controller.input_valid
@@ -104,7 +94,10 @@ class Controller(Node):
                                   name='ehra/controller/input', message=message, hardware_id='ehra_controller',
                                   values=[KeyValue(key='sample_time_s', value=repr(sample.time_s)),
                                           KeyValue(key='command_V', value=repr(command_V))])
-        self.diagnostics_pub.publish(DiagnosticArray(status=[status]))
+        array = DiagnosticArray(status=[status])
+        array.header.stamp.sec, array.header.stamp.nanosec = contract.seconds_to_stamp(sample.time_s)
+        array.header.frame_id = contract.FRAME_ID
+        self.diagnostics_pub.publish(array)
 
 
 def main(args=None):

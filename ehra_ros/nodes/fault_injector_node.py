@@ -1,13 +1,17 @@
 """fault_injector node: sits in the sensor path and drives the actuator-side faults.
 
-raw sensors -> (+ position-sensor fault eq 7, the sensor-fault classes, noise, NaN read-outs,
-dropouts) -> measured sensors, and per sample the leakage coefficient (eq 46) and
+raw readings -> (+ position-sensor fault eq 7, the sensor-fault classes, noise, NaN read-outs,
+dropouts) -> measured readings of the same types and stamp (a transparent proxy: the three
+reading messages of a sample are paired by stamp, see ehra_ros.messages), and per sample
+the leakage coefficient (eq 46) and
 disturbance gains (eq 45) that the plant holds over the next period.  Every fault section
 of ehra_ros.core.scenario.FAULT_SECTIONS has the parameters '<section>.enabled' and
 '<section>.<field>', their defaults from the scenario file; changing them at run time (ros2
 param set) switches or retunes that fault from the next sample on.  A dropout sample is
 published as the 'no new sample' marker (all channels NaN, see ehra_ros.core.faults), so
-lockstep advances through it.
+lockstep advances through it.  The measured JointState's effort is A (P1 - P2) of the
+measured pressures (A = displacement_m3_rad, as in config/plant.yaml), and each
+FluidPressure's variance is that of the run's pressure noise (0 without sensor_noise).
 """
 from __future__ import annotations
 
@@ -16,14 +20,13 @@ import sys
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from .. import topics
+from .. import contract, messages
 from ..core.faults import FaultInjector
-from ..core.parameters import ConfigError
-from ..core.plant import SensorSample
+from ..core.parameters import ConfigError, PlantParameters
 from ..core.scenario import FAULT_SECTIONS, check_fault_spec, faults_after_the_run
-from ..ros_common import STEP_QOS, ParameterSpec, declare_parameters, run_node
-from .graph_support import Announcer, LayoutPublisher, dataclass_from_parameters, dataclass_specs, \
-    declare_rig_parameters, subscribe_layout, subscriber_need
+from ..ros_common import ParameterSpec, declare_parameters, run_node
+from .graph_support import Announcer, GraphIo, dataclass_from_parameters, dataclass_specs, \
+    declare_rig_parameters
 
 
 class FaultInjectorNode(Node):
@@ -37,21 +40,23 @@ class FaultInjectorNode(Node):
             specs.append(ParameterSpec(f'{name}.enabled', present is not None, f'inject the {name} fault'))
             specs.extend(dataclass_specs(cls, f'{name}.', present))
         self.values = declare_parameters(self, specs)
+        # A of the plant, for the effort (hydraulic torque) of the measured joint state.
+        self.displacement_m3_rad = declare_parameters(self, dataclass_specs(
+            PlantParameters, only=('displacement_m3_rad',)))['displacement_m3_rad']
         self.injector = FaultInjector(scenario)
+        self.variances_Pa2 = (0.0, 0.0)
         self.apply(self.values)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
-        self.measured_pub = LayoutPublisher(self, topics.MEASURED_SENSORS, STEP_QOS)
-        self.actuator_pub = LayoutPublisher(self, topics.ACTUATOR_FAULTS, STEP_QOS)
-        self.truth_pub = LayoutPublisher(self, topics.TRUTH_FAULTS, STEP_QOS)
-        subscribe_layout(self, topics.RAW_SENSORS, self.on_raw, STEP_QOS)
-        recording = self.rig.recording
-        self.announcer = Announcer(self, self.rig, [
-            (self.measured_pub.publisher, subscriber_need(2, recording)),
-            (self.actuator_pub.publisher, subscriber_need(1, recording)),
-            (self.truth_pub.publisher, subscriber_need(0, recording)),
-        ], {'scenario_file': self.rig.scenario_path, 'scenario': scenario.to_dict(),
-            'parameters': self.values})
+        self.io = GraphIo(self, self.rig, 'fault_injector')
+        self.measured_pubs = [self.io.publishers[name] for name in contract.MEASURED_SENSOR_TOPICS]
+        self.actuator_pub = self.io.publishers[contract.ACTUATOR_FAULTS]
+        self.truth_pub = self.io.publishers[contract.TRUTH_FAULTS]
+        self.actuator_encode = messages.LayoutCodec(contract.ACTUATOR_FAULTS).encode
+        self.truth_encode = messages.LayoutCodec(contract.TRUTH_FAULTS).encode
+        self.io.subscribe_readings(contract.RAW_SENSOR_TOPICS, self.step)
+        self.announcer = Announcer(self, self.rig, self.io.requirements(), {
+            'scenario_file': self.rig.scenario_path, 'scenario': scenario.to_dict(), 'parameters': self.values})
 
     def specs_from(self, values: dict) -> dict:
         """The fault specs (None where disabled) that ``values`` describe; ConfigError if invalid."""
@@ -64,6 +69,9 @@ class FaultInjectorNode(Node):
     def apply(self, values: dict) -> None:
         specs = self.specs_from(values)
         self.injector.configure(**specs)
+        noise = specs['sensor_noise']
+        self.variances_Pa2 = (0.0, 0.0) if noise is None else (
+            (noise.chamber_1_pressure_std_MPa * 1e6) ** 2, (noise.chamber_2_pressure_std_MPa * 1e6) ** 2)
         late = faults_after_the_run(specs, self.rig.scenario.duration_s)
         if late:
             self.get_logger().warning(f'never active: the run ends at t = {self.rig.scenario.duration_s:g} s, '
@@ -80,11 +88,14 @@ class FaultInjectorNode(Node):
         self.get_logger().info('faults reconfigured: ' + ', '.join(f'{p.name}={p.value}' for p in parameters))
         return SetParametersResult(successful=True)
 
-    def on_raw(self, values) -> None:
-        measured, actuator, truth = self.injector.step(SensorSample(*values))
-        self.measured_pub.publish(list(measured))
-        self.actuator_pub.publish([measured.time_s, *actuator])
-        self.truth_pub.publish(list(truth))
+    def step(self, time_s: float, parts: dict) -> None:
+        sample = messages.sample_of(time_s, parts)
+        measured, actuator, truth = self.injector.step(sample)
+        for publisher, raw in zip(self.measured_pubs,
+                                  messages.encode_readings(measured, self.displacement_m3_rad, self.variances_Pa2)):
+            publisher.publish(raw)
+        self.actuator_pub.publish(self.actuator_encode([measured.time_s, *actuator]))
+        self.truth_pub.publish(self.truth_encode(list(truth)))
 
 
 def main(args=None):

@@ -1,23 +1,23 @@
 """fdi node: the nonlinear unknown input observer (eqs 13-14) with fault detection (eq 23).
 
-Per measured sample it publishes the estimated angle x_hat_1 [rad], the fault flag
-|f_s_hat| >= chi and the sensor-fault estimate f_s_hat [rad] (in that order).  The LMI design
-is read from the cache (solved with cvxpy on the first run only).
+Per measured sample (its three reading messages paired by stamp) it publishes the estimated
+angle x_hat_1 [rad] (sensor_msgs/JointState stamped with the sample time), then the fault
+flag |f_s_hat| >= chi (std_msgs/Bool) and the sensor-fault estimate f_s_hat [rad]
+(std_msgs/Float64), in that order: the headerless two belong to the estimated angle
+published just before them (ehra_ros.contract).  The LMI design is read from the cache
+(solved with cvxpy on the first run only).
 """
 from __future__ import annotations
 
 import sys
 
 from rclpy.node import Node
-from std_msgs.msg import Bool, Float64
-
-from .. import topics
+from .. import cdr, contract, messages
 from ..core.nuio_design import NuioDesignParameters, cached_design
 from ..core.observer import FdiParameters, Nuio
 from ..core.parameters import PlantParameters
-from ..core.plant import SensorSample
-from ..ros_common import STEP_QOS, run_node
-from .graph_support import Announcer, declare_dataclass, declare_rig_parameters, subscribe_layout, subscriber_need
+from ..ros_common import run_node
+from .graph_support import Announcer, GraphIo, declare_dataclass, declare_rig_parameters
 
 
 class Fdi(Node):
@@ -29,29 +29,23 @@ class Fdi(Node):
         model = declare_dataclass(self, PlantParameters, 'model.')
         design = cached_design(design_params)
         self.nuio = Nuio(design, fdi_params, model, self.rig.control_period_s)
-        self.estimate_pub = self.create_publisher(Float64, topics.FAULT_ESTIMATE, STEP_QOS)
-        self.angle_pub = self.create_publisher(Float64, topics.ESTIMATED_ANGLE, STEP_QOS)
-        self.flag_pub = self.create_publisher(Bool, topics.FAULT_FLAG, STEP_QOS)
-        subscribe_layout(self, topics.MEASURED_SENSORS, self.on_measured, STEP_QOS)
+        self.io = GraphIo(self, self.rig, 'fdi')
+        self.angle_pub = self.io.publishers[contract.ESTIMATED_ANGLE]
+        self.flag_pub = self.io.publishers[contract.FAULT_FLAG]
+        self.estimate_pub = self.io.publishers[contract.FAULT_ESTIMATE]
+        self.io.subscribe_readings(contract.MEASURED_SENSOR_TOPICS, self.step)
         self.detected = False
-        self.angle, self.flag, self.estimate = Float64(), Bool(), Float64()
-        recording = self.rig.recording
-        self.announcer = Announcer(self, self.rig, [
-            (self.estimate_pub, subscriber_need(0, recording)),
-            (self.angle_pub, subscriber_need(1, recording)),
-            (self.flag_pub, subscriber_need(1, recording)),
-        ], {'fdi': fdi_params, 'nuio_design': design_params, 'model': model, 'design_report': design.report,
+        self.announcer = Announcer(self, self.rig, self.io.requirements(), {
+            'fdi': fdi_params, 'nuio_design': design_params, 'model': model, 'design_report': design.report,
             'L': design.L.tolist(), 'N': design.N.tolist(), 'M': design.M.tolist()})
 
-    def on_measured(self, values) -> None:
-        out = self.nuio.update(SensorSample(*values))
+    def step(self, time_s: float, parts: dict) -> None:
+        sample = messages.sample_of(time_s, parts)
+        out = self.nuio.update(sample)
         # The controller waits for the angle and the flag: publish those first.
-        self.angle.data = out.estimated_angle_rad
-        self.angle_pub.publish(self.angle)
-        self.flag.data = out.fault_detected
-        self.flag_pub.publish(self.flag)
-        self.estimate.data = out.fault_estimate_rad
-        self.estimate_pub.publish(self.estimate)
+        self.angle_pub.publish(messages.encode_joint_position(out.time_s, out.estimated_angle_rad))
+        self.flag_pub.publish(cdr.encode_bool(out.fault_detected))
+        self.estimate_pub.publish(cdr.encode_float64(out.fault_estimate_rad))
         if out.fault_detected != self.detected:
             self.detected = out.fault_detected
             self.get_logger().info(f'sensor fault {"detected" if out.fault_detected else "cleared"} at '

@@ -1,5 +1,5 @@
 """What the simulation nodes share: rig-wide parameters, dataclass-declared parameters,
-Float64MultiArray layouts and the start-up handshake.
+their topics as the contract lists them, and the start-up handshake.
 
 Start-up handshake (lockstep must not lose the first samples on volatile topics): each
 node publishes its run info on the latched RUN_INFO topic only once every one of its
@@ -11,20 +11,18 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import struct
 import time
 from dataclasses import dataclass, fields
 
-from rclpy.serialization import deserialize_message, serialize_message
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import String
 
+from .. import contract, messages
+from ..cdr import CdrError
 from ..core.config import resolve_scenario
 from ..core.parameters import ConfigError, from_mapping, parameter_infos
 from ..core.scenario import Scenario, load_scenario
-from ..ros_common import LATCHED_QOS, ParameterSpec, declare_parameters
-from .. import topics
-
-SIMULATION_NODES = ('fault_injector', 'fdi', 'controller')
+from ..ros_common import LATCHED_QOS, QOS_BY_NAME, ParameterSpec, declare_parameters
+from ..topic_tools import import_message_class
 
 
 @dataclass(frozen=True)
@@ -36,14 +34,9 @@ class RigSettings:
 
 
 def declare_rig_parameters(node) -> RigSettings:
-    """control_period_s, scenario and recording: the parameters of config/rig.yaml."""
-    values = declare_parameters(node, [
-        ParameterSpec('control_period_s', 0.001, 'control period T [s]; a whole multiple of the plant step',
-                      1.0e-5, 0.1),
-        ParameterSpec('scenario', 'case3', 'scenario name in config/scenarios/ or path to a scenario YAML'),
-        ParameterSpec('recording', True, 'a recorder is part of the graph: wait for it before stepping'),
-        ParameterSpec('duration_s', 0.0, 'run length [s]; 0 = the scenario\'s duration_s', 0.0, 3600.0),
-    ])
+    """The rig-wide parameters of config/rig.yaml (ehra_ros.contract.RIG_PARAMETERS)."""
+    values = declare_parameters(node, [ParameterSpec(p.name, p.default, p.description, p.minimum, p.maximum)
+                                       for p in contract.RIG_PARAMETERS])
     path = resolve_scenario(values['scenario'])
     scenario = load_scenario(path)
     if values['duration_s'] > 0.0:
@@ -86,61 +79,78 @@ def dataclass_from_parameters(cls, values: dict, prefix: str, source: str):
         raise ConfigError(f'{source}: {exc}' if not str(exc).startswith(source) else str(exc)) from None
 
 
-class LayoutPublisher:
-    """Publishes a Float64MultiArray with a fixed, labelled layout (see ehra_ros.topics).
+class GraphIo:
+    """A graph node's publishers and subscriptions, as the contract table lists them for
+    its role: the message type and QoS come from ehra_ros.contract, and so do the
+    subscriber counts each publisher waits for at start-up (:meth:`requirements`).
 
-    The message is serialized here: the CDR bytes of the constant layout are computed
-    once and only the doubles are packed per step (``publish`` accepts serialized bytes),
-    which saves the Python-to-C message conversion on the step path.
+    Subscriptions take the raw CDR (decoded by ehra_ros.messages, no rclpy message
+    conversion); a message that does not decode is dropped, counted per topic and
+    logged (the first one and every 1000th), never raised into the executor.
     """
 
-    def __init__(self, node, topic: str, qos):
-        self.publisher = node.create_publisher(Float64MultiArray, topic, qos)
-        names = topics.LAYOUTS[topic]
-        self.size = len(names)
-        template = Float64MultiArray()
-        template.layout.dim = [MultiArrayDimension(label=','.join(names), size=len(names), stride=len(names))]
-        template.data = [0.0] * self.size
-        self._prefix, self._packer = _cdr_prefix(template, self.size)
+    def __init__(self, node, rig: RigSettings, role: str):
+        self.node = node
+        self.rig = rig
+        self.role = role
+        self.use_sim_time = bool(node.get_parameter('use_sim_time').value)
+        self.publishers: dict[str, object] = {}
+        self.malformed: dict[str, int] = {}
+        self.assemblers: dict[str, messages.StepAssembler] = {}
+        for entry in contract.published_by(role):
+            self.publisher(entry.name)
 
-    def publish(self, values) -> None:
-        self.publisher.publish(self._prefix + self._packer.pack(*values))
+    def publisher(self, name: str):
+        if name not in self.publishers:
+            entry = contract.topic(name)
+            self.publishers[name] = self.node.create_publisher(
+                import_message_class(entry.msgtype), name, QOS_BY_NAME[entry.qos][0])
+        return self.publishers[name]
 
+    def subscribe(self, name: str, on_raw):
+        """Subscribe raw to ``name``; ``on_raw(raw)`` may raise CdrError for a malformed message."""
+        entry = contract.topic(name)
+        logger = self.node.get_logger()
 
-def _cdr_prefix(template, size: int):
-    """Serialized ``template`` without its trailing ``size`` doubles, checked round trip."""
-    raw = serialize_message(template)
-    packer = struct.Struct(f'<{size}d')
-    if raw[:2] != b'\x00\x01':
-        raise RuntimeError('expected little-endian CDR from the rmw')
-    prefix = raw[:-packer.size]
-    probe = [float(i) + 0.5 for i in range(size)]
-    if list(deserialize_message(prefix + packer.pack(*probe), type(template)).data) != probe:
-        raise RuntimeError('Float64MultiArray layout serialization check failed')
-    return prefix, packer
+        def guarded(raw: bytes) -> None:
+            try:
+                on_raw(raw)
+            except CdrError as error:
+                count = self.malformed[name] = self.malformed.get(name, 0) + 1
+                if count % 1000 == 1:
+                    logger.error(f'{name}: malformed message dropped ({error}); {count} so far')
 
+        return self.node.create_subscription(import_message_class(entry.msgtype), name, guarded,
+                                             QOS_BY_NAME[entry.qos][1], raw=True)
 
-def subscribe_layout(node, topic: str, callback, qos):
-    """Subscribe to a layout topic; ``callback`` gets the tuple of its doubles.
+    def subscribe_readings(self, names: tuple[str, ...], on_step, extra_parts: tuple[str, ...] = ()):
+        """Subscribe to the three reading topics ``names``; ``on_step(time_s, parts)`` gets each
+        sample once all its parts (and ``extra_parts``) of one stamp are in (rules in
+        ehra_ros.messages).  Returns ``feed(part, stamp, value)`` for the extra parts."""
+        assembler = messages.StepAssembler(messages.READING_PARTS + tuple(extra_parts))
+        self.assemblers[names[0]] = assembler
+        period = self.rig.control_period_s
 
-    Takes the raw CDR and unpacks the trailing doubles when the message has the
-    expected little-endian form; anything else (another publisher's layout, big-endian)
-    is deserialized in full.
-    """
-    size = len(topics.LAYOUTS[topic])
+        def feed(part: str, stamp: int, value) -> None:
+            done = assembler.add(part, stamp, value)
+            if done is not None:
+                on_step(messages.sample_time_s(done[0], period), done[1])
 
-    def on_raw(raw: bytes) -> None:
-        values = topics.trailing_doubles(raw, size)
-        if values is not None:
-            callback(values)
-            return
-        values = tuple(deserialize_message(raw, Float64MultiArray).data)
-        if len(values) != size:
-            node.get_logger().error(f'{topic}: expected {size} values, got {len(values)}; message dropped')
-            return
-        callback(values)
+        for part, name in zip(messages.READING_PARTS, names):
+            self.subscribe(name, lambda raw, part=part: feed(part, *messages.decode_reading_part(part, raw)))
+        return feed
 
-    return node.create_subscription(Float64MultiArray, topic, on_raw, qos, raw=True)
+    def requirements(self) -> list[tuple]:
+        """(publisher, subscribers it needs) for the start-up handshake."""
+        recording = self.rig.recording
+        needs = []
+        for name, publisher in self.publishers.items():
+            if contract.topic(name).producer == '*':
+                need = 1 if recording else 0   # /diagnostics: the recorder only
+            else:
+                need = contract.subscriber_count(name, recording, self.use_sim_time)
+            needs.append((publisher, need))
+        return needs
 
 
 class Announcer:
@@ -149,7 +159,7 @@ class Announcer:
     def __init__(self, node, rig: RigSettings, requirements: list[tuple], run_info: dict, on_ready=None):
         self.node = node
         self.requirements = requirements  # (publisher, minimum subscriber count)
-        self.publisher = node.create_publisher(String, topics.RUN_INFO, LATCHED_QOS)
+        self.publisher = node.create_publisher(String, contract.RUN_INFO, LATCHED_QOS)
         self.run_info = dict(run_info, node=node.get_name(), rig={
             'control_period_s': rig.control_period_s, 'scenario_file': rig.scenario_path,
             'duration_s': rig.scenario.duration_s, 'recording': rig.recording})
@@ -184,8 +194,3 @@ def steady_clock():
     from rclpy.clock import Clock, ClockType
 
     return Clock(clock_type=ClockType.STEADY_TIME)
-
-
-def subscriber_need(consumers: int, recording: bool) -> int:
-    """Subscribers a step publisher must see: its consumers plus the recorder."""
-    return consumers + (1 if recording else 0)

@@ -1,13 +1,18 @@
 """plant node: the EHRA and servo-valve, owner of the simulation clock.
 
-Publishes /clock, the raw sensor sample and the ground truth each control period;
-subscribes to the valve command and the actuator-side faults.
+Publishes the raw sensor readings of each sample (sensor_msgs, stamped with the sample
+time), /clock and the reference; subscribes to the valve command and the actuator-side
+faults (ehra_ros.contract has the topics).
 
 lockstep (default): sample k is published, and the plant advances to k + 1 only when it
-    holds the command and the actuator faults computed from sample k; the run equals the
-    in-process runner bit for bit.
+    holds the command and the actuator faults stamped with sample k's time (paired by
+    stamp: anything stamped otherwise is not used); the run equals the in-process runner
+    bit for bit.
 realtime: a wall-clock timer (period T / real_time_factor) advances the plant with the
-    latest command received (zero-order hold), so transport latency acts as on a rig.
+    newest command received (zero-order hold; a command stamped before the one in use is
+    not applied), so transport latency acts as on a rig.  The command latency (from
+    publishing a sample to the arrival of the command stamped with it) is logged at the
+    end as median / p99 / max.
 
 Watchdog (fail safe and loud):
     lockstep: once sample k is published, the plant waits at most ``watchdog_wall_s`` of wall
@@ -23,8 +28,8 @@ Watchdog (fail safe and loud):
     fault_injector: actuator faults), or, if some node's outputs have no publisher left in
     the ROS graph, that node (the root cause upstream).
 
-Exit status: 0 run complete, 3 start-up timed out, 4 out-of-order actuator faults,
-5 watchdog (lockstep), 128 + signal number when SIGINT/SIGTERM stopped an unfinished run.
+Exit status: 0 run complete, 3 start-up timed out, 5 watchdog (lockstep), 128 + signal
+number when SIGINT/SIGTERM stopped an unfinished run.
 """
 from __future__ import annotations
 
@@ -35,16 +40,14 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64, String
+from std_msgs.msg import String
 
-from .. import topics
+from .. import contract, messages
 from ..core.parameters import PlantParameters
 from ..core.plant import ActuatorFaults, EhraPlant
-from ..ros_common import LATCHED_READER_QOS, STEP_QOS, ParameterSpec, declare_parameters, request_shutdown, run_node
-from .graph_support import SIMULATION_NODES, Announcer, LayoutPublisher, declare_dataclass, declare_rig_parameters, \
-    steady_clock, subscribe_layout, subscriber_need
+from ..ros_common import LATCHED_READER_QOS, ParameterSpec, declare_parameters, request_shutdown, run_node
+from .graph_support import Announcer, GraphIo, declare_dataclass, declare_rig_parameters, steady_clock
 
 MODES = ('lockstep', 'realtime')
 
@@ -52,16 +55,11 @@ MODES = ('lockstep', 'realtime')
 WATCHDOG_EXIT_CODE = 5
 WATCHDOG_STATUS_NAME = 'ehra/plant/watchdog'
 
-#: /diagnostics: reliable, a few messages deep (rare, must reach the recorder).
-DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
-
-#: Which node publishes each step input, in graph order (upstream first).
-NODE_OUTPUTS = (
-    ('fault_injector', (topics.MEASURED_SENSORS, topics.ACTUATOR_FAULTS)),
-    ('fdi', (topics.ESTIMATED_ANGLE, topics.FAULT_FLAG)),
-    ('controller', (topics.VALVE_COMMAND,)),
-)
+#: Which node publishes the step inputs of the loop, in graph order (upstream first).
+NODE_OUTPUTS = tuple((node, tuple(t.name for t in contract.published_by(node) if t.consumers))
+                     for node in contract.SIMULATION_NODES)
+#: Samples whose publish time is kept for the command latency (realtime: a late command).
+LATENCY_WINDOW = 1000
 
 
 class Plant(Node):
@@ -94,32 +92,31 @@ class Plant(Node):
         self.watchdog_tripped = False
         self.watchdog_trips = 0
         self.complete = False
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
-
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, STEP_QOS)
+        self.io = GraphIo(self, self.rig, 'plant')
+        # Created before stepping so the recorder subscribes to it in time.
+        self.diagnostics_pub = self.io.publisher(contract.DIAGNOSTICS)
+        self.clock_pub = self.io.publishers[contract.CLOCK]
+        self.raw_pubs = [self.io.publishers[name] for name in contract.RAW_SENSOR_TOPICS]
+        self.reference_pub = self.io.publishers[contract.REFERENCE]
         self.clock = Clock()
-        self.raw_pub = LayoutPublisher(self, topics.RAW_SENSORS, STEP_QOS)
-        self.truth_pub = LayoutPublisher(self, topics.TRUTH_STATE, STEP_QOS)
-        self.commands = collections.deque()
-        self.actuator = collections.deque()
+        self.displacement_m3_rad = params.displacement_m3_rad
+        # Lockstep: the command and the actuator faults of the published sample, by stamp.
+        self.inputs = messages.StepAssembler(('command', 'faults'))
+        self.faults_codec = messages.LayoutCodec(contract.ACTUATOR_FAULTS)
         self.latest_command_V = 0.0
+        self.latest_command_stamp = -1
         self.latest_faults = ActuatorFaults()
-        self.create_subscription(Float64, topics.VALVE_COMMAND, self.on_command, STEP_QOS)
-        subscribe_layout(self, topics.ACTUATOR_FAULTS, self.on_actuator_faults, STEP_QOS)
+        self.latest_faults_stamp = -1
+        self.sent_wall_s = collections.OrderedDict()   # sample stamp -> perf_counter at publish
+        self.command_latencies_s = []
+        self.io.subscribe(contract.VALVE_COMMAND, self.on_command)
+        self.io.subscribe(contract.ACTUATOR_FAULTS, self.on_actuator_faults)
 
         self.announced = set()
-        self.create_subscription(String, topics.RUN_INFO, self.on_run_info, LATCHED_READER_QOS)
-        recording = self.rig.recording
+        self.create_subscription(String, contract.RUN_INFO, self.on_run_info, LATCHED_READER_QOS)
         # Every node runs with use_sim_time (the plant included), so /clock is matched when
         # all of them and the recorder subscribe to it.
-        clock_users = len(SIMULATION_NODES) + 1 if self.get_parameter('use_sim_time').value else 0
-        self.own_requirements = [
-            (self.clock_pub, subscriber_need(clock_users, recording)),
-            (self.raw_pub.publisher, subscriber_need(1, recording)),
-            (self.truth_pub.publisher, subscriber_need(0, recording)),
-            # Created before stepping so the recorder subscribes to it in time.
-            (self.diagnostics_pub, subscriber_need(0, recording)),
-        ]
+        self.own_requirements = self.io.requirements()
         self.started = False
         self._start_wall_deadline = time.monotonic() + settings['startup_timeout_s']
         self.start_timer = self.create_timer(0.02, self.try_start, clock=steady_clock())
@@ -139,7 +136,7 @@ class Plant(Node):
     def try_start(self) -> None:
         if self.started:
             return
-        missing = [n for n in SIMULATION_NODES if n not in self.announced]
+        missing = [n for n in contract.SIMULATION_NODES if n not in self.announced]
         unmatched = [pub.topic_name for pub, need in self.own_requirements if pub.get_subscription_count() < need]
         if missing or unmatched:
             if time.monotonic() > self._start_wall_deadline:
@@ -164,42 +161,60 @@ class Plant(Node):
 
     # --- stepping -------------------------------------------------------------------
     def publish_sample(self) -> None:
-        """Sample k: the raw sensors first (the step's critical path), then /clock and truth."""
+        """Sample k: the raw readings first (the step's critical path), then /clock and the
+        reference, all stamped with the sample time."""
         sample = self.plant.sample()
         t = sample.time_s
         running = self.plant.step_index < self.steps
+        stamp = messages.stamp_ns(t)
         if running:
-            self.raw_pub.publish(list(sample))
-        nanoseconds = round(t * 1e9)
-        self.clock.clock.sec, self.clock.clock.nanosec = divmod(nanoseconds, 1_000_000_000)
+            self.sent_wall_s[stamp] = time.perf_counter()
+            if len(self.sent_wall_s) > LATENCY_WINDOW:
+                self.sent_wall_s.popitem(last=False)
+            for publisher, raw in zip(self.raw_pubs, messages.encode_readings(sample, self.displacement_m3_rad)):
+                publisher.publish(raw)
+        self.clock.clock.sec, self.clock.clock.nanosec = divmod(stamp, 1_000_000_000)
         self.clock_pub.publish(self.clock)
         if running:
-            self.truth_pub.publish([*sample, self.reference(t)[0]])
+            reference = self.reference(t)
+            self.reference_pub.publish(messages.encode_joint_position(t, reference[0], reference[1]))
             self.waiting_since = time.monotonic()
 
-    def on_command(self, msg: Float64) -> None:
-        self.latest_command_V = msg.data
-        self.last_command_sim_s = self.plant.time_s
+    def on_command(self, raw: bytes) -> None:
+        stamp, command_V = messages.decode_command(raw)
+        sent = self.sent_wall_s.pop(stamp, None)
+        if sent is not None:
+            self.command_latencies_s.append(time.perf_counter() - sent)
         if self.mode == 'lockstep':
-            self.commands.append(msg.data)
-            self.lockstep_advance()
+            self.lockstep_input('command', stamp, command_V)
+        elif stamp > self.latest_command_stamp:
+            self.latest_command_V, self.latest_command_stamp = command_V, stamp
+            self.last_command_sim_s = self.plant.time_s
 
-    def on_actuator_faults(self, values) -> None:
-        time_s, leakage, viscous, coulomb = values
+    def on_actuator_faults(self, raw: bytes) -> None:
+        time_s, leakage, viscous, coulomb = self.faults_codec.decode(raw)
         faults = ActuatorFaults(leakage, viscous, coulomb)
-        self.latest_faults = faults
+        stamp = messages.stamp_ns(time_s)
         if self.mode == 'lockstep':
-            expected = self.plant.time_s + len(self.actuator) * self.rig.control_period_s
-            if abs(time_s - expected) > 1e-9:
-                self.get_logger().error(f'actuator faults for t = {time_s} s arrived, expected t = {expected} s')
-                self.finish(4)
-                return
-            self.actuator.append(faults)
-            self.lockstep_advance()
+            self.lockstep_input('faults', stamp, faults)
+        elif stamp > self.latest_faults_stamp:
+            self.latest_faults, self.latest_faults_stamp = faults, stamp
 
-    def lockstep_advance(self) -> None:
-        while self.commands and self.actuator and self.exit_code is None:
-            self.step(self.commands.popleft(), self.actuator.popleft())
+    def lockstep_input(self, part: str, stamp: int, value) -> None:
+        """Advance once the command and the faults stamped with the published sample are in."""
+        if self.exit_code is not None:
+            return
+        done = self.inputs.add(part, stamp, value)
+        if done is None:
+            return
+        stamp, inputs = done
+        expected = messages.stamp_ns(self.plant.time_s)
+        if stamp != expected:
+            self.get_logger().warning(f'inputs stamped t = {stamp * 1e-9:.9g} s while waiting for '
+                                      f't = {expected * 1e-9:.9g} s: not used')
+            return
+        self.last_command_sim_s = self.plant.time_s
+        self.step(inputs['command'], inputs['faults'])
 
     def realtime_step(self) -> None:
         if self.exit_code is not None:
@@ -225,8 +240,9 @@ class Plant(Node):
         silence_s = time.monotonic() - self.waiting_since
         if silence_s <= self.watchdog_wall_s:
             return
-        missing = [name for name, queue in (('valve command', self.commands), ('actuator faults', self.actuator))
-                   if not queue]
+        waiting = self.inputs.pending.get(messages.stamp_ns(self.plant.time_s), {})
+        missing = [name for name, part in (('valve command', 'command'), ('actuator faults', 'faults'))
+                   if part not in waiting]
         self.trip_watchdog(f'{silence_s:.3g} s wall time', missing)
         self.finish(WATCHDOG_EXIT_CODE)
 
@@ -261,6 +277,7 @@ class Plant(Node):
                                   values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.clock.clock
+        array.header.frame_id = contract.FRAME_ID
         self.diagnostics_pub.publish(array)
 
     def step(self, command_V: float, faults: ActuatorFaults) -> None:
@@ -273,6 +290,11 @@ class Plant(Node):
             self.get_logger().info(
                 f'run complete: {self.steps} steps, t = {self.plant.time_s:.6g} s in {wall:.3f} s wall '
                 f'({wall / self.steps * 1e6:.1f} us/step, real-time factor {self.plant.time_s / wall:.2f})')
+            latency = messages.LatencyStats.of(self.command_latencies_s)
+            if latency.count:
+                self.get_logger().info(
+                    f'command latency over {latency.count} samples: median {latency.median_s * 1e6:.0f} us, '
+                    f'p99 {latency.p99_s * 1e6:.0f} us, max {latency.max_s * 1e6:.0f} us')
             if self.watchdog_trips:
                 self.get_logger().warning(f'watchdog tripped {self.watchdog_trips} time(s) during the run')
             self.finish(0)

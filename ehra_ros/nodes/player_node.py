@@ -22,10 +22,15 @@ Parameters
     wait_for_subscribers_s (float, 2.0)  wall time [s] to wait for the above; then start anyway
                                     (warning) -- or fail with exit 3 if wait_strict is true
     wait_strict (bool, false)
-    lockstep_topic (str, '')        consumer-paced replay: after each message of this (recorded)
-    lockstep_reply_topic (str, '')  topic, wait for one message on the reply topic before going
-    lockstep_timeout_s (float, 5.0) on (exit 4 after this wall time without a reply); no
-                                    sample can be lost however slow the consumer is
+    lockstep_topics (str[], [])     consumer-paced replay: once one message of each of these
+    lockstep_topic (str, '')        (published) topics went out -- the three reading messages of
+    lockstep_reply_topic (str, '')  a sample, say -- wait for one message on the reply topic
+    lockstep_timeout_s (float, 5.0) before going on (exit 4 after this wall time without a
+                                    reply); no sample can be lost however slow the consumer is.
+                                    lockstep_topic: one topic, the same as a one-entry list
+    upgrade_contract_v1 (bool, false) a bag of contract 1 (before sensor_msgs): publish its
+                                    measured sensors as the three contract-2 reading messages
+                                    (ehra_ros.bag_compat), so today's fdi and controller read them
     exit_linger_s (float, 1.0)      at the end, wait up to this long for reliable subscribers
                                     to acknowledge everything, then exit 0
 
@@ -70,7 +75,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from .. import topics as topic_names
+from .. import contract
+from ..bag_compat import ContractV1Upgrade
+from ..cdr import CdrError
 from ..playback import BagSource, PlaybackError, parse_remaps, wall_offset_s
 from ..ros_common import LATCHED_QOS, ParameterSpec, declare_parameters, request_shutdown, run_node
 from ..topic_tools import import_message_class
@@ -90,7 +97,11 @@ PARAMETERS = (
                   type=list),
     ParameterSpec('wait_for_subscribers_s', 2.0, 'wall time [s] to wait for subscribers and nodes', 0.0, 3600.0),
     ParameterSpec('wait_strict', False, 'exit 3 if the wait times out (default: start anyway)'),
-    ParameterSpec('lockstep_topic', '', 'recorded topic whose every message waits for a reply (consumer-paced)'),
+    ParameterSpec('lockstep_topic', '', 'published topic whose every message waits for a reply (consumer-paced)'),
+    ParameterSpec('lockstep_topics', [''], 'published topics: once one message of each went out, wait for a reply',
+                  type=list),
+    ParameterSpec('upgrade_contract_v1', False, 'publish a contract-1 bag\'s measured sensors as contract-2 '
+                  'reading messages'),
     ParameterSpec('lockstep_reply_topic', '', 'topic on which one reply per lockstep message is awaited'),
     ParameterSpec('lockstep_timeout_s', 5.0, 'wall time [s] to wait for a reply before failing (exit 4)',
                   0.01, 3600.0),
@@ -130,7 +141,8 @@ class Player(Node):
             raise ValueError('parameter bag_path is required (the bag directory to play)')
         self.rate = p['rate']
         self.loop = p['loop']
-        self.lockstep_topic = p['lockstep_topic']
+        self.lockstep_topics = set(_strings(p['lockstep_topics']) + _strings([p['lockstep_topic']]))
+        self.upgrade = ContractV1Upgrade() if p['upgrade_contract_v1'] else None
         self.lockstep_timeout_s = p['lockstep_timeout_s']
         self.exit_linger_s = p['exit_linger_s']
         self.excluded_run_info = set(_strings(p['exclude_run_info_of']))
@@ -140,12 +152,15 @@ class Player(Node):
             per_topic = _topic_counts(_strings(p['min_subscribers_per_topic']))
         except PlaybackError as exc:
             raise ValueError(str(exc)) from None
-        played = {t.recorded_name for t in self.source.topics}
-        if self.lockstep_topic and self.lockstep_topic not in played:
-            raise ValueError(f'lockstep_topic {self.lockstep_topic} is not among the played topics')
-        if bool(self.lockstep_topic) != bool(p['lockstep_reply_topic']):
+        self.published_names = {t.recorded_name: self._published(t.recorded_name, t.published_name)
+                                for t in self.source.topics}
+        played = {name for names in self.published_names.values() for name in names}
+        unknown = sorted(self.lockstep_topics - played)
+        if unknown:
+            raise ValueError(f'lockstep topic(s) {", ".join(unknown)} are not among the published topics')
+        if bool(self.lockstep_topics) != bool(p['lockstep_reply_topic']):
             raise ValueError('lockstep_topic and lockstep_reply_topic go together')
-        if p['lockstep_reply_topic'] in {t.published_name for t in self.source.topics}:
+        if p['lockstep_reply_topic'] in played:
             raise ValueError(f'lockstep_reply_topic {p["lockstep_reply_topic"]} is also played from the bag: '
                              'exclude it (exclude_topics) so that only the live replies count')
 
@@ -157,17 +172,18 @@ class Player(Node):
                 history=HistoryPolicy.KEEP_LAST, depth=depth,
                 reliability=ReliabilityPolicy.RELIABLE if topic.reliable else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if topic.transient_local else DurabilityPolicy.VOLATILE)
-            self.publishers_by_topic[topic.recorded_name] = self.create_publisher(
-                import_message_class(topic.msgtype), topic.published_name, qos)
-        self.required_subscribers = {
-            t.recorded_name: per_topic.get(t.recorded_name, p['min_subscribers']) for t in self.source.topics}
+            for name in self.published_names[topic.recorded_name]:
+                msgtype = topic.msgtype if name == topic.published_name else contract.topic(name).msgtype
+                self.publishers_by_topic[name] = self.create_publisher(import_message_class(msgtype), name, qos)
+        self.required_subscribers = {name: per_topic.get(name, p['min_subscribers']) for name in self.publishers_by_topic}
 
         self.awaited_nodes = set(_strings(p['wait_for_nodes']))
         self.announced_nodes = set()
         if self.awaited_nodes:
-            self.create_subscription(String, topic_names.RUN_INFO, self.on_run_info, LATCHED_QOS)
+            self.create_subscription(String, contract.RUN_INFO, self.on_run_info, LATCHED_QOS)
         self.replies_pending = 0
-        if self.lockstep_topic:
+        self.lockstep_sent = set()   # lockstep topics published since the last wait
+        if self.lockstep_topics:
             reply_topic = p['lockstep_reply_topic']
             reply_type = self._advertised_type(reply_topic)
             self.create_subscription(reply_type, reply_topic, self.on_reply,
@@ -196,12 +212,8 @@ class Player(Node):
         for connection in self.source.reader.connections:
             if connection.topic == topic:
                 return import_message_class(connection.msgtype)
-        for name, type_name in ((topic_names.FAULT_FLAG, 'std_msgs/msg/Bool'),
-                                (topic_names.FAULT_ESTIMATE, 'std_msgs/msg/Float64'),
-                                (topic_names.ESTIMATED_ANGLE, 'std_msgs/msg/Float64'),
-                                (topic_names.VALVE_COMMAND, 'std_msgs/msg/Float64')):
-            if name == topic:
-                return import_message_class(type_name)
+        if topic in contract.BY_NAME:
+            return import_message_class(contract.topic(topic).msgtype)
         raise ValueError(f'lockstep_reply_topic {topic}: type unknown (not in the bag nor an ehra topic)')
 
     # --- start-up -------------------------------------------------------------------
@@ -266,12 +278,16 @@ class Player(Node):
             topic, stamp_ns, raw = self.pending
             if now < self.start_wall_s + wall_offset_s(stamp_ns, first_ns, self.rate):
                 return
-            if not (topic == topic_names.RUN_INFO and self._is_excluded_run_info(raw)):
-                self.publishers_by_topic[topic].publish(raw)
-                self.published_count += 1
-                if topic == self.lockstep_topic:
-                    self.replies_pending += 1
-                    self.reply_deadline = time.monotonic() + self.lockstep_timeout_s
+            if not (topic == contract.RUN_INFO and self._is_excluded_run_info(raw)):
+                for name, payload in self._outgoing(topic, raw):
+                    self.publishers_by_topic[name].publish(payload)
+                    self.published_count += 1
+                    if name in self.lockstep_topics:
+                        self.lockstep_sent.add(name)
+                        if self.lockstep_sent == self.lockstep_topics:
+                            self.lockstep_sent.clear()
+                            self.replies_pending += 1
+                            self.reply_deadline = time.monotonic() + self.lockstep_timeout_s
             self.pending = next(self.messages, None)
             now = time.monotonic()
         if self.loop:
@@ -279,6 +295,22 @@ class Player(Node):
             return
         self.get_logger().info(f'end of bag: {self.published_count} messages published')
         self.stop(0)
+
+    def _published(self, recorded: str, published: str) -> tuple[str, ...]:
+        """The topics a recorded topic is published as (three for an upgraded v1 sample)."""
+        names = self.upgrade.published_topics(recorded) if self.upgrade is not None else (recorded,)
+        return (published,) if names == (recorded,) else names
+
+    def _outgoing(self, topic: str, raw: bytes) -> list[tuple[str, bytes]]:
+        names = self.published_names[topic]
+        if self.upgrade is None:
+            return [(names[0], raw)]
+        try:
+            converted = self.upgrade(topic, raw)
+        except CdrError as error:
+            self.get_logger().error(f'{topic}: message not upgraded, skipped ({error})')
+            return []
+        return [(names[0], payload) if name == topic else (name, payload) for name, payload in converted]
 
     def _is_excluded_run_info(self, raw: bytes) -> bool:
         if not self.excluded_run_info:

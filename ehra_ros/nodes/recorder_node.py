@@ -9,16 +9,20 @@ into one rosbag2 bag (MCAP storage, format version 9), written with rosbags.
   received even by a late recorder). The bag's ``offered_qos_profiles`` are the
   publishers' profiles with every field DDS discovery does not carry (history,
   depth) or leaves unknown filled in, so the metadata never says ``unknown``.
-* Message timestamp = sim time at receipt (latest ``/clock`` seen, ns) when
-  ``use_sim_time`` is true and a ``/clock`` message has been received (sim time
-  0 included), otherwise wall time when the callback runs. (rosbag2 since Jazzy
-  takes the middleware's reception stamp from the message info instead, which a
-  busy recorder's late callbacks do not shift; rclpy 7.1.6's EventsExecutor fails
-  on callbacks that take message info, ``SystemError: null argument to internal
-  routine``, so this node cannot yet.) The clock is parsed from the raw ``/clock``
-  bytes in this node's own callback, so a message is always stamped with the
-  last ``/clock`` this node processed before it, independent of the order in
-  which the executor serves rclpy's TimeSource subscription.
+* Log time (``use_sim_time`` true): the message's **sample time**, read by the stamp
+  rule the contract table gives its topic (ehra_ros.contract): ``header.stamp``
+  for the sensor_msgs types, the first field of the Float64MultiArray topics, the
+  clock of ``/clock``, and for the FDI's headerless flag and f_s_hat the stamp of the
+  estimated angle they follow (the k-th of each with the k-th estimate: such a
+  message is written once its estimate is in).  So a bag's timeline is the
+  simulation's, however late the recorder is.  Messages without a sample time
+  (latched run info, topics not in the contract, a stamp that does not decode) get
+  the latest ``/clock`` this node processed (0 before the first: run info sorts
+  first, as a replay needs it).  With ``use_sim_time`` false: wall time when the
+  callback runs (rosbag2 since Jazzy takes the middleware's reception stamp from
+  the message info; rclpy 7.1.6's EventsExecutor fails on callbacks that take
+  message info, ``SystemError: null argument to internal routine``, so this node
+  cannot yet).
 * ``stop_after_clock_s`` > 0: once ``/clock`` reaches it, keep recording for
   ``stop_grace_s`` of wall time (the last step's messages) and then finalize
   and exit 0 by itself.
@@ -60,14 +64,15 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from ehra_ros import cdr, contract, messages
 from ehra_ros.ros_common import ParameterSpec, declare_parameters, request_shutdown, run_node
 from ehra_ros.topic_tools import import_message_class
 
-#: Everything under this namespace is recorded ...
-RECORDED_NAMESPACE = '/ehra'
-#: ... plus these topics.
-RECORDED_EXTRA_TOPICS = ('/clock', '/diagnostics')
-CLOCK_TOPIC = '/clock'
+CLOCK_TOPIC = contract.CLOCK
+#: 'after:' topics: messages waiting for their companion's stamp before they are written at
+#: the latest clock instead (the companion is missing), and companion stamps kept.
+FOLLOWERS_WAITING_MAX = 2000
+FOLLOWER_STAMPS_KEPT = 100_000
 
 ROSBAG2_VERSION = 9
 #: QosTime for an infinite duration, as rosbag2 writes it (2**63 - 1 ns).
@@ -100,10 +105,22 @@ PARAMETERS = (
 )
 
 
-def is_recorded_topic(topic: str) -> bool:
-    """True for ``/ehra``, ``/ehra/...``, ``/clock`` and ``/diagnostics``."""
-    return (topic == RECORDED_NAMESPACE or topic.startswith(RECORDED_NAMESPACE + '/')
-            or topic in RECORDED_EXTRA_TOPICS)
+is_recorded_topic = contract.is_recorded
+
+
+def sample_stamp_reader(topic: str, msgtype: str):
+    """``raw -> sample time [ns]`` by the contract's stamp rule for ``topic``, or None when
+    its messages carry no sample time of their own (latched, unknown topics or another type
+    than the contract's, e.g. a contract-1 bag played back, and the 'after:' topics, which
+    the recorder pairs)."""
+    entry = contract.BY_NAME.get(topic)
+    if entry is None or entry.msgtype != msgtype:
+        return None
+    if entry.stamp in (contract.STAMP_HEADER, contract.STAMP_CLOCK):
+        return cdr.read_stamp_ns
+    if entry.stamp == contract.STAMP_FIRST_FIELD:
+        return lambda raw: messages.stamp_ns(cdr.decode_float64_array(raw)[1][0])
+    return None
 
 
 def _qos_time(duration) -> QosTime:
@@ -177,6 +194,7 @@ class Recorder(Node):
         self.writer = Writer(self.bag_path, version=ROSBAG2_VERSION,
                              storage_plugin=StoragePlugin.MCAP)
         self.writer.set_custom_data('ehra.run_label', self.params['run_label'])
+        self.writer.set_custom_data('ehra.contract_version', str(contract.CONTRACT_VERSION))
         self.writer.open()
         self._storage = self.writer.storage
         self._finalized = False
@@ -187,6 +205,9 @@ class Recorder(Node):
         self._connections: Dict[str, object] = {}  # topic -> rosbags Connection
         self._skipped_topics: Dict[str, str] = {}  # topic -> reason (logged once)
         self._latest_clock_ns = 0
+        self.unstamped: Dict[str, int] = {}   # step messages whose sample time did not decode
+        # 'after:' topics: companion topic -> {dependent topic: OrderedPairing}
+        self._followers: Dict[str, Dict[str, messages.OrderedPairing]] = {}
         self._clock_received = False  # sim time 0 is a valid time: track receipt explicitly
         self._stop_clock_ns = int(round(self.params['stop_after_clock_s'] * 1e9))
         self._stop_timer = None
@@ -290,12 +311,52 @@ class Recorder(Node):
     def _make_callback(self, topic: str, connection) -> Callable[[bytes], None]:
         write = self.writer.write
         counts = self.message_counts
-        stamp = self._timestamp_ns
+        receipt_stamp = self._timestamp_ns
+        entry = contract.BY_NAME.get(topic)
+        read_stamp = sample_stamp_reader(topic, connection.msgtype) if self.use_sim_time else None
+        leader = (entry.stamped_after if (entry is not None and entry.msgtype == connection.msgtype
+                                          and self.use_sim_time) else None)
+        followers = self._followers.setdefault(topic, {})
+
+        def sample_stamp(raw: bytes) -> int:
+            try:
+                return read_stamp(raw)
+            except (cdr.CdrError, IndexError):
+                self.unstamped[topic] = self.unstamped.get(topic, 0) + 1
+                return receipt_stamp()
+
+        if leader is not None:
+            pairing = self._followers.setdefault(leader, {}).setdefault(
+                topic, messages.OrderedPairing(max_pending=FOLLOWER_STAMPS_KEPT))
+
+            def on_follower(raw: bytes) -> None:
+                for stamp, _, pending in pairing.add_value(bytes(raw)):
+                    write(connection, stamp, pending)
+                while len(pairing.values) > FOLLOWERS_WAITING_MAX:  # the companion is not coming
+                    self.unstamped[topic] = self.unstamped.get(topic, 0) + 1
+                    write(connection, receipt_stamp(), pairing.values.popleft())
+                counts[topic] += 1
+            return on_follower
 
         def on_message(raw: bytes) -> None:
-            write(connection, stamp(), raw)
+            stamp = receipt_stamp() if read_stamp is None else sample_stamp(raw)
+            write(connection, stamp, raw)
             counts[topic] += 1
+            for follower, pairing in followers.items():
+                for paired_stamp, _, pending in pairing.add_stamp(stamp):
+                    write(self._connections[follower], paired_stamp, pending)
         return on_message
+
+    def flush_followers(self) -> int:
+        """Write the 'after:' messages still waiting for their companion (at the latest clock)."""
+        flushed = 0
+        for followers in self._followers.values():
+            for follower, pairing in followers.items():
+                while pairing.values:
+                    self.writer.write(self._connections[follower], self._timestamp_ns(), pairing.values.popleft())
+                    flushed += 1
+                pairing.stamps.clear()
+        return flushed
 
     def _make_clock_callback(self, connection) -> Callable[[bytes], None]:
         write = self.writer.write
@@ -391,6 +452,13 @@ class Recorder(Node):
         drained = self.drain_subscriptions()
         if drained:
             self.get_logger().info(f'drained {drained} message(s) still queued in the subscriptions')
+        unpaired = self.flush_followers()
+        if unpaired:
+            self.get_logger().warning(f'{unpaired} headerless message(s) had no companion stamp: '
+                                      'logged at the latest /clock')
+        if self.unstamped:
+            self.get_logger().warning(f'messages whose sample time did not decode (logged at the latest /clock): '
+                                      f'{self.unstamped}')
         for subscription in self._recording_subscriptions.values():
             self.destroy_subscription(subscription)
         self._recording_subscriptions.clear()

@@ -1,0 +1,258 @@
+"""The graph's contract: every topic with its type, producer, consumers, QoS, rate, stamp
+rule and fields (with units), and the rig-wide parameters.  No ROS import.
+
+This table is the one home of the contract: the nodes create their publishers and
+subscriptions from it and compute the subscriber counts they wait for at start-up from
+its consumer lists; the recorder, the bag analysis, the player and ``ehra topic`` read it;
+the README's topic table is generated from it (``ehra contract --markdown``); a test
+compares it with a live graph (names, types, publisher and subscriber counts).
+
+Stamps.  Every per-step message whose type has a std_msgs/Header carries
+``header.stamp`` = the sim time of the sample it belongs to (the sample's time, not the
+time it was sent) and ``header.frame_id`` = :data:`FRAME_ID`.  Consumers pair the
+messages of one step by that stamp (exact match).  The record-only vector topics
+(std_msgs/Float64MultiArray, headerless) carry the sample time as their first field; the
+FDI's headerless scalars (the fault flag and f_s_hat, std_msgs/Bool and Float64, as the
+mission names them) are published right after the stamped estimated angle of the same
+sample, one each per sample, so the k-th of them belongs to the k-th estimated angle
+(reliable, ordered per topic).  The recorder logs every step message at its sample time
+by these rules, so a bag's timeline is the simulation's.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+NAMESPACE = '/ehra'
+#: header.frame_id of every stamped per-step message: the actuator's base frame.
+FRAME_ID = 'ehra_actuator'
+#: sensor_msgs/JointState entry of the vane (the actuator's one rotary joint).
+VANE_JOINT = 'vane'
+#: sensor_msgs/JointState entry of the servo-valve input on the command topic.
+VALVE_JOINT = 'servo_valve'
+CONTRACT_VERSION = 2
+
+# --- stamp rules -----------------------------------------------------------------------
+STAMP_HEADER = 'header'            # header.stamp
+STAMP_FIRST_FIELD = 'first_field'  # Float64MultiArray: data[0] = sample time [s]
+STAMP_CLOCK = 'clock'              # rosgraph_msgs/Clock: the clock itself
+STAMP_NONE = 'none'                # events and latched info: logged at the latest /clock
+# ('after:<topic>' = the k-th message belongs to the k-th message of <topic>)
+
+# --- QoS profiles by name (ehra_ros.ros_common builds the rclpy profiles) ---------------
+QOS_STEP = 'step'          # reliable, volatile, keep-last 10000
+QOS_LATCHED = 'latched'    # reliable, transient_local, keep-last 1 (readers: 100)
+QOS_EVENTS = 'events'      # reliable, volatile, keep-last 50
+
+SIMULATION_NODES = ('fault_injector', 'fdi', 'controller')
+GRAPH_NODES = ('plant', *SIMULATION_NODES)
+RECORDER = 'recorder'
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the graph.
+
+    Attributes:
+        name: fully qualified topic name.
+        msgtype: ROS type, 'pkg/msg/Name'.
+        producer: the node that publishes it (the only publisher on it).
+        consumers: graph nodes that subscribe to it (the recorder is implied when
+            recording).
+        qos: one of the QOS_* names.
+        rate: 'step' (exactly one message per control period), 'latched' or 'event'.
+        stamp: how a message's sample time is read (STAMP_* or 'after:<topic>').
+        fields: (field, meaning with unit) in message order.
+        description: one line.
+    """
+    name: str
+    msgtype: str
+    producer: str
+    consumers: tuple[str, ...]
+    qos: str
+    rate: str
+    stamp: str
+    fields: tuple[tuple[str, str], ...]
+    description: str
+    consumed_by_all: bool = False   # /clock: every node with use_sim_time
+
+    @property
+    def is_step(self) -> bool:
+        return self.rate == 'step'
+
+    @property
+    def stamped_after(self) -> str | None:
+        return self.stamp[len('after:'):] if self.stamp.startswith('after:') else None
+
+
+def _joint_state_fields(position: str, velocity: str = '', effort: str = '', joint: str = VANE_JOINT):
+    result = [('header.stamp', 'sample time (sim) [s]'), ('header.frame_id', f"'{FRAME_ID}'"),
+              ('name', f"['{joint}']"), ('position', position)]
+    result.append(('velocity', velocity or '[] (empty)'))
+    result.append(('effort', effort or '[] (empty)'))
+    return tuple(result)
+
+
+def _pressure_fields(chamber: int):
+    return (('header.stamp', 'sample time (sim) [s]'), ('header.frame_id', f"'{FRAME_ID}'"),
+            ('fluid_pressure', f'chamber {chamber} pressure [Pa]'),
+            ('variance', 'variance of the reading noise [Pa^2] (0 when the run is noise-free)'))
+
+
+ACTUATOR_FAULT_FIELDS = ('sample_time_s', 'leakage_coefficient_m4_sqrtN_s', 'disturbance_viscous_gain_per_s',
+                         'disturbance_coulomb_rad_s2')
+TRUTH_FAULT_FIELDS = ('sample_time_s', 'sensor_fault_rad', 'leakage_coefficient_m4_sqrtN_s', 'disturbance_rad_s2')
+CONTROLLER_STATE_FIELDS = ('sample_time_s', 'selected_angle_rad', 'reference_rad', 'disturbance_estimate_rad_s2',
+                           'leakage_estimate_rad_s3', 'sensor_fault_flagged', 'input_valid')
+
+
+def _array_fields(names):
+    return (('layout.dim[0].label', f"'{','.join(names)}'"), ('data', ', '.join(names)))
+
+
+def _sensor_topics(stage: str, producer: str, consumers: tuple[str, ...], meaning: str) -> list[Topic]:
+    base = f'{NAMESPACE}/sensors/{stage}'
+    return [
+        Topic(f'{base}/joint_state', 'sensor_msgs/msg/JointState', producer, consumers, QOS_STEP, 'step',
+              STAMP_HEADER, _joint_state_fields('[vane angle] [rad]', '[vane angular velocity] [rad/s]',
+                                                '[hydraulic torque A (P1 - P2)] [N m]'),
+              f'vane encoder and tachometer, {meaning}'),
+        Topic(f'{base}/chamber_1_pressure', 'sensor_msgs/msg/FluidPressure', producer, consumers, QOS_STEP,
+              'step', STAMP_HEADER, _pressure_fields(1), f'chamber 1 pressure transducer, {meaning}'),
+        Topic(f'{base}/chamber_2_pressure', 'sensor_msgs/msg/FluidPressure', producer, consumers, QOS_STEP,
+              'step', STAMP_HEADER, _pressure_fields(2), f'chamber 2 pressure transducer, {meaning}'),
+    ]
+
+
+_RAW = _sensor_topics('raw', 'plant', ('fault_injector',), 'true values')
+_MEASURED = _sensor_topics('measured', 'fault_injector', ('fdi', 'controller'),
+                           'with the sensor faults and noise applied (NaN read-outs; a dropout sample has '
+                           'every reading NaN)')
+RAW_JOINT_STATE, RAW_CHAMBER_1_PRESSURE, RAW_CHAMBER_2_PRESSURE = (t.name for t in _RAW)
+MEASURED_JOINT_STATE, MEASURED_CHAMBER_1_PRESSURE, MEASURED_CHAMBER_2_PRESSURE = (t.name for t in _MEASURED)
+RAW_SENSOR_TOPICS = tuple(t.name for t in _RAW)
+MEASURED_SENSOR_TOPICS = tuple(t.name for t in _MEASURED)
+
+CLOCK = '/clock'
+DIAGNOSTICS = '/diagnostics'
+REFERENCE = f'{NAMESPACE}/reference'
+ACTUATOR_FAULTS = f'{NAMESPACE}/faults/actuator'
+TRUTH_FAULTS = f'{NAMESPACE}/truth/faults'
+ESTIMATED_ANGLE = f'{NAMESPACE}/fdi/estimated_angle'
+FAULT_FLAG = f'{NAMESPACE}/fdi/fault_flag'
+FAULT_ESTIMATE = f'{NAMESPACE}/fdi/fault_estimate'
+VALVE_COMMAND = f'{NAMESPACE}/valve_command'
+CONTROLLER_STATE = f'{NAMESPACE}/controller/state'
+RUN_INFO = f'{NAMESPACE}/run_info'
+
+TOPICS: tuple[Topic, ...] = (
+    Topic(CLOCK, 'rosgraph_msgs/msg/Clock', 'plant', SIMULATION_NODES, QOS_STEP, 'step', STAMP_CLOCK,
+          (('clock', 'sim time of the current sample [s]'),), 'the simulation clock (the plant owns it)',
+          consumed_by_all=True),
+    *_RAW,
+    Topic(REFERENCE, 'sensor_msgs/msg/JointState', 'plant', (), QOS_STEP, 'step', STAMP_HEADER,
+          _joint_state_fields('[q_d] [rad]', '[dq_d/dt] [rad/s]'),
+          "the scenario's reference trajectory at the sample time"),
+    *_MEASURED,
+    Topic(ACTUATOR_FAULTS, 'std_msgs/msg/Float64MultiArray', 'fault_injector', ('plant',), QOS_STEP, 'step',
+          STAMP_FIRST_FIELD, _array_fields(ACTUATOR_FAULT_FIELDS),
+          'actuator-side faults computed from the sample, held by the plant over the next period'),
+    Topic(TRUTH_FAULTS, 'std_msgs/msg/Float64MultiArray', 'fault_injector', (), QOS_STEP, 'step',
+          STAMP_FIRST_FIELD, _array_fields(TRUTH_FAULT_FIELDS),
+          'ground truth of the faults (analysis only); sensor_fault_rad = measured - true angle without the '
+          'run-wide noise'),
+    Topic(ESTIMATED_ANGLE, 'sensor_msgs/msg/JointState', 'fdi', ('controller',), QOS_STEP, 'step', STAMP_HEADER,
+          _joint_state_fields('[x_hat_1, the NUIO estimate of the vane angle] [rad]'),
+          'the NUIO estimate of the vane angle (eq 13-14)'),
+    Topic(FAULT_FLAG, 'std_msgs/msg/Bool', 'fdi', ('controller',), QOS_STEP, 'step', f'after:{ESTIMATED_ANGLE}',
+          (('data', '|f_s_hat| >= chi (eq 23)'),),
+          'position-sensor fault flag, published right after the estimated angle of the same sample'),
+    Topic(FAULT_ESTIMATE, 'std_msgs/msg/Float64', 'fdi', (), QOS_STEP, 'step', f'after:{ESTIMATED_ANGLE}',
+          (('data', 'f_s_hat = x_hat_4 [rad]'),), 'position-sensor fault estimate, after the estimated angle'),
+    Topic(VALVE_COMMAND, 'sensor_msgs/msg/JointState', 'controller', ('plant',), QOS_STEP, 'step', STAMP_HEADER,
+          _joint_state_fields('[] (empty)', effort='[servo-valve input u] [V], saturated at +-10 V',
+                              joint=VALVE_JOINT),
+          'the valve command computed from the sample of the same stamp'),
+    Topic(CONTROLLER_STATE, 'std_msgs/msg/Float64MultiArray', 'controller', (), QOS_STEP, 'step',
+          STAMP_FIRST_FIELD, _array_fields(CONTROLLER_STATE_FIELDS),
+          "the controller's internal signals (x_bar_1, q_d, d_hat, f_a_hat, flag, input valid)"),
+    Topic(RUN_INFO, 'std_msgs/msg/String', '*', ('plant',), QOS_LATCHED, 'latched', STAMP_NONE,
+          (('data', "JSON: the node's name, parameters, scenario, design report"),),
+          "every node's start-up announcement (published once its publishers are matched)"),
+    Topic(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', '*', (), QOS_EVENTS, 'event', STAMP_HEADER,
+          (('header.stamp', 'sim time of the event [s]'), ('status', 'watchdog, controller input states')),
+          'watchdog and input-validity events (plant, controller)'),
+)
+
+BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+STEP_TOPICS = tuple(t.name for t in TOPICS if t.is_step and t.name != CLOCK)
+#: Float64MultiArray topics: their field names (the layout label).
+LAYOUTS = {t.name: tuple(t.fields[1][1].split(', ')) for t in TOPICS if t.stamp == STAMP_FIRST_FIELD}
+
+
+def topic(name: str) -> Topic:
+    return BY_NAME[name]
+
+
+def published_by(node: str) -> tuple[Topic, ...]:
+    return tuple(t for t in TOPICS if t.producer == node)
+
+
+def subscribed_by(node: str) -> tuple[Topic, ...]:
+    return tuple(t for t in TOPICS if node in t.consumers or (t.consumed_by_all and node != t.producer))
+
+
+def subscriber_count(name: str, recording: bool, use_sim_time: bool = True) -> int:
+    """Subscribers the producer of ``name`` waits for at start-up: its consumers (for /clock
+    every graph node, the plant included, when they use sim time) plus the recorder."""
+    t = BY_NAME[name]
+    if t.consumed_by_all:
+        consumers = len(GRAPH_NODES) if use_sim_time else 0
+    else:
+        consumers = len(t.consumers)
+    return consumers + (1 if recording else 0)
+
+
+def is_recorded(name: str) -> bool:
+    """The recorder takes everything under /ehra plus /clock and /diagnostics."""
+    return name == NAMESPACE or name.startswith(NAMESPACE + '/') or name in (CLOCK, DIAGNOSTICS)
+
+
+def seconds_to_stamp(time_s: float) -> tuple[int, int]:
+    """(sec, nanosec) of a sample time, as every node writes header.stamp and /clock."""
+    return divmod(round(time_s * 1e9), 1_000_000_000)
+
+
+def markdown_table() -> str:
+    """The README's topic table."""
+    lines = ['| topic | type | producer → consumers | rate, stamp | fields |', '|---|---|---|---|---|']
+    for t in TOPICS:
+        consumers = 'all nodes' if t.consumed_by_all else (', '.join(t.consumers) or '(recorder)')
+        producer = 'every node' if t.producer == '*' else t.producer
+        stamp = {STAMP_HEADER: 'header.stamp', STAMP_FIRST_FIELD: 'data[0]', STAMP_CLOCK: 'clock',
+                 STAMP_NONE: '-'}.get(t.stamp, f'order of {t.stamped_after}')
+        fields = '; '.join(f'`{f}`: {meaning}' for f, meaning in t.fields if not f.startswith('header.'))
+        lines.append(f'| `{t.name}` | {t.msgtype.replace("/msg/", "/")} | {producer} → {consumers} | '
+                     f'{t.rate}, {stamp} | {t.description}. {fields} |')
+    return '\n'.join(lines)
+
+
+# --- rig-wide parameters (config/rig.yaml): declared by every graph node -------------------
+@dataclass(frozen=True)
+class RigParameter:
+    name: str
+    default: object
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+
+
+CONTROL_PERIOD_RANGE_S = (1.0e-5, 0.1)
+DURATION_MAX_S = 3600.0
+RIG_PARAMETERS: tuple[RigParameter, ...] = (
+    RigParameter('control_period_s', 0.001, 'control period T [s]; a whole multiple of the plant step',
+                 *CONTROL_PERIOD_RANGE_S),
+    RigParameter('scenario', 'case3', 'scenario name in config/scenarios/ or path to a scenario YAML'),
+    RigParameter('recording', True, 'a recorder is part of the graph: wait for it before stepping'),
+    RigParameter('duration_s', 0.0, "run length [s]; 0 = the scenario's duration_s", 0.0, DURATION_MAX_S),
+)
+RIG_PARAMETER_NAMES = tuple(p.name for p in RIG_PARAMETERS)

@@ -1,0 +1,390 @@
+"""The node graph under the real ROS 2 command line: upstream ros2cli (jazzy 0.32.2, vendored in
+``../shared/vendor``) against a graph that scripts/run_rig.sh starts with ``ros2 run`` from an
+ament prefix built by colcon, as on an apt ROS 2 install.
+
+Skipped when ``<repo>/../shared/vendor`` does not exist (a user's machine); where it exists
+(developer machines, CI) every failure is a real one.  The session fixture installs ros2cli
+into the repo's .venv (unless ``.venv/bin/ros2`` works) and colcon (unless ``.venv/bin/colcon``
+works), then builds the package into ``<tmp>/ws/install``; nothing is written into the repo.
+By hand, the same steps::
+
+    ../shared/vendor/install_ros2cli.sh .venv
+    .venv/bin/python -m pip install colcon-common-extensions
+    mkdir -p /tmp/ws/src && ln -s "$PWD" /tmp/ws/src/ehra_ros
+    (cd /tmp/ws && PATH="$PWD/.venv/bin:$PATH" colcon build --base-paths src --packages-select ehra_ros)
+    PATH="$PWD/.venv/bin:$PATH" bash -c 'source /tmp/ws/install/setup.bash && scripts/run_rig.sh ...'
+
+One realtime run of the graph (RUN_DURATION_S at CONTROL_PERIOD_S, on a ROS_DOMAIN_ID of its own
+in DOMAIN_IDS) is shared by the tests of this module, which run in file order: the ``ros2``
+calls while it runs, then ``test_run_completes_and_leaves_no_process`` waits for its end.  The
+topic names and types checked come from ehra_ros.contract.  Every ``ros2`` call has a timeout
+and uses ``--no-daemon`` (``topic hz`` never uses the daemon); the daemon is stopped anyway at
+the end and no process may be left on the domain.
+"""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+VENDOR = REPO.parent / 'shared' / 'vendor'
+if not VENDOR.is_dir():
+    pytest.skip(f'{VENDOR} does not exist (the vendored ros2cli of developer machines and CI): '
+                'no test against the real ros2 command line here', allow_module_level=True)
+
+import yaml  # noqa: E402
+
+from ehra_ros import contract  # noqa: E402
+from helpers import assert_no_orphans, processes_on_domain  # noqa: E402
+
+VENV = REPO / '.venv'
+RUN_RIG = REPO / 'scripts' / 'run_rig.sh'
+NODES = (*contract.GRAPH_NODES, contract.RECORDER)
+
+#: Outside the 1..100 that conftest.ros_domain_id and run_rig.sh hand out: this module's run
+#: cannot meet the other tests' graphs (nor a developer's run_rig.sh) even when they run at once.
+DOMAIN_IDS = range(150, 201)
+CONTROL_PERIOD_S = 0.002
+#: Long enough for the ros2 calls below on a loaded 2-core machine (each takes 2-5 s there).
+RUN_DURATION_S = 40.0
+#: One ros2 call; the run itself gets RUN_DURATION_S + RUN_MARGIN_S.
+CLI_TIMEOUT_S = 60.0
+RUN_MARGIN_S = 90.0
+HZ_LISTEN_S = 6.0
+#: ros2 topic hz may report less than 1/T on a noisy machine, not much more in realtime mode.
+HZ_MIN_FRACTION = 0.5
+
+
+# --- the environment: ros2cli + colcon in .venv, ehra_ros built into an ament prefix ---------
+def _clean_env() -> dict:
+    """os.environ without any sourced ROS workspace, .venv/bin first on PATH."""
+    env = dict(os.environ)
+    for name in ('AMENT_PREFIX_PATH', 'COLCON_PREFIX_PATH', 'PYTHONPATH', 'CMAKE_PREFIX_PATH'):
+        env.pop(name, None)
+    env['PATH'] = f'{VENV / "bin"}{os.pathsep}{env.get("PATH", "")}'
+    return env
+
+
+def _run(command, env, timeout, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run(command, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def _works(command, env) -> bool:
+    if not Path(command[0]).exists():
+        return False
+    try:
+        return _run(command, env, timeout=60).returncode == 0
+    except subprocess.TimeoutExpired:
+        return False
+
+
+def _tail(result) -> str:
+    return f'exit {result.returncode}\nstdout: {result.stdout[-2000:]}\nstderr: {result.stderr[-3000:]}'
+
+
+@dataclass
+class AmentPrefix:
+    workspace: Path
+    setup_bash: Path
+    prefix: Path           # <ws>/install/ehra_ros
+    env: dict              # the environment after `source <ws>/install/setup.bash`
+    seconds: dict = field(default_factory=dict)
+
+
+@pytest.fixture(scope='session')
+def ament_prefix(tmp_path_factory) -> AmentPrefix:
+    env = _clean_env()
+    seconds = {}
+    start = time.monotonic()
+    if not _works([str(VENV / 'bin' / 'ros2'), '--help'], env):
+        result = _run(['bash', str(VENDOR / 'install_ros2cli.sh'), str(VENV)], env, timeout=600)
+        assert result.returncode == 0, 'install_ros2cli.sh failed: ' + _tail(result)
+    seconds['ros2cli'] = time.monotonic() - start
+
+    start = time.monotonic()
+    if not _works([str(VENV / 'bin' / 'colcon'), '--help'], env):
+        result = _run([str(VENV / 'bin' / 'python'), '-m', 'pip', 'install', '-q', 'colcon-common-extensions'],
+                      env, timeout=600)
+        assert result.returncode == 0, 'pip install colcon-common-extensions failed: ' + _tail(result)
+    seconds['colcon'] = time.monotonic() - start
+
+    # src/ehra_ros is a symlink to the repo: colcon finds the one package there and does not
+    # descend into it (.venv, bags/ are not crawled); the build writes only under <ws>.
+    start = time.monotonic()
+    workspace = tmp_path_factory.mktemp('ros2cli') / 'ws'
+    (workspace / 'src').mkdir(parents=True)
+    (workspace / 'src' / 'ehra_ros').symlink_to(REPO, target_is_directory=True)
+    before = {name: (REPO / name).exists() for name in ('build', 'install', 'log')}
+    build_env = dict(env, COLCON_HOME=str(workspace / '.colcon_home'))   # no user defaults.yaml
+    result = _run([str(VENV / 'bin' / 'colcon'), 'build', '--base-paths', 'src', '--packages-select', 'ehra_ros'],
+                  build_env, timeout=300, cwd=workspace)
+    assert result.returncode == 0, 'colcon build failed: ' + _tail(result)
+    assert {name: (REPO / name).exists() for name in before} == before, 'colcon wrote into the repo'
+    seconds['colcon build'] = time.monotonic() - start
+
+    setup_bash = workspace / 'install' / 'setup.bash'
+    result = _run(['bash', '-c', 'source "$1" >/dev/null && env -0', 'bash', str(setup_bash)], env, timeout=60)
+    assert result.returncode == 0, _tail(result)
+    sourced = dict(item.split('=', 1) for item in result.stdout.split('\0') if '=' in item)
+    for name in ('PWD', 'OLDPWD', 'SHLVL', '_'):
+        sourced.pop(name, None)
+    prefix = workspace / 'install' / 'ehra_ros'
+    assert sourced['AMENT_PREFIX_PATH'].split(os.pathsep)[0] == str(prefix)
+    result = _run(['ros2', 'pkg', 'prefix', 'ehra_ros'], sourced, timeout=CLI_TIMEOUT_S)
+    assert result.returncode == 0 and result.stdout.strip() == str(prefix), _tail(result)
+    print(f'\nros2cli fixture: {", ".join(f"{k} {v:.1f} s" for k, v in seconds.items())}')
+    return AmentPrefix(workspace, setup_bash, prefix, sourced, seconds)
+
+
+# --- the run -----------------------------------------------------------------------------
+def _free_domain_id() -> int:
+    from ehra_ros.dds_env import bound_udp_ports, domain_id_in_use
+
+    ports = bound_udp_ports()
+    start = os.getpid() % len(DOMAIN_IDS)
+    for offset in range(len(DOMAIN_IDS)):
+        domain_id = DOMAIN_IDS[(start + offset) % len(DOMAIN_IDS)]
+        if not domain_id_in_use(domain_id, ports) and not processes_on_domain(domain_id):
+            return domain_id
+    pytest.fail(f'every ROS_DOMAIN_ID in {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} is in use')
+
+
+@dataclass
+class Rig:
+    process: subprocess.Popen
+    env: dict
+    domain_id: int
+    bag: Path
+    stdout_path: Path
+    stderr_path: Path
+    prefix: Path
+    returncode: int | None = None
+
+    @property
+    def logs(self) -> Path:
+        return Path(f'{self.bag}.logs')
+
+    def output(self) -> tuple[str, str]:
+        return self.stdout_path.read_text(), self.stderr_path.read_text()
+
+    def ros2(self, *args, timeout=CLI_TIMEOUT_S) -> subprocess.CompletedProcess:
+        return _run(['ros2', *args], self.env, timeout=timeout)
+
+    def finish(self, timeout_s: float) -> int:
+        """Wait for run_rig.sh to end by itself; SIGINT (then SIGKILL) it after ``timeout_s``."""
+        if self.returncode is None:
+            try:
+                self.returncode = self.process.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.send_signal(signal.SIGINT)     # the script stops its nodes, closes the bag
+                try:
+                    self.process.wait(timeout=45)
+                except subprocess.TimeoutExpired:
+                    os.killpg(self.process.pid, signal.SIGKILL)
+                    self.process.wait(timeout=10)
+                self.returncode = None
+                raise AssertionError(f'run_rig.sh did not finish within {timeout_s:.0f} s; stopped it')
+        return self.returncode
+
+
+def _stop_daemon(env) -> None:
+    _run(['ros2', 'daemon', 'stop'], env, timeout=CLI_TIMEOUT_S)
+
+
+@pytest.fixture(scope='module')
+def rig(ament_prefix, tmp_path_factory):
+    from ehra_ros.dds_env import localhost_ros_env
+
+    domain_id = _free_domain_id()
+    env = localhost_ros_env(domain_id, base=ament_prefix.env)
+    directory = tmp_path_factory.mktemp('ros2cli_run')
+    bag = directory / 'case1_pidc'
+    stdout_path, stderr_path = directory / 'run_rig.stdout', directory / 'run_rig.stderr'
+    command = ['bash', str(RUN_RIG), '--case', '1', '--controller', 'pidc', '--mode', 'realtime',
+               '--control-period', str(CONTROL_PERIOD_S), '--duration', str(RUN_DURATION_S), '--bag', str(bag)]
+    with open(stdout_path, 'w') as stdout, open(stderr_path, 'w') as stderr:
+        process = subprocess.Popen(command, env=env, cwd=REPO, stdout=stdout, stderr=stderr,
+                                   stdin=subprocess.DEVNULL, start_new_session=True)
+    rig = Rig(process, env, domain_id, bag, stdout_path, stderr_path, ament_prefix.prefix)
+    try:
+        # every node up and matched: the plant starts stepping (realtime from here on)
+        plant_log = rig.logs / 'plant.log'
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and process.poll() is None:
+            if plant_log.exists() and 'all nodes ready: stepping' in plant_log.read_text():
+                break
+            time.sleep(0.2)
+        else:
+            raise AssertionError('the graph did not start stepping: ' + '\n'.join(rig.output())[-4000:])
+        yield rig
+    finally:
+        if rig.returncode is None:
+            try:
+                rig.finish(RUN_DURATION_S + RUN_MARGIN_S)
+            except AssertionError:
+                pass
+        _stop_daemon(env)
+        for pid in processes_on_domain(domain_id):  # only ours: nothing else was on this domain
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def _graph_nodes(rig) -> set:
+    result = rig.ros2('node', 'list', '--no-daemon', '--spin-time', '1.0')
+    assert result.returncode == 0, _tail(result)
+    return {line.strip() for line in result.stdout.splitlines() if line.strip()}
+
+
+def _topics_and_types(rig) -> dict:
+    result = rig.ros2('topic', 'list', '-t', '--no-daemon', '--spin-time', '1.0')
+    assert result.returncode == 0, _tail(result)
+    listed = {}
+    for line in result.stdout.splitlines():
+        match = re.fullmatch(r'(\S+) \[(.*)\]', line.strip())
+        if match:
+            listed[match.group(1)] = sorted(t.strip() for t in match.group(2).split(','))
+    return listed
+
+
+# --- while the graph runs -----------------------------------------------------------------
+def test_nodes_were_started_by_ros2_run_from_the_ament_prefix(rig):
+    _, stderr = rig.output()
+    assert "ehra rig: nodes started as 'ros2 run ehra_ros <node>'" in stderr, stderr
+    assert f'parameters from {rig.prefix / "share" / "ehra_ros" / "config"}' in stderr, stderr
+    command_lines = []
+    for pid in processes_on_domain(rig.domain_id):
+        try:
+            command_lines.append(Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0'))
+        except OSError:
+            continue
+    words = [[w.decode() for w in line if w] for line in command_lines]
+    for node in NODES:
+        # `ros2 run` itself, and the executable it started: the colcon-installed one
+        assert any(w[1:5] == [str(VENV / 'bin' / 'ros2'), 'run', 'ehra_ros', node] for w in words if len(w) > 4), \
+            (node, words)
+        assert any(len(w) > 1 and w[1] == str(rig.prefix / 'lib' / 'ehra_ros' / node) for w in words), (node, words)
+
+
+def test_ros2_node_list_shows_the_graph(rig):
+    expected = {f'/{name}' for name in NODES}
+    deadline = time.monotonic() + 20
+    nodes = _graph_nodes(rig)
+    while not expected <= nodes and time.monotonic() < deadline:
+        nodes = _graph_nodes(rig)
+    assert nodes == expected
+
+
+def test_ros2_topic_list_has_every_contract_topic_with_its_type(rig):
+    # requires the nodes converted to ehra_ros.contract (CONTRACT_VERSION 2)
+    expected = {t.name: [t.msgtype] for t in contract.TOPICS}
+    for _ in range(3):   # discovery by a fresh participant on a loaded machine may need a second look
+        listed = _topics_and_types(rig)
+        if all(name in listed for name in expected):
+            break
+    missing = sorted(set(expected) - set(listed))
+    mistyped = {name: (listed[name], types) for name, types in expected.items()
+                if name in listed and listed[name] != types}
+    unknown = sorted(name for name in listed if contract.is_recorded(name) and name not in expected)
+    assert (missing, mistyped, unknown) == ([], {}, []), f'live graph: {listed}'
+
+
+def _field(message: dict, dotted: str):
+    value = message
+    for key in dotted.split('.'):
+        assert isinstance(value, dict) and key in value, (dotted, message)
+        value = value[key]
+    return value
+
+
+@pytest.mark.parametrize('topic_name', [contract.RAW_JOINT_STATE, contract.MEASURED_CHAMBER_1_PRESSURE])
+def test_ros2_topic_echo_once_prints_a_stamped_sensor_reading(rig, topic_name):
+    # requires the nodes converted to ehra_ros.contract (JointState / FluidPressure readings)
+    topic = contract.topic(topic_name)
+    assert topic_name in (*contract.RAW_SENSOR_TOPICS, *contract.MEASURED_SENSOR_TOPICS)
+    result = rig.ros2('topic', 'echo', '--once', '--no-daemon', '--spin-time', '1.0', '--timeout', '15',
+                      topic_name)
+    assert result.returncode == 0 and result.stdout.strip(), _tail(result)
+    message = yaml.safe_load(result.stdout.split('\n---')[0])
+    for name, meaning in topic.fields:
+        value = _field(message, name)
+        if name == 'header.stamp':
+            assert set(value) == {'sec', 'nanosec'}, value
+            time_s = value['sec'] + value['nanosec'] * 1e-9
+            assert 0.0 <= time_s <= RUN_DURATION_S, value
+            # the sample's time: a whole number of control periods
+            assert abs(time_s / CONTROL_PERIOD_S - round(time_s / CONTROL_PERIOD_S)) < 1e-6, value
+        elif name == 'header.frame_id':
+            assert value == contract.FRAME_ID
+        elif name == 'name':
+            assert value == [contract.VANE_JOINT]
+        elif topic.msgtype == 'sensor_msgs/msg/JointState':   # position, velocity, effort
+            assert isinstance(value, list), (name, value)
+            assert len(value) == (0 if meaning.startswith('[] ') else 1), (name, meaning, value)
+            assert all(isinstance(v, float) for v in value), (name, value)
+        else:                                                  # FluidPressure: fluid_pressure, variance
+            assert isinstance(value, float), (name, value)
+    assert set(message) == {name.split('.')[0] for name, _ in topic.fields}, message
+
+
+def test_ros2_topic_hz_of_a_step_topic_is_near_the_control_rate(rig):
+    topic_name = contract.VALVE_COMMAND
+    assert topic_name in contract.STEP_TOPICS
+    process = subprocess.Popen(['ros2', 'topic', 'hz', '--spin-time', '1.0', topic_name], env=rig.env,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(HZ_LISTEN_S)
+        process.send_signal(signal.SIGINT)
+        stdout, stderr = process.communicate(timeout=20)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(timeout=10)
+    rates = [float(r) for r in re.findall(r'average rate: ([0-9.]+)', stdout)]
+    assert rates, (stdout, stderr)
+    # one-sided: the plant paces the run by the wall clock, a loaded machine only slows it down
+    assert rates[-1] >= HZ_MIN_FRACTION / CONTROL_PERIOD_S, stdout
+
+
+def test_ros2_param_describe_shows_the_rig_parameter(rig):
+    expected = next(p for p in contract.RIG_PARAMETERS if p.name == 'control_period_s')
+    result = rig.ros2('param', 'describe', '/plant', 'control_period_s', '--no-daemon', '--timeout', '15')
+    assert result.returncode == 0, _tail(result)
+    lines = [line.strip() for line in result.stdout.splitlines()]
+    assert 'Parameter name: control_period_s' in lines, result.stdout
+    assert 'Type: double' in lines, result.stdout
+    assert f'Description: {expected.description}' in lines, result.stdout
+    values = dict(line.split(': ', 1) for line in lines if line.startswith(('Min value:', 'Max value:')))
+    assert values and float(values['Min value']) == expected.minimum and \
+        float(values['Max value']) == expected.maximum, result.stdout
+
+
+def test_ros2_param_set_switches_a_fault_at_run_time(rig):
+    name = 'leakage.enabled'
+    result = rig.ros2('param', 'get', '/fault_injector', name, '--no-daemon', '--timeout', '15')
+    assert result.returncode == 0 and result.stdout.strip() == 'Boolean value is: False', _tail(result)
+    result = rig.ros2('param', 'set', '/fault_injector', name, 'true', '--no-daemon', '--timeout', '15')
+    assert result.returncode == 0 and result.stdout.strip() == 'Set parameter successful', _tail(result)
+    result = rig.ros2('param', 'get', '/fault_injector', name, '--no-daemon', '--timeout', '15')
+    assert result.returncode == 0 and result.stdout.strip() == 'Boolean value is: True', _tail(result)
+    assert 'faults reconfigured: leakage.enabled=True' in (rig.logs / 'fault_injector.log').read_text()
+
+
+# --- after the run -----------------------------------------------------------------------
+def test_run_completes_and_leaves_no_process(rig):
+    returncode = rig.finish(RUN_DURATION_S + RUN_MARGIN_S)
+    stdout, stderr = rig.output()
+    assert returncode == 0, stdout[-2000:] + stderr[-4000:]
+    assert f'bag: {rig.bag}' in stdout
+    assert (rig.bag / 'metadata.yaml').is_file()
+    _stop_daemon(rig.env)
+    assert_no_orphans(rig.domain_id, timeout_s=10.0)
