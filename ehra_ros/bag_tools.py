@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import struct
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -94,7 +95,7 @@ def read_unclosed_mcap(mcap_path: Path):
                 elif isinstance(record, Message):
                     messages.append((record.channel_id, record.log_time, bytes(record.data)))
                 good_offset = handle.tell()
-        except (McapError, EOFError, ValueError, OSError) as exc:  # truncated / torn last record
+        except (McapError, EOFError, ValueError, OSError, struct.error) as exc:  # truncated / torn last record
             if good_offset == 0 and not channels:
                 raise BagToolError(f'{mcap_path} is not a readable MCAP file: {exc}') from exc
     return schemas, channels, messages, max(0, size - good_offset)
@@ -118,8 +119,9 @@ def reindex_bag(path: str | Path) -> ReindexSummary:
         BagToolError: the bag does not exist, is already closed (``metadata.yaml``
             present), or holds no readable MCAP data.  Nothing is changed then.
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.rosbag2.metadata import parse_qos
+
+    from .bag_writer import BagWriter
     from rosbags.typesys import Stores, get_typestore
 
     path = Path(path)
@@ -138,13 +140,19 @@ def reindex_bag(path: str | Path) -> ReindexSummary:
     typestore = get_typestore(Stores.ROS2_JAZZY)
     counts: dict[str, int] = {}
     try:
-        writer = Writer(staged, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer = BagWriter(staged)
         writer.set_custom_data(RECOVERED_KEY, 'reindexed from an unclosed recording (the recorder did not '
                                               'finish); messages after the last flushed chunk are lost')
         original_name = source.name[:-len(UNCLOSED_SUFFIX)] if source.name.endswith(UNCLOSED_SUFFIX) else source.name
         writer.set_custom_data(RECOVERED_FROM_KEY, original_name + UNCLOSED_SUFFIX)
         writer.set_custom_data('ehra.run_label', path.name)
-        writer.open()
+        # The recorder writes its contract version into metadata.yaml at close only: a killed
+        # recording shows it by its topics (contract 2 has the sensor_msgs readings).
+        from . import contract
+
+        recorded_topics = {channel.topic for channel in channels.values()}
+        version = contract.CONTRACT_VERSION if recorded_topics & set(contract.RAW_SENSOR_TOPICS) else 1
+        writer.set_custom_data('ehra.contract_version', str(version))
         connections = {}
         for channel_id, channel in sorted(channels.items()):
             schema = schemas.get(channel.schema_id)
@@ -152,16 +160,17 @@ def reindex_bag(path: str | Path) -> ReindexSummary:
                 continue
             msgdef = schema.data.decode('utf-8')
             qos = parse_qos(channel.metadata.get('offered_qos_profiles', '')) if channel.metadata else []
-            connections[channel_id] = writer.add_connection(
-                channel.topic, schema.name, msgdef=msgdef, rihs01=_rihs01(typestore, schema.name, msgdef),
-                serialization_format=channel.message_encoding or 'cdr', offered_qos_profiles=qos)
+            rihs01 = (channel.metadata or {}).get('topic_type_hash') or _rihs01(typestore, schema.name, msgdef)
+            connections[channel_id] = (writer.add_connection(
+                channel.topic, schema.name, msgdef, rihs01, qos,
+                serialization_format=channel.message_encoding or 'cdr'), channel.topic)
             counts[channel.topic] = 0
         for channel_id, log_time, data in messages:
             connection = connections.get(channel_id)
             if connection is None:
                 continue
-            writer.write(connection, log_time, data)
-            counts[connection.topic] += 1
+            writer.write(connection[0], log_time, data)
+            counts[connection[1]] += 1
         writer.set_custom_data('ehra.message_counts', json.dumps(counts))
         writer.close()
     except Exception:

@@ -3,6 +3,7 @@
     ehra sim --case 3 --controller abtsmc [--control-period 0.001] [--json]
     ehra sim --table [--json]
     ehra nuio [--json]
+    ehra contract [--update-readme]
     ehra analyze BAG... [--json] [--figures DIR]
     ehra replay-fdi BAG OUT_BAG [--threshold-deg X] [-p NAME:=VALUE ...]
     ehra topic list [-t] [-v] | echo TOPIC [--once] | hz TOPIC [--window N] [--clock wall|sim]
@@ -61,6 +62,18 @@ def cmd_sim(args) -> int:
         if args.table:
             print()
             print(TABLE_NOTE)
+    return 0
+
+
+def cmd_contract(args) -> int:
+    from . import contract
+
+    table = contract.markdown_table()
+    print(table)
+    if args.update_readme:
+        from .bench.suite import replace_readme_section
+
+        replace_readme_section(table, contract.README_START, contract.README_END)
     return 0
 
 
@@ -280,6 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument('--no-plots', action='store_true', help='with --out: CSV and summary only')
     sweep.add_argument('--no-progress', action='store_true', help='no progress bar on stderr')
     sweep.set_defaults(func=cmd_sweep)
+    contract_parser = sub.add_parser('contract', help="the graph's topics: type, producer, consumers, stamp, fields")
+    contract_parser.add_argument('--update-readme', action='store_true', help="rewrite the README's topic table")
+    contract_parser.set_defaults(func=cmd_contract)
     nuio = sub.add_parser('nuio', help='design the NUIO (rank test, LMIs) and compare with the paper')
     nuio.add_argument('--json', action='store_true')
     nuio.set_defaults(func=cmd_nuio)

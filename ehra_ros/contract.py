@@ -222,6 +222,9 @@ def seconds_to_stamp(time_s: float) -> tuple[int, int]:
     return divmod(round(time_s * 1e9), 1_000_000_000)
 
 
+README_START, README_END = '<!-- contract:start -->', '<!-- contract:end -->'
+
+
 def markdown_table() -> str:
     """The README's topic table."""
     lines = ['| topic | type | producer → consumers | rate, stamp | fields |', '|---|---|---|---|---|']

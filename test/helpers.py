@@ -106,10 +106,9 @@ class FaultInjectorProbe:
         import rclpy
         from rcl_interfaces.srv import SetParameters
         from rclpy.executors import SingleThreadedExecutor
-        from std_msgs.msg import Float64MultiArray
-
-        from ehra_ros import topics
+        from ehra_ros import contract, messages
         from ehra_ros.ros_common import STEP_QOS
+        from ehra_ros.topic_tools import import_message_class
 
         config = Path(__file__).resolve().parents[1] / 'config'
         self.process = subprocess.Popen(
@@ -121,21 +120,33 @@ class FaultInjectorProbe:
         self.node = rclpy.create_node('fault_injector_probe', context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self._message = Float64MultiArray
-        self.raw_pub = self.node.create_publisher(Float64MultiArray, topics.RAW_SENSORS, STEP_QOS)
+        self._messages = messages
+        self.raw_pubs = [self.node.create_publisher(import_message_class(contract.topic(name).msgtype), name, STEP_QOS)
+                         for name in contract.RAW_SENSOR_TOPICS]
+        self.raw_pub = self.raw_pubs[0]
         self.measured = []
-        self.node.create_subscription(Float64MultiArray, topics.MEASURED_SENSORS,
-                                      lambda msg: self.measured.append(list(msg.data)), STEP_QOS)
+        assembler = messages.StepAssembler(messages.READING_PARTS)
+
+        def on_reading(part):
+            def on_raw(raw):
+                done = assembler.add(part, *messages.decode_reading_part(part, raw))
+                if done is not None:
+                    self.measured.append(list(messages.sample_of(done[0] * 1e-9, done[1])))
+            return on_raw
+
+        for part, name in zip(messages.READING_PARTS, contract.MEASURED_SENSOR_TOPICS):
+            self.node.create_subscription(import_message_class(contract.topic(name).msgtype), name, on_reading(part),
+                                          STEP_QOS, raw=True)
         self.client = self.node.create_client(SetParameters, '/fault_injector/set_parameters')
         self._request = SetParameters.Request
 
     def __enter__(self):
-        from ehra_ros import topics
+        from ehra_ros import contract
 
         # both directions discovered: its reader of our raw samples, our reader of its output
         if not spin_until(self.executor, lambda: self.client.service_is_ready()
-                          and self.raw_pub.get_subscription_count() > 0
-                          and self.node.count_publishers(topics.MEASURED_SENSORS) > 0):
+                          and all(p.get_subscription_count() > 0 for p in self.raw_pubs)
+                          and all(self.node.count_publishers(t) > 0 for t in contract.MEASURED_SENSOR_TOPICS)):
             self.__exit__()
             raise AssertionError('fault_injector did not come up')
         return self
@@ -157,7 +168,12 @@ class FaultInjectorProbe:
         return future.result().results
 
     def sample(self, values) -> list:
+        from ehra_ros.core.parameters import PlantParameters
+        from ehra_ros.core.plant import SensorSample
+
         count = len(self.measured)
-        self.raw_pub.publish(self._message(data=list(values)))
+        readings = self._messages.encode_readings(SensorSample(*values), PlantParameters().displacement_m3_rad)
+        for publisher, raw in zip(self.raw_pubs, readings):
+            publisher.publish(raw)
         assert spin_until(self.executor, lambda: len(self.measured) > count)
         return self.measured[-1]

@@ -1,4 +1,5 @@
-"""Bags with known content, written with the rosbags Writer (MCAP, rosbag2 v9) as the recorder does."""
+"""Bags with known content, written with the rosbags Writer (MCAP, rosbag2 v9) in contract 2 (the
+messages built with rosbags' own typestore, independent of ehra_ros.cdr)."""
 from __future__ import annotations
 
 import json
@@ -10,7 +11,8 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from ehra_ros import topics
+from ehra_ros import contract
+from ehra_ros.bag_analysis import CONTRACT_VERSION_KEY
 from ehra_ros.core.parameters import DEG, PlantParameters
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -29,6 +31,7 @@ class BagBuilder:
 
     def __init__(self, path: Path):
         self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.set_custom_data(CONTRACT_VERSION_KEY, str(contract.CONTRACT_VERSION))
         self.writer.open()
         self.connections = {}
 
@@ -60,6 +63,32 @@ def clock(time_s: float):
     sec = int(time_s)
     stamp = TYPESTORE.types['builtin_interfaces/msg/Time'](sec=sec, nanosec=int(round((time_s - sec) * 1e9)))
     return TYPESTORE.types['rosgraph_msgs/msg/Clock'](clock=stamp)
+
+
+def header(time_s: float):
+    sec, nanosec = contract.seconds_to_stamp(time_s)
+    stamp = TYPESTORE.types['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec)
+    return TYPESTORE.types['std_msgs/msg/Header'](stamp=stamp, frame_id=contract.FRAME_ID)
+
+
+def joint_state(time_s: float, joint: str, position=(), velocity=(), effort=()):
+    def array(values):
+        return np.asarray(values, dtype=np.float64)
+    return TYPESTORE.types['sensor_msgs/msg/JointState'](header=header(time_s), name=[joint], position=array(position),
+                                                         velocity=array(velocity), effort=array(effort))
+
+
+def fluid_pressure(time_s: float, pressure_Pa: float):
+    return TYPESTORE.types['sensor_msgs/msg/FluidPressure'](header=header(time_s), fluid_pressure=pressure_Pa,
+                                                            variance=0.0)
+
+
+def write_readings(bag, names, t: float, angle: float, velocity: float, p1: float, p2: float, stamp: int) -> None:
+    area = PlantParameters().displacement_m3_rad
+    bag.write(names[0], 'sensor_msgs/msg/JointState',
+              joint_state(t, contract.VANE_JOINT, [angle], [velocity], [area * (p1 - p2)]), stamp)
+    bag.write(names[1], 'sensor_msgs/msg/FluidPressure', fluid_pressure(t, p1), stamp)
+    bag.write(names[2], 'sensor_msgs/msg/FluidPressure', fluid_pressure(t, p2), stamp)
 
 
 def float64_array(values, labels):
@@ -112,31 +141,31 @@ def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2
         {'node': 'plant', 'rig': rig, 'plant': asdict(PlantParameters())},
     ]
     for info in infos:
-        bag.write(topics.RUN_INFO, 'std_msgs/msg/String', string(json.dumps(info)), 0, latched=True)
+        bag.write(contract.RUN_INFO, 'std_msgs/msg/String', string(json.dumps(info)), 0, latched=True)
     for k in range(STEPS):
         s = known_signals(k)
         if controller != 'abtsmc':  # only the ABTSMC estimates d and f_a
             s['d_hat'] = s['fa_hat'] = 0.0
         stamp = int(round(s['t'] * 1e9))
-        bag.write(topics.CLOCK, 'rosgraph_msgs/msg/Clock', clock(s['t']), stamp)
-        sensors = [s['t'], s['angle'], 0.0, s['p1'], s['p2']]
-        bag.write(topics.TRUTH_STATE, 'std_msgs/msg/Float64MultiArray',
-                  float64_array(sensors + [s['reference']], topics.TRUTH_STATE_FIELDS), stamp)
-        measured = [s['t'], s['angle'] + s['fault'], 0.0, s['p1'], s['p2']]
-        bag.write(topics.MEASURED_SENSORS, 'std_msgs/msg/Float64MultiArray',
-                  float64_array(measured, topics.SENSOR_FIELDS), stamp)
-        bag.write(topics.FAULT_ESTIMATE, 'std_msgs/msg/Float64', float64(s['estimate']), stamp)
-        bag.write(topics.ESTIMATED_ANGLE, 'std_msgs/msg/Float64', float64(s['angle'] + s['fault'] - s['estimate']),
+        bag.write(contract.CLOCK, 'rosgraph_msgs/msg/Clock', clock(s['t']), stamp)
+        write_readings(bag, contract.RAW_SENSOR_TOPICS, s['t'], s['angle'], 0.0, s['p1'], s['p2'], stamp)
+        bag.write(contract.REFERENCE, 'sensor_msgs/msg/JointState',
+                  joint_state(s['t'], contract.VANE_JOINT, [s['reference']], [0.0]), stamp)
+        write_readings(bag, contract.MEASURED_SENSOR_TOPICS, s['t'], s['angle'] + s['fault'], 0.0, s['p1'], s['p2'],
+                       stamp)
+        bag.write(contract.ESTIMATED_ANGLE, 'sensor_msgs/msg/JointState',
+                  joint_state(s['t'], contract.VANE_JOINT, [s['angle'] + s['fault'] - s['estimate']]), stamp)
+        bag.write(contract.FAULT_ESTIMATE, 'std_msgs/msg/Float64', float64(s['estimate']), stamp)
+        bag.write(contract.FAULT_FLAG, 'std_msgs/msg/Bool', boolean(s['flag']), stamp)
+        bag.write(contract.TRUTH_FAULTS, 'std_msgs/msg/Float64MultiArray',
+                  float64_array([s['t'], s['fault'], s['leakage'], s['disturbance']], contract.TRUTH_FAULT_FIELDS),
                   stamp)
-        bag.write(topics.FAULT_FLAG, 'std_msgs/msg/Bool', boolean(s['flag']), stamp)
-        bag.write(topics.TRUTH_FAULTS, 'std_msgs/msg/Float64MultiArray',
-                  float64_array([s['t'], s['fault'], s['leakage'], s['disturbance']], topics.TRUTH_FAULT_FIELDS),
-                  stamp)
-        bag.write(topics.VALVE_COMMAND, 'std_msgs/msg/Float64', float64(s['command']), stamp)
-        bag.write(topics.CONTROLLER_STATE, 'std_msgs/msg/Float64MultiArray',
+        bag.write(contract.VALVE_COMMAND, 'sensor_msgs/msg/JointState',
+                  joint_state(s['t'], contract.VALVE_JOINT, effort=[s['command']]), stamp)
+        bag.write(contract.CONTROLLER_STATE, 'std_msgs/msg/Float64MultiArray',
                   float64_array([s['t'], s['angle'], s['reference'], s['d_hat'], s['fa_hat'], float(s['flag']), 1.0],
-                                topics.CONTROLLER_STATE_FIELDS), stamp)
-    bag.write(topics.CLOCK, 'rosgraph_msgs/msg/Clock', clock(STEPS * PERIOD_S), int(round(STEPS * PERIOD_S * 1e9)))
+                                contract.CONTROLLER_STATE_FIELDS), stamp)
+    bag.write(contract.CLOCK, 'rosgraph_msgs/msg/Clock', clock(STEPS * PERIOD_S), int(round(STEPS * PERIOD_S * 1e9)))
     bag.close()
     return path
 
@@ -145,11 +174,11 @@ def write_timing_bag(path: Path, period_s: float = 0.01, count: int = 101) -> Pa
     """/clock and two Float64 topics (/ehra/test/a = index, /ehra/test/c = -index) every period_s, from t = 0,
     and one latched /ehra/run_info at 0."""
     bag = BagBuilder(path)
-    bag.write(topics.RUN_INFO, 'std_msgs/msg/String', string(json.dumps({'node': 'timing'})), 0, latched=True)
+    bag.write(contract.RUN_INFO, 'std_msgs/msg/String', string(json.dumps({'node': 'timing'})), 0, latched=True)
     for k in range(count):
         t = k * period_s
         stamp = int(round(t * 1e9))
-        bag.write(topics.CLOCK, 'rosgraph_msgs/msg/Clock', clock(t), stamp)
+        bag.write(contract.CLOCK, 'rosgraph_msgs/msg/Clock', clock(t), stamp)
         bag.write('/ehra/test/a', 'std_msgs/msg/Float64', float64(k), stamp)
         bag.write('/ehra/test/c', 'std_msgs/msg/Float64', float64(-k), stamp)
     bag.close()

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from ehra_ros import topics
+from ehra_ros import bag_analysis, contract
 from ehra_ros.bag_analysis import read_bag, run_metrics, step_series
 from ehra_ros.core.metrics import table_order
 from ehra_ros.cli import main as ehra_main
@@ -107,29 +107,46 @@ def test_every_controller_type_has_its_own_figure_colour():
 # --- a bag recorded by the node graph -------------------------------------------------------
 
 def test_project_bag_decodes_with_mcap_and_mcap_ros2_support(case1_abtsmc_graph_bag):
-    """An independent reader (mcap + mcap-ros2-support) sees the same messages as rosbags."""
+    """An independent reader (mcap + mcap-ros2-support, Foxglove's) sees the same messages as
+    rosbags, in the contract's types, and every step message is logged at its sample time."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
     recorded = read_bag(case1_abtsmc_graph_bag)
+    period_ns = round(recorded.control_period_s * 1e9)
     (mcap_file,) = case1_abtsmc_graph_bag.glob('*.mcap')
-    truth, flags, run_info, counts = [], [], [], {}
+    angles, flags, run_info, counts, off_stamp = [], [], [], {}, {}
+    estimate_log_times, flag_log_times = [], []
     with open(mcap_file, 'rb') as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        for schema, channel, _message, decoded in reader.iter_decoded_messages():
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
-            if channel.topic == topics.TRUTH_STATE:
-                assert schema.name == 'std_msgs/msg/Float64MultiArray'
-                truth.append(list(decoded.data))
-                assert decoded.layout.dim[0].label == ','.join(topics.TRUTH_STATE_FIELDS)
-            elif channel.topic == topics.FAULT_FLAG:
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+            topic = channel.topic
+            counts[topic] = counts.get(topic, 0) + 1
+            if topic in contract.BY_NAME and topic != contract.RUN_INFO:
+                assert schema.name == contract.topic(topic).msgtype, topic
+            if hasattr(decoded, 'header'):
+                stamp = decoded.header.stamp.sec * 1_000_000_000 + decoded.header.stamp.nanosec
+                if message.log_time != stamp:
+                    off_stamp[topic] = off_stamp.get(topic, 0) + 1
+                if topic != contract.DIAGNOSTICS:
+                    assert decoded.header.frame_id == contract.FRAME_ID and stamp % period_ns == 0, topic
+            if topic == contract.RAW_JOINT_STATE:
+                assert list(decoded.name) == [contract.VANE_JOINT]
+                angles.append(decoded.position[0])
+            elif topic == contract.ESTIMATED_ANGLE:
+                estimate_log_times.append(message.log_time)
+            elif topic == contract.FAULT_FLAG:
                 flags.append(decoded.data)
-            elif channel.topic == topics.RUN_INFO:
+                flag_log_times.append(message.log_time)
+            elif topic == contract.RUN_INFO:
                 run_info.append(json.loads(decoded.data)['node'])
-    assert counts.pop(topics.RUN_INFO) == len(recorded.run_info) == 4
+    assert off_stamp == {}, f'messages not logged at their header stamp: {off_stamp}'
+    assert flag_log_times == estimate_log_times  # the headerless flag is logged at its estimate's stamp
+    assert counts.pop(contract.RUN_INFO) == len(recorded.run_info) == 4
+    del recorded.counts[contract.RUN_INFO]
     assert counts == recorded.counts
-    assert np.array_equal(np.array(truth), recorded.series[topics.TRUTH_STATE])
-    assert np.array_equal(np.array(flags, dtype=float), recorded.series[topics.FAULT_FLAG])
+    assert np.array_equal(np.array(angles), recorded.series[bag_analysis.TRUTH][:, 1])
+    assert np.array_equal(np.array(flags, dtype=float), recorded.series[bag_analysis.FAULT_FLAG])
     assert sorted(run_info) == ['controller', 'fault_injector', 'fdi', 'plant']
 
 
@@ -137,7 +154,7 @@ def test_bag_table_equals_the_sim_table_for_the_same_run(case1_abtsmc_graph_bag,
     """Lockstep graph run vs in-process runner, same 5 s: `ehra analyze` prints the table of `ehra sim`."""
     recorded = read_bag(case1_abtsmc_graph_bag)
     steps = round(recorded.run_info['plant']['rig']['duration_s'] / recorded.control_period_s)
-    assert {t: recorded.counts[t] for t in topics.STEP_TOPICS} == {t: steps for t in topics.STEP_TOPICS}, \
+    assert {t: recorded.counts[t] for t in contract.STEP_TOPICS} == {t: steps for t in contract.STEP_TOPICS}, \
         'the recorder lost messages: the bag is incomplete'
     config = load_rig_config('case1', 'abtsmc')
     config = dataclasses.replace(config, scenario=dataclasses.replace(

@@ -493,3 +493,23 @@ def test_no_early_chunk_flush_sets_the_warning_flag(tmp_path, monkeypatch):
     writer.close()
     with Reader(tmp_path / 'bag') as reader:
         assert [t for _, t, _ in reader.messages()] == [5]
+
+
+def test_out_of_order_within_one_topic_is_still_read_in_time_order(tmp_path):
+    """Sample-time stamps may even go back within a topic: both readers still sort by time."""
+    from mcap.reader import make_reader
+
+    writer = BagWriter(tmp_path / 'b', chunk_size=200)
+    x = writer.add_connection('/x', FLOAT64, *definition(FLOAT64), [qos()])
+    y = writer.add_connection('/y', FLOAT64, *definition(FLOAT64), [qos()])
+    stamps = [s * 1000 + i for i, s in enumerate([5, 3, 9, 1, 7, 2, 8, 4, 6, 0] * 3)]
+    for i, stamp in enumerate(stamps):
+        raw = bytes(TYPESTORE.serialize_cdr(TYPESTORE.types[FLOAT64](data=float(i)), FLOAT64))
+        writer.write(x if i % 2 else y, stamp, raw)
+    writer.close()
+    with Reader(tmp_path / 'b') as reader:
+        assert [t for _, t, _ in reader.messages()] == sorted(stamps)
+        assert reader.start_time == min(stamps) and reader.end_time == max(stamps) + 1
+    with open(tmp_path / 'b' / 'b.mcap', 'rb') as handle:
+        reader = make_reader(handle, validate_crcs=True)
+        assert [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)] == sorted(stamps)

@@ -381,7 +381,7 @@ sensor_dropout: {onset_s: 2.0, duration_s: 0.05}
 
 def test_lockstep_graph_with_noise_bias_and_dropout_equals_the_in_process_runner(tmp_path):
     _rclpy()
-    from ehra_ros import topics
+    from ehra_ros import bag_analysis, contract
     from ehra_ros.bag_analysis import read_bag
     from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
 
@@ -397,19 +397,19 @@ def test_lockstep_graph_with_noise_bias_and_dropout_equals_the_in_process_runner
     reference = run(load_rig_config(str(scenario_file), 'abtsmc'))
     steps = len(reference.trace['time_s'])
     assert steps == 3000, time.monotonic() - started
-    for topic in topics.STEP_TOPICS:
+    for topic in contract.STEP_TOPICS:
         assert recorded.counts[topic] == steps, topic                       # lockstep advanced through the dropout
-    measured = recorded.series[topics.MEASURED_SENSORS]
+    measured = recorded.series[bag_analysis.MEASURED]
     assert np.array_equal(measured[:, 1], reference.trace['measured_angle_rad'], equal_nan=True)
     dropped = np.all(np.isnan(measured[:, 1:]), axis=1)
     assert dropped.sum() == 50 and not np.isnan(measured[~dropped]).any()
     # Every channel of every measured sample equals the core injector's on the recorded raw samples.
     injector = FaultInjector(reference.config.scenario)
     replayed = np.array([list(injector.step(SensorSample(*row)).measured)
-                         for row in recorded.series[topics.RAW_SENSORS].tolist()])
+                         for row in recorded.series[bag_analysis.TRUTH][:, :5].tolist()])
     assert np.array_equal(measured, replayed, equal_nan=True)
-    assert np.array_equal(recorded.series[topics.VALVE_COMMAND], reference.trace['command_V'])
-    assert np.array_equal(recorded.series[topics.TRUTH_STATE][:, 1], reference.trace['true_angle_rad'])
-    assert np.array_equal(recorded.series[topics.FAULT_ESTIMATE], reference.trace['fault_estimate_rad'])
-    assert np.array_equal(recorded.series[topics.TRUTH_FAULTS][:, 1], reference.trace['true_sensor_fault_rad'])
+    assert np.array_equal(recorded.series[bag_analysis.COMMAND], reference.trace['command_V'])
+    assert np.array_equal(recorded.series[bag_analysis.TRUTH][:, 1], reference.trace['true_angle_rad'])
+    assert np.array_equal(recorded.series[bag_analysis.FAULT_ESTIMATE], reference.trace['fault_estimate_rad'])
+    assert np.array_equal(recorded.series[bag_analysis.TRUTH_FAULTS][:, 1], reference.trace['true_sensor_fault_rad'])
     assert reference.trace['fault_flag'].any()                              # the 8 deg bias was flagged

@@ -134,7 +134,7 @@ def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
     pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
     from ehra_ros.bag_analysis import read_bag, run_metrics
     from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
-    from ehra_ros import topics
+    from ehra_ros import bag_analysis, contract
 
     config_dir = tmp_path / 'config'
     shutil.copytree(ROOT / 'config', config_dir)
@@ -154,8 +154,8 @@ def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
     reference = runner.run(load_rig_config(str(scenario_file), 'flow_ftc', directory=config_dir))
     assert reference.config.controller.computation_delay_steps == 1
     recorded = read_bag(bag)
-    assert np.array_equal(recorded.series[topics.VALVE_COMMAND], reference.trace['command_V'])
-    assert np.array_equal(recorded.series[topics.TRUTH_STATE][:, 1], reference.trace['true_angle_rad'])
+    assert np.array_equal(recorded.series[bag_analysis.COMMAND], reference.trace['command_V'])
+    assert np.array_equal(recorded.series[bag_analysis.TRUTH][:, 1], reference.trace['true_angle_rad'])
     assert run_metrics(recorded).l2_error_deg <= 0.05
 
 

@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
 
-from ehra_ros import topics  # noqa: E402
+from ehra_ros import bag_analysis, contract  # noqa: E402
 from ehra_ros.bag_analysis import read_bag, run_metrics  # noqa: E402
 from ehra_ros.core.config import load_rig_config  # noqa: E402
 from ehra_ros.core.runner import run  # noqa: E402
@@ -64,9 +64,9 @@ def test_graph_bag_counts_equal_the_steps(case1_graph_run):
     bag, _ = case1_graph_run
     recorded = read_bag(bag)
     steps = 5000
-    for topic in topics.STEP_TOPICS:
+    for topic in contract.STEP_TOPICS:
         assert recorded.counts[topic] == steps, topic
-    assert recorded.counts[topics.CLOCK] == steps + 1  # the final /clock marks the end of the run
+    assert recorded.counts[contract.CLOCK] == steps + 1  # the final /clock marks the end of the run
     assert set(recorded.run_info) == {'plant', 'fault_injector', 'fdi', 'controller'}
     assert recorded.scenario['name'] == 'case1'
 
@@ -80,9 +80,9 @@ def test_graph_run_equals_the_in_process_runner(case1_graph_run):
     assert graph.detection_time_s == reference.metrics.detection_time_s
     assert graph.detection_time_s is not None and 4.0 < graph.detection_time_s < 5.0
     # Lockstep is deterministic: the recorded trajectories are the runner's, to the bit.
-    truth = recorded.series[topics.TRUTH_STATE]
+    truth = recorded.series[bag_analysis.TRUTH]
     assert np.array_equal(truth[:, 1], reference.trace['true_angle_rad'])
-    assert np.array_equal(recorded.series[topics.VALVE_COMMAND], reference.trace['command_V'])
+    assert np.array_equal(recorded.series[bag_analysis.COMMAND], reference.trace['command_V'])
     assert np.array_equal(truth[:, 0], reference.trace['time_s'])
 
 
@@ -119,7 +119,7 @@ def test_signal_to_the_script_stops_every_node_and_finalises_the_bag(tmp_path, r
         summary = make_reader(stream).get_summary()
     assert summary is not None and summary.statistics.message_count > 0
     recorded = read_bag(bag)
-    assert recorded.counts[topics.TRUTH_STATE] > 100
+    assert recorded.counts[contract.RAW_JOINT_STATE] > 100
     assert_no_orphans(ros_domain_id)
 
 

@@ -12,7 +12,7 @@ import pytest
 
 pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
 
-from ehra_ros import topics  # noqa: E402
+from ehra_ros import bag_analysis, contract  # noqa: E402
 from ehra_ros.bag_analysis import read_bag  # noqa: E402
 from ehra_ros.playback import PlaybackError, parse_remaps, wall_offset_s  # noqa: E402
 
@@ -48,9 +48,9 @@ class Listener:
         reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         for topic in float_topics:
             self.node.create_subscription(Float64, topic, self._keep(topic, lambda m: m.data), reliable)
-        self.node.create_subscription(Clock, topics.CLOCK, self._keep(
-            topics.CLOCK, lambda m: m.clock.sec + m.clock.nanosec * 1e-9), reliable)
-        self.node.create_subscription(String, topics.RUN_INFO, self._keep(topics.RUN_INFO, lambda m: m.data),
+        self.node.create_subscription(Clock, contract.CLOCK, self._keep(
+            contract.CLOCK, lambda m: m.clock.sec + m.clock.nanosec * 1e-9), reliable)
+        self.node.create_subscription(String, contract.RUN_INFO, self._keep(contract.RUN_INFO, lambda m: m.data),
                                       QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                                  durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -103,12 +103,12 @@ def test_replay_timing_and_order(ros_domain_id, timing_bag, rate):
     try:
         result = play(timing_bag, f'rate:={rate}')
     finally:
-        listener.close({'/ehra/test/a': COUNT, '/ehra/test/c': COUNT, topics.CLOCK: COUNT})
+        listener.close({'/ehra/test/a': COUNT, '/ehra/test/c': COUNT, contract.CLOCK: COUNT})
     assert result.returncode == 0, result.stderr[-2000:]
     assert listener.values('/ehra/test/a') == [float(k) for k in range(COUNT)]      # all, in recorded order
     assert listener.values('/ehra/test/c') == [-float(k) for k in range(COUNT)]
-    assert listener.values(topics.CLOCK) == pytest.approx([k * PERIOD_S for k in range(COUNT)])  # recorded /clock
-    assert len(listener.values(topics.RUN_INFO)) == 1
+    assert listener.values(contract.CLOCK) == pytest.approx([k * PERIOD_S for k in range(COUNT)])  # recorded /clock
+    assert len(listener.values(contract.RUN_INFO)) == 1
     expected_s = (COUNT - 1) * PERIOD_S / rate
     assert listener.span_s('/ehra/test/a') == pytest.approx(expected_s, abs=0.15)
     gaps = np.diff([t for t, _ in listener.received['/ehra/test/a']])
@@ -121,12 +121,12 @@ def test_topic_selection_and_remapping(ros_domain_id, timing_bag):
         result = play(timing_bag, 'rate:=4.0', "topics:=['/ehra/test/c','/clock']",
                       "remap:=['/ehra/test/c:=/ehra/test/b']")
     finally:
-        listener.close({'/ehra/test/b': COUNT, topics.CLOCK: COUNT})
+        listener.close({'/ehra/test/b': COUNT, contract.CLOCK: COUNT})
     assert result.returncode == 0, result.stderr[-2000:]
     assert listener.values('/ehra/test/b') == [-float(k) for k in range(COUNT)]
     assert listener.values('/ehra/test/a') == [] and listener.values('/ehra/test/c') == []
-    assert listener.values(topics.RUN_INFO) == []
-    assert len(listener.values(topics.CLOCK)) == COUNT
+    assert listener.values(contract.RUN_INFO) == []
+    assert len(listener.values(contract.CLOCK)) == COUNT
 
 
 def test_player_rejects_topics_not_in_the_bag(ros_domain_id, timing_bag):
@@ -148,7 +148,7 @@ def test_fdi_replay_reproduces_the_recorded_flag_and_estimate(case1_abtsmc_graph
     out = tmp_path / 'fdi_replay'
     assert ehra_main(['replay-fdi', str(case1_abtsmc_graph_bag), str(out)]) == 0, capsys.readouterr().err
     original, replayed = read_bag(case1_abtsmc_graph_bag), read_bag(out)
-    for topic in (topics.FAULT_FLAG, topics.FAULT_ESTIMATE, topics.ESTIMATED_ANGLE, topics.TRUTH_STATE):
+    for topic in (bag_analysis.FAULT_FLAG, bag_analysis.FAULT_ESTIMATE, bag_analysis.ESTIMATED_ANGLE, bag_analysis.TRUTH):
         assert np.array_equal(replayed.series[topic], original.series[topic]), topic
     assert replayed.run_info['fdi']['rig']['recording'] is False    # the new fdi, not the recorded one
     assert sorted(replayed.run_info) == ['controller', 'fault_injector', 'fdi', 'plant']

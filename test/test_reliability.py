@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehra_ros import topics
+from ehra_ros import bag_analysis, contract
 from ehra_ros.bag_analysis import BagError, read_bag
 from ehra_ros.dds_env import domain_port_range, localhost_ros_env, pick_free_domain_id
 from helpers import assert_no_orphans, processes_on_domain  # noqa: E402
@@ -220,7 +220,7 @@ def _diagnostics(bag: Path) -> list:
     typestore = get_typestore(Stores.ROS2_JAZZY)
     with Reader(bag) as reader:
         return [typestore.deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages()
-                if c.topic == topics.DIAGNOSTICS]
+                if c.topic == contract.DIAGNOSTICS]
 
 
 def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp_path):
@@ -246,7 +246,7 @@ def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp
     silence_s = float(values['silence'].split()[0])      # '2.05 s wall time'
     assert values['silence'].endswith('s wall time') and 2.0 < silence_s < 3.0, values['silence']
     recorded = read_bag(rig.bag)  # finalized
-    assert 0 < recorded.counts[topics.TRUTH_STATE] < 3000
+    assert 0 < recorded.counts[contract.RAW_JOINT_STATE] < 3000
     assert_no_orphans(domain_id)
 
 
@@ -269,7 +269,7 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     assert [s.level for s in statuses][:2] == [2, 0], f'{statuses}\n{rig.stderr}\n{plant_log}'  # ERROR, then OK
     values = {kv.key: kv.value for kv in statuses[0].values}
     assert values['silent_node'] == 'controller' and values['mode'] == 'realtime'
-    assert read_bag(rig.bag).counts[topics.TRUTH_STATE] == 1000
+    assert read_bag(rig.bag).counts[contract.RAW_JOINT_STATE] == 1000
     assert 'not acknowledged' not in rig.stderr + plant_log  # the trips reached the recorder in time
 
 
@@ -285,7 +285,7 @@ def test_sigkill_of_a_node_is_noticed_named_and_the_bag_closed(tmp_path, node):
     noticed = rig.first_line_time(f"node '{node}' died during the run (killed by signal 9 (SIGKILL))")
     assert noticed - killed_at < 2.0
     recorded = read_bag(rig.bag)  # metadata written, readable
-    assert recorded.counts[topics.TRUTH_STATE] > 100
+    assert recorded.counts[contract.RAW_JOINT_STATE] > 100
     assert set(recorded.run_info) == {'plant', 'fault_injector', 'fdi', 'controller'}
     print(f'{node}: noticed {noticed - killed_at:.3f} s after SIGKILL, script exit '
           f'{time.monotonic() - killed_at:.2f} s after')
@@ -305,7 +305,7 @@ def test_signal_to_a_node_stops_the_run_cleanly(tmp_path, node, sig):
     else:
         assert f"node '{node}' died during the run (exit code 0)" in rig.stderr
     recorded = read_bag(rig.bag)
-    assert 100 < recorded.counts[topics.TRUTH_STATE] < 3000
+    assert 100 < recorded.counts[contract.RAW_JOINT_STATE] < 3000
     assert_no_orphans(domain_id)
 
 
@@ -326,12 +326,12 @@ def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
     assert summary.unclosed_path.exists() and summary.mcap_path.exists()
     recorded = read_bag(rig.bag)
     assert not recorded.closed and any('NOT closed cleanly' in note for note in recorded.notes)
-    truth = recorded.series[topics.TRUTH_STATE]
+    truth = recorded.series[bag_analysis.TRUTH]
     n = len(truth)
     assert n > 100
     # All step topics hold the steps up to the last flushed chunk (a chunk ends mid-step; a
     # sample DDS had to repair arrives up to one 100 ms heartbeat later, ~100 steps here).
-    for topic in topics.STEP_TOPICS:
+    for topic in contract.STEP_TOPICS:
         assert abs(recorded.counts[topic] - n) <= 150, (topic, recorded.counts[topic], n)
     reference = in_process('case1', 'pid', 3.0)
     assert np.array_equal(truth[:, 1], reference.trace['true_angle_rad'][:n])
@@ -354,13 +354,13 @@ def test_sensor_nan_never_reaches_the_valve(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     recorded = read_bag(bag)
     steps = 1500
-    for topic in topics.STEP_TOPICS:
+    for topic in contract.STEP_TOPICS:
         assert recorded.counts[topic] == steps, topic
-    measured = recorded.series[topics.MEASURED_SENSORS]
+    measured = recorded.series[bag_analysis.MEASURED]
     assert np.isnan(measured[:, 1]).sum() == 50  # the fault injector did inject
-    command = recorded.series[topics.VALVE_COMMAND]
+    command = recorded.series[bag_analysis.COMMAND]
     assert np.isfinite(command).all()
-    state = recorded.series[topics.CONTROLLER_STATE]
+    state = recorded.series[bag_analysis.CONTROLLER_STATE]
     invalid = state[:, 6] == 0.0
     window = (state[:, 0] >= 0.5 - 1e-9) & (state[:, 0] < 0.55 - 1e-9)
     assert invalid[window].all() and np.all(state[invalid, 0] >= 0.5 - 1e-9)
@@ -499,9 +499,9 @@ def test_two_graphs_on_two_domains_match_the_runner_and_stay_on_loopback(tmp_pat
     reference = in_process('case1', 'pid', 2.0)
     for rig in rigs:
         recorded = read_bag(rig.bag)
-        assert recorded.counts[topics.TRUTH_STATE] == 2000
-        assert np.array_equal(recorded.series[topics.TRUTH_STATE][:, 1], reference.trace['true_angle_rad'])
-        assert np.array_equal(recorded.series[topics.VALVE_COMMAND], reference.trace['command_V'])
+        assert recorded.counts[contract.RAW_JOINT_STATE] == 2000
+        assert np.array_equal(recorded.series[bag_analysis.TRUTH][:, 1], reference.trace['true_angle_rad'])
+        assert np.array_equal(recorded.series[bag_analysis.COMMAND], reference.trace['command_V'])
         assert len(recorded.run_info) == 4  # no run info from the other graph
     assert sockets and not any(table.startswith('tcp') for table, _, _ in sockets), sockets
     node_ports = {port for _, _, port in sockets} | set(domain_port_range(first)) | set(domain_port_range(second))
@@ -534,7 +534,7 @@ def test_soak_ten_runs_no_orphans_no_leaked_shm_identical_results(tmp_path):
         assert result.returncode == 0, (index, result.stderr[-2000:])
         assert_no_orphans(domain_id)
         recorded = read_bag(bag)
-        trajectories.append((recorded.series[topics.TRUTH_STATE], recorded.series[topics.VALVE_COMMAND]))
+        trajectories.append((recorded.series[bag_analysis.TRUTH], recorded.series[bag_analysis.COMMAND]))
     for truth, command in trajectories[1:]:
         assert np.array_equal(truth, trajectories[0][0]) and np.array_equal(command, trajectories[0][1])
     assert len(trajectories[0][0]) == 500

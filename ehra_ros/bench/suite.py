@@ -59,11 +59,11 @@ def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 
         cpu_s = {m.group(1): float(m.group(2)) for text in logs.values() for m in _CPU.finditer(text)}
         figures['cpu_us_per_period'] = {name: value / steps * 1e6 for name, value in cpu_s.items()}
         if record:
+            from .. import contract
             from ..bag_analysis import read_bag
 
             counts = read_bag(bag).counts
-            figures['recorded_min_step_count'] = min(counts[t] for t in counts if t.startswith('/ehra/')
-                                                    and t != '/ehra/run_info')
+            figures['recorded_min_step_count'] = min(counts.get(t, 0) for t in contract.STEP_TOPICS)
         return figures
 
 

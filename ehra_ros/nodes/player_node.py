@@ -42,27 +42,16 @@ Re-running the FDI on recorded data (another threshold, say): a fresh fdi replac
 recorded one and is fed the recorded measured sensors; everything else except the recorded
 fdi outputs and the recorded fdi run info is replayed, so the new bag is analysed like the
 original.  ``ehra replay-fdi BAG OUT [--threshold-deg 3.0]`` runs exactly this (domain,
-recorder stop time and the fdi parameters taken from BAG's run info)::
-
-    export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=42
-    B=bags/case1_abtsmc        # T_END = the bag's last /clock [s], e.g. 20.0
-    recorder --ros-args -p use_sim_time:=true -p bag_path:=$B.chi3 -p stop_after_clock_s:=$T_END &
-    fdi --ros-args --params-file config/rig.yaml --params-file config/fdi.yaml \
-        -p scenario:=case1 -p recording:=false -p threshold_deg:=3.0 &
-    player --ros-args -p bag_path:=$B -p rate:=0.5 \
-        -p exclude_topics:="['/ehra/fdi/fault_flag','/ehra/fdi/estimated_angle','/ehra/fdi/fault_estimate']" \
-        -p exclude_run_info_of:="['fdi']" -p wait_for_nodes:="['fdi']" \
-        -p min_subscribers:=1 -p min_subscribers_per_topic:="['/ehra/sensors/measured:=2']" \
-        -p lockstep_topic:=/ehra/sensors/measured -p lockstep_reply_topic:=/ehra/fdi/fault_estimate \
-        -p wait_strict:=true -p wait_for_subscribers_s:=60.0
-    wait %1; kill -INT %2; ehra analyze $B.chi3
+recorder stop time and the fdi parameters taken from BAG's run info); the player
+command it runs is written to ``<OUT>.logs/commands.txt``.
 
 Why each piece: fdi runs with recording:=false, so it announces its run info once the
 recorder (alone) matches its outputs; the player starts only after that announcement and
-once the fdi and the recorder match the measured sensors (2 subscribers), so no sample
-precedes a subscriber; lockstep on f_s_hat means the player never outruns the fdi; rate 0.5
-keeps the ~11 messages per step within what the recorder writes (faster and it drops
-messages under load -- `ehra replay-fdi` then fails its completeness check).
+once the fdi and the recorder match the three measured reading topics (2 subscribers each),
+so no sample precedes a subscriber; lockstep on the three readings of a sample with f_s_hat
+as the reply means the player never outruns the fdi; rate 0.5 keeps the messages of a step
+within what the recorder writes (faster and it drops messages under load -- `ehra
+replay-fdi` then fails its completeness check).
 """
 from __future__ import annotations
 

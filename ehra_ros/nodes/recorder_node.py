@@ -33,9 +33,12 @@ into one rosbag2 bag (MCAP storage, format version 9), written with rosbags.
   (messages already in the DDS reader caches are taken and written, so none is
   lost to a missed executor event), then the writer is closed, which writes the
   MCAP summary and ``metadata.yaml``; per-topic counts are logged.
-* Crash safety: rosbags' MCAP writer keeps the current chunk in memory until
-  it exceeds 1 MiB and never flushes the file, so a SIGKILL would lose up to
-  1 MiB of messages and the file has no summary. Every ``chunk_flush_period_s``
+* The bag is written by ehra_ros.bag_writer.BagWriter as rosbag2 (Jazzy) writes
+  it: MCAP profile ros2, the type hash per channel, the ``rosbag2`` metadata record
+  with ros_distro jazzy, CRCs and ``metadata.yaml`` v9.
+* Crash safety: the MCAP writer keeps the current chunk in memory until it
+  exceeds 1 MiB, so a SIGKILL would lose up to 1 MiB of messages and the file has
+  no summary. Every ``chunk_flush_period_s``
   this node closes the pending chunk and flushes the file, so a killed
   recorder leaves a file readable (by a streaming MCAP reader) up to the last
   flushed chunk. ``metadata.yaml`` only exists after a clean finalize;
@@ -61,10 +64,10 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSPro
                        ReliabilityPolicy)
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
-from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ehra_ros import cdr, contract, messages
+from ehra_ros.bag_writer import BagWriter
 from ehra_ros.ros_common import ParameterSpec, declare_parameters, request_shutdown, run_node
 from ehra_ros.topic_tools import import_message_class
 
@@ -74,7 +77,6 @@ CLOCK_TOPIC = contract.CLOCK
 FOLLOWERS_WAITING_MAX = 2000
 FOLLOWER_STAMPS_KEPT = 100_000
 
-ROSBAG2_VERSION = 9
 #: QosTime for an infinite duration, as rosbag2 writes it (2**63 - 1 ns).
 _INFINITE_QOS_TIME = QosTime(9223372036, 854775807)
 _INFINITE_NS = 2**63 - 1
@@ -191,12 +193,9 @@ class Recorder(Node):
                                   'refusing to overwrite it (choose another bag_path)')
 
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
-        self.writer = Writer(self.bag_path, version=ROSBAG2_VERSION,
-                             storage_plugin=StoragePlugin.MCAP)
+        self.writer = BagWriter(self.bag_path)
         self.writer.set_custom_data('ehra.run_label', self.params['run_label'])
         self.writer.set_custom_data('ehra.contract_version', str(contract.CONTRACT_VERSION))
-        self.writer.open()
-        self._storage = self.writer.storage
         self._finalized = False
 
         self.message_counts: Dict[str, int] = {}
@@ -215,15 +214,12 @@ class Recorder(Node):
         wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.params['discovery_period_s'], self.discover_topics,
                           clock=wall_clock)
-        self._can_flush_chunks = all(hasattr(self._storage, name)
-                                     for name in ('close_chunk', 'chunk', 'bio'))
         if self.params['chunk_flush_period_s'] > 0:
-            if self._can_flush_chunks:
+            if self.writer.can_flush_chunks:
                 self.create_timer(self.params['chunk_flush_period_s'], self.flush_chunk,
                                   clock=wall_clock)
             else:
-                self.get_logger().warning('this rosbags version has no McapWriter.close_chunk; '
-                                          'chunks are flushed only when they exceed 1 MiB')
+                self.get_logger().warning(self.writer.flush_warning)
         self.get_logger().info(f'recording into {self.bag_path} '
                                f"(use_sim_time={self.use_sim_time}, "
                                f"stop_after_clock_s={self.params['stop_after_clock_s']})")
@@ -260,16 +256,16 @@ class Recorder(Node):
             self.get_logger().warning(f'{topic}: type hash of {msgtype} in the graph '
                                       f'({advertised_hash}) differs from the recorded '
                                       f'definition ({rihs01})')
-        connection = self._connections.get(topic)
-        if connection is None:  # (kept if create_subscription below failed: retry reuses it)
-            connection = self.writer.add_connection(
-                topic, msgtype, msgdef=msgdef, rihs01=rihs01, serialization_format='cdr',
-                offered_qos_profiles=[bag_qos(profile, depth) for profile in profiles])
-            self._connections[topic] = connection
+        channel = self._connections.get(topic)
+        if channel is None:  # (kept if create_subscription below failed: retry reuses it)
+            channel = self.writer.add_connection(topic, msgtype, msgdef, rihs01,
+                                                 [bag_qos(profile, depth) for profile in profiles],
+                                                 serialization_format='cdr')
+            self._connections[topic] = channel
             self.message_counts[topic] = 0
         qos = subscription_qos(profiles, depth)
-        callback = (self._make_clock_callback(connection) if topic == CLOCK_TOPIC
-                    else self._make_callback(topic, connection))
+        callback = (self._make_clock_callback(channel) if topic == CLOCK_TOPIC
+                    else self._make_callback(topic, msgtype, channel))
         self._recording_subscriptions[topic] = self.create_subscription(
             import_message_class(msgtype), topic, callback, qos, raw=True)
         self.get_logger().info(
@@ -308,13 +304,13 @@ class Recorder(Node):
             return self._latest_clock_ns if self._clock_received else 0
         return time.time_ns()
 
-    def _make_callback(self, topic: str, connection) -> Callable[[bytes], None]:
+    def _make_callback(self, topic: str, msgtype: str, connection) -> Callable[[bytes], None]:
         write = self.writer.write
         counts = self.message_counts
         receipt_stamp = self._timestamp_ns
         entry = contract.BY_NAME.get(topic)
-        read_stamp = sample_stamp_reader(topic, connection.msgtype) if self.use_sim_time else None
-        leader = (entry.stamped_after if (entry is not None and entry.msgtype == connection.msgtype
+        read_stamp = sample_stamp_reader(topic, msgtype) if self.use_sim_time else None
+        leader = (entry.stamped_after if (entry is not None and entry.msgtype == msgtype
                                           and self.use_sim_time) else None)
         followers = self._followers.setdefault(topic, {})
 
@@ -419,11 +415,8 @@ class Recorder(Node):
 
     def flush_chunk(self) -> None:
         """Close the pending MCAP chunk (if it holds messages) and flush the file."""
-        storage = self._storage
-        if self._finalized or storage is None or not storage.chunk.msgs:
-            return
-        storage.close_chunk()
-        storage.bio.flush()
+        if not self._finalized:
+            self.writer.flush_chunk()
 
     # ------------------------------------------------------------------ shutdown
     def drain_subscriptions(self) -> int:
@@ -464,7 +457,6 @@ class Recorder(Node):
         self._recording_subscriptions.clear()
         self.writer.set_custom_data('ehra.message_counts', json.dumps(self.message_counts))
         self.writer.close()
-        self._storage = None
         total = sum(self.message_counts.values())
         lines = '\n'.join(f'  {topic}: {count}' for topic, count in sorted(
             self.message_counts.items()))
