@@ -152,3 +152,63 @@ def test_invalid_parameter_stops_the_node_with_a_message(ros_domain_id, node, pa
     assert result.returncode == 2, (result.stdout, result.stderr)
     error_lines = [line for line in result.stderr.splitlines() if 'error' in line]
     assert error_lines and named in error_lines[-1], result.stderr
+
+
+def test_live_graph_matches_the_contract_table(tmp_path, ros_domain_id):
+    """A running graph (realtime, so it lasts) seen through the rclpy graph API: every topic of
+    the contract with its type, its producer as the only publisher, and its consumers plus the
+    recorder as subscribers."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from helpers import spin_until
+
+    bag = tmp_path / 'live'
+    script = subprocess.Popen(['bash', str(RUN_RIG), '--case', '1', '--controller', 'pid', '--mode', 'realtime',
+                               '--control-period', '0.002', '--duration', '12', '--bag', str(bag)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = rclpy.create_node('contract_probe', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    expected = {t.name: t for t in contract.TOPICS}
+    try:
+        def seen() -> dict:
+            return {name: types for name, types in node.get_topic_names_and_types() if name in expected}
+
+        def complete() -> bool:
+            if set(seen()) != set(expected):
+                return False
+            return all(node.count_subscribers(name) >= _subscribers(entry) for name, entry in expected.items())
+
+        assert spin_until(executor, complete, timeout_s=60.0), (sorted(set(expected) - set(seen())), script.poll())
+        for name, types in seen().items():
+            entry = expected[name]
+            assert types == [entry.msgtype], name
+            producers = sorted(info.node_name for info in node.get_publishers_info_by_topic(name))
+            if entry.producer == '*':
+                wanted = {contract.RUN_INFO: ['controller', 'fault_injector', 'fdi', 'plant'],
+                          contract.DIAGNOSTICS: ['controller', 'plant']}[name]
+                assert producers == wanted, name
+            else:
+                assert producers == [entry.producer], name
+            subscribers = sorted(info.node_name for info in node.get_subscriptions_info_by_topic(name))
+            assert subscribers == sorted(_subscriber_nodes(entry)), name
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        script.send_signal(signal.SIGINT)
+        script.communicate(timeout=60)
+    assert_no_orphans(ros_domain_id)
+
+
+def _subscriber_nodes(entry) -> list[str]:
+    if entry.consumed_by_all:
+        return [*contract.GRAPH_NODES, contract.RECORDER]
+    return [*entry.consumers, contract.RECORDER]
+
+
+def _subscribers(entry) -> int:
+    return len(_subscriber_nodes(entry))

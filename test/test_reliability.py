@@ -269,8 +269,13 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     assert [s.level for s in statuses][:2] == [2, 0], f'{statuses}\n{rig.stderr}\n{plant_log}'  # ERROR, then OK
     values = {kv.key: kv.value for kv in statuses[0].values}
     assert values['silent_node'] == 'controller' and values['mode'] == 'realtime'
-    assert read_bag(rig.bag).counts[contract.RAW_JOINT_STATE] == 1000
+    recorded = read_bag(rig.bag)
+    assert recorded.counts[contract.RAW_JOINT_STATE] == 1000
     assert 'not acknowledged' not in rig.stderr + plant_log  # the trips reached the recorder in time
+    # Even around the 0.3 s stall every step message is logged at its sample time (contract 2).
+    assert set(recorded.log_time_offsets_ns) == set(contract.STEP_TOPICS)
+    assert max(recorded.log_time_offsets_ns.values()) == 0, recorded.log_time_offsets_ns
+    assert 'command latency over' in plant_log
 
 
 @pytest.mark.parametrize('node', ['controller', 'fdi', 'fault_injector'])
