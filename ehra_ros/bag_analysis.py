@@ -15,7 +15,6 @@ A message that does not decode is skipped and counted (``RecordedRun.notes``).
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -146,8 +145,10 @@ def read_bag(path: str | Path) -> RecordedRun:
                 counts[topic] = counts.get(topic, 0) + 1
                 try:
                     if topic == contract.RUN_INFO:
-                        info = json.loads(cdr.decode_string(raw))
-                        run_info[str(info.get('node', '?'))] = info
+                        info = contract.parse_run_info(cdr.decode_string(raw))
+                        if info is None:
+                            raise ValueError('not a run info announcement')
+                        run_info[info['node']] = info
                         continue
                     decode = decoders[connection.id]
                     if decode is None:

@@ -10,8 +10,6 @@ injector would have published them.  Every other message plays as recorded.
 """
 from __future__ import annotations
 
-import json
-
 from . import cdr, contract, contract_v1, messages
 from .core.parameters import PlantParameters
 from .core.plant import SensorSample
@@ -45,10 +43,10 @@ class ContractV1Upgrade:
 
     def _learn(self, raw: bytes) -> None:
         try:
-            info = json.loads(cdr.decode_string(raw))
-        except (cdr.CdrError, ValueError):
+            info = contract.parse_run_info(cdr.decode_string(raw))
+        except cdr.CdrError:
             return
-        if not isinstance(info, dict):
+        if info is None:
             return
         if info.get('node') == 'plant':
             self.displacement_m3_rad = float(info.get('plant', {}).get('displacement_m3_rad',

@@ -217,6 +217,19 @@ def is_recorded(name: str) -> bool:
     return name == NAMESPACE or name.startswith(NAMESPACE + '/') or name in (CLOCK, DIAGNOSTICS)
 
 
+def parse_run_info(text: str) -> dict | None:
+    """A /ehra/run_info announcement as a dict with a string 'node', or None if it is not one."""
+    import json
+
+    try:
+        info = json.loads(text)
+    except (ValueError, TypeError):
+        return None
+    if not isinstance(info, dict) or not isinstance(info.get('node'), str):
+        return None
+    return info
+
+
 def seconds_to_stamp(time_s: float) -> tuple[int, int]:
     """(sec, nanosec) of a sample time, as every node writes header.stamp and /clock."""
     return divmod(round(time_s * 1e9), 1_000_000_000)
@@ -239,23 +252,8 @@ def markdown_table() -> str:
     return '\n'.join(lines)
 
 
-# --- rig-wide parameters (config/rig.yaml): declared by every graph node -------------------
-@dataclass(frozen=True)
-class RigParameter:
-    name: str
-    default: object
-    description: str
-    minimum: float | None = None
-    maximum: float | None = None
+# --- rig-wide parameters (config/rig.yaml): declared by every graph node; defined once in
+# the core's config loader, which reads the same file for the in-process runner.
+from .core import rig as _rig  # noqa: E402
 
-
-CONTROL_PERIOD_RANGE_S = (1.0e-5, 0.1)
-DURATION_MAX_S = 3600.0
-RIG_PARAMETERS: tuple[RigParameter, ...] = (
-    RigParameter('control_period_s', 0.001, 'control period T [s]; a whole multiple of the plant step',
-                 *CONTROL_PERIOD_RANGE_S),
-    RigParameter('scenario', 'case3', 'scenario name in config/scenarios/ or path to a scenario YAML'),
-    RigParameter('recording', True, 'a recorder is part of the graph: wait for it before stepping'),
-    RigParameter('duration_s', 0.0, "run length [s]; 0 = the scenario's duration_s", 0.0, DURATION_MAX_S),
-)
-RIG_PARAMETER_NAMES = tuple(p.name for p in RIG_PARAMETERS)
+RIG_PARAMETERS = _rig.RIG_PARAMETERS

@@ -21,14 +21,12 @@ import sys
 from pathlib import Path
 
 from .core.config import load_rig_config
+from .core.rig import CONTROL_PERIOD_RANGE_S, DURATION_MAX_S, RUN_MODES
 from .core.controllers import make_controller
 from .core.parameters import ConfigError
 from .core.plant import check_step
 
-MODES = ('lockstep', 'realtime')
-#: The nodes' declared range of control_period_s (graph_support.declare_rig_parameters).
-CONTROL_PERIOD_RANGE_S = (1.0e-5, 0.1)
-DURATION_MAX_S = 3600.0
+MODES = RUN_MODES
 
 
 def check_rig(scenario: str, controller: str | None = None, control_period_s: float | None = None,

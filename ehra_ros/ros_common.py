@@ -23,6 +23,8 @@ Node protocol understood by :func:`run_node` (all optional attributes):
     :func:`request_shutdown` does that and sets the exit code.
 ``exit_code`` (int)
     process exit code returned by :func:`run_node` (default 0).
+``exit_report()`` (-> list of str)
+    lines printed to stderr at exit (what the node dropped, say).
 ``stop_signal`` (int or None)
     set by :func:`run_node` to the signal number (SIGINT, SIGTERM) that stopped the
     node, before ``finalize()`` runs.
@@ -407,6 +409,9 @@ def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = N
             executor.shutdown()
         except Exception:  # noqa: BLE001 - already shut down
             pass
+        exit_report = getattr(node, 'exit_report', None)
+        for line in (exit_report() if callable(exit_report) else []):
+            print(f'[{node.get_name()}] {line}', file=sys.stderr, flush=True)
         unacknowledged = wait_for_acknowledgements(node)
         if unacknowledged:  # said, never silent: a subscriber (the recorder) may miss these samples
             print(f'[{node.get_name()}] samples not acknowledged within {ACK_TIMEOUT_S} s on '

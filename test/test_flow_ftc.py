@@ -134,7 +134,7 @@ def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
     pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
     from ehra_ros.bag_analysis import read_bag, run_metrics
     from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
-    from ehra_ros import bag_analysis, contract
+    from ehra_ros import bag_analysis
 
     config_dir = tmp_path / 'config'
     shutil.copytree(ROOT / 'config', config_dir)

@@ -174,27 +174,25 @@ def test_live_graph_matches_the_contract_table(tmp_path, ros_domain_id):
     executor.add_node(node)
     expected = {t.name: t for t in contract.TOPICS}
     try:
-        def seen() -> dict:
-            return {name: types for name, types in node.get_topic_names_and_types() if name in expected}
-
-        def complete() -> bool:
-            if set(seen()) != set(expected):
-                return False
-            return all(node.count_subscribers(name) >= _subscribers(entry) for name, entry in expected.items())
-
-        assert spin_until(executor, complete, timeout_s=60.0), (sorted(set(expected) - set(seen())), script.poll())
-        for name, types in seen().items():
-            entry = expected[name]
-            assert types == [entry.msgtype], name
-            producers = sorted(info.node_name for info in node.get_publishers_info_by_topic(name))
-            if entry.producer == '*':
+        def mismatches() -> dict:
+            """topic -> what differs from the table (empty once the graph is as the table says)."""
+            seen = {name: types for name, types in node.get_topic_names_and_types() if name in expected}
+            found = {}
+            for name, entry in expected.items():
+                if name not in seen:
+                    found[name] = 'missing'
+                    continue
+                producers = sorted(info.node_name for info in node.get_publishers_info_by_topic(name))
+                subscribers = sorted(info.node_name for info in node.get_subscriptions_info_by_topic(name))
                 wanted = {contract.RUN_INFO: ['controller', 'fault_injector', 'fdi', 'plant'],
-                          contract.DIAGNOSTICS: ['controller', 'plant']}[name]
-                assert producers == wanted, name
-            else:
-                assert producers == [entry.producer], name
-            subscribers = sorted(info.node_name for info in node.get_subscriptions_info_by_topic(name))
-            assert subscribers == sorted(_subscriber_nodes(entry)), name
+                          contract.DIAGNOSTICS: ['controller', 'plant']}.get(name, [entry.producer])
+                if (seen[name], producers, subscribers) != ([entry.msgtype], wanted, sorted(_subscriber_nodes(entry))):
+                    found[name] = (seen[name], producers, subscribers)
+            return found
+
+        # Discovery delivers endpoints before their node names ('_NODE_NAME_UNKNOWN_'): wait
+        # until the graph settles, then it must be exactly the table.
+        assert spin_until(executor, lambda: not mismatches(), timeout_s=60.0), (mismatches(), script.poll())
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -205,10 +203,7 @@ def test_live_graph_matches_the_contract_table(tmp_path, ros_domain_id):
 
 
 def _subscriber_nodes(entry) -> list[str]:
-    if entry.consumed_by_all:
-        return [*contract.GRAPH_NODES, contract.RECORDER]
+    if entry.consumed_by_all:  # /clock: the recorder records it and its TimeSource reads it
+        return [*contract.GRAPH_NODES, contract.RECORDER, contract.RECORDER]
     return [*entry.consumers, contract.RECORDER]
 
-
-def _subscribers(entry) -> int:
-    return len(_subscriber_nodes(entry))

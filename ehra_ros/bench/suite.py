@@ -36,16 +36,25 @@ _RSS = re.compile(r'^\[(\w+)\] peak RSS ([\d.]+) MiB', re.M)
 _CPU = re.compile(r'^\[(\w+)\] peak RSS .*\(([\d.]+) s after start-up\)', re.M)
 
 
-def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 'abtsmc') -> dict:
-    """One lockstep graph run through scripts/run_rig.sh; figures parsed from node logs."""
+def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 'abtsmc',
+              checkout: Path = ROOT) -> dict:
+    """One lockstep graph run through ``checkout``'s scripts/run_rig.sh; figures parsed from node logs.
+
+    ``checkout``: another working tree of this repository (an A/B baseline): its run_rig.sh
+    runs, and its nodes import its own ehra_ros (PYTHONPATH), with this venv's packages."""
     from ..dds_env import localhost_ros_env
 
+    env = localhost_ros_env()
+    if Path(checkout).resolve() != ROOT:
+        env['PYTHONPATH'] = str(Path(checkout).resolve())
     with tempfile.TemporaryDirectory(prefix='ehra_bench_') as tmp:
         bag = Path(tmp) / 'bag'
-        command = ['bash', str(RUN_RIG), '--case', str(case), '--controller', controller,
-                   '--duration', str(duration_s), '--bag', str(bag)] + ([] if record else ['--no-record'])
+        command = ['bash', str(Path(checkout) / 'scripts' / 'run_rig.sh'), '--case', str(case),
+                   '--controller', controller, '--duration', str(duration_s), '--bag', str(bag)] \
+            + ([] if record else ['--no-record'])
         started = time.perf_counter()
-        result = subprocess.run(command, env=localhost_ros_env(), capture_output=True, text=True, timeout=1800)
+        result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=1800,
+                                cwd=str(checkout))
         total_wall = time.perf_counter() - started
         logs = {p.stem: p.read_text() for p in Path(f'{bag}.logs').glob('*.log')}
         match = _STEP.search(logs.get('plant', ''))
@@ -184,6 +193,49 @@ def markdown(result: dict) -> str:
 README_START, README_END = '<!-- bench:start -->', '<!-- bench:end -->'
 
 
+def run_ab(baseline: Path, runs: int = 3, duration_s: float = 5.0, progress=print) -> dict:
+    """This tree (B) against ``baseline`` (A, another checkout), graph runs alternating A, B, A,
+    B, ... with and without the recorder; medians per side."""
+    baseline = Path(baseline)
+    if not (baseline / 'scripts' / 'run_rig.sh').exists():
+        raise RuntimeError(f'{baseline} is not a checkout of this repository (no scripts/run_rig.sh)')
+    sides = {'A': baseline, 'B': ROOT}
+    runs_by = {(side, record): [] for side in sides for record in (True, False)}
+    for index in range(runs):
+        for record in (True, False):
+            for side, checkout in sides.items():
+                progress(f'[bench ab] round {index + 1}: {side} ({checkout}) {"with" if record else "without"} recorder')
+                figures = graph_run(record, duration_s, checkout=checkout)
+                if 'error' in figures:
+                    raise RuntimeError(f'{side}: {figures["error"]}')
+                runs_by[side, record].append(figures)
+
+    def summary(figures: list) -> dict:
+        by_node = {name: statistics.median(f['cpu_us_per_period'].get(name, math.nan) for f in figures)
+                   for name in figures[0]['cpu_us_per_period']}
+        return {'us_per_period': statistics.median(f['us_per_period'] for f in figures),
+                'cpu_us_per_period': statistics.median(sum(f['cpu_us_per_period'].values()) for f in figures),
+                'cpu_us_per_period_by_node': by_node, 'runs': len(figures)}
+
+    return {'baseline': str(baseline), 'duration_s': duration_s, 'date': time.strftime('%Y-%m-%d'),
+            **{f'{side}_{"with" if record else "without"}_recorder': summary(figures)
+               for (side, record), figures in runs_by.items()}}
+
+
+def markdown_ab(result: dict) -> str:
+    lines = ['| lockstep 1 kHz, case 3 ABTSMC | A: baseline, us/period | B: this tree, us/period | B/A | '
+             'A: CPU us/period | B: CPU us/period | B/A | CPU by node, B (A) |', '|---|---|---|---|---|---|---|---|']
+    for kind in ('with', 'without'):
+        a, b = result[f'A_{kind}_recorder'], result[f'B_{kind}_recorder']
+        nodes = ', '.join(f'{name} {b["cpu_us_per_period_by_node"][name]:.0f} '
+                          f'({a["cpu_us_per_period_by_node"].get(name, math.nan):.0f})'
+                          for name in sorted(b['cpu_us_per_period_by_node']))
+        lines.append(f'| {kind} recorder | {a["us_per_period"]:.0f} | {b["us_per_period"]:.0f} | '
+                     f'{b["us_per_period"] / a["us_per_period"]:.2f} | {a["cpu_us_per_period"]:.0f} | '
+                     f'{b["cpu_us_per_period"]:.0f} | {b["cpu_us_per_period"] / a["cpu_us_per_period"]:.2f} | {nodes} |')
+    return '\n'.join(lines)
+
+
 def update_readme(result: dict, readme: Path = ROOT / 'README.md') -> None:
     replace_readme_section(markdown(result), README_START, README_END, readme)
 
@@ -204,10 +256,17 @@ def add_arguments(parser) -> None:
     parser.add_argument('--graph-repeat', type=int, default=1, help='graph runs of each kind')
     parser.add_argument('--duration', type=float, default=20.0, help='simulated seconds per graph run')
     parser.add_argument('--update-readme', action='store_true', help="rewrite README.md's bench section")
+    parser.add_argument('--ab', metavar='CHECKOUT', default=None,
+                        help='instead: A/B of the graph against another checkout of this repository '
+                             '(e.g. `git worktree add ../base main`), runs alternating; --graph-repeat rounds')
 
 
 def main(args) -> int:
     progress = (lambda msg: print(msg, file=sys.stderr, flush=True))
+    if args.ab:
+        result = run_ab(Path(args.ab), runs=args.graph_repeat, duration_s=args.duration, progress=progress)
+        print(json.dumps(result, indent=1) if args.json else markdown_ab(result))
+        return 0
     result = run_suite(repeat=args.repeat, graph_repeat=args.graph_repeat, duration_s=args.duration,
                        progress=progress)
     if args.json:

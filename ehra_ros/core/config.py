@@ -1,7 +1,7 @@
 """Locating and reading the shipped config/ files (the same ones the nodes load).
 
 Layout (ROS 2 parameter files, nested keys become dotted parameter names):
-  config/rig.yaml         run-wide: control_period_s, scenario (all nodes read it)
+  config/rig.yaml         run-wide: RIG_PARAMETERS (all nodes read it)
   config/plant.yaml       PlantParameters
   config/fdi.yaml         threshold, LMI design parameters, model.* (the observer's model)
   config/controller.yaml  controller_type, backstepping.*, pid.*, model.* (controller's model)
@@ -19,6 +19,7 @@ from .controllers import BacksteppingParameters, ControllerConfig, FlowFtcParame
 from .nuio_design import NuioDesignParameters
 from .observer import FdiParameters
 from .parameters import ConfigError, PlantParameters, dataclass_subset, read_ros_parameter_file, reject_unknown
+from .rig import RIG_PARAMETERS
 from .scenario import Scenario, load_scenario
 
 
@@ -96,7 +97,7 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
     plant = read_flat('plant', directory)
     fdi = read_flat('fdi', directory)
     controller = read_flat('controller', directory)
-    reject_unknown(rig, {'use_sim_time', 'control_period_s', 'scenario', 'recording', 'duration_s'}, 'rig.yaml')
+    reject_unknown(rig, {'use_sim_time', *(p.name for p in RIG_PARAMETERS)}, 'rig.yaml')
     reject_unknown(plant, field_names(PlantParameters), 'plant.yaml')
     model_names = field_names(PlantParameters, 'model.')
     reject_unknown(fdi, field_names(FdiParameters) | field_names(NuioDesignParameters) | model_names, 'fdi.yaml')

@@ -99,6 +99,7 @@ class GraphIo:
         self.assemblers: dict[str, messages.StepAssembler] = {}
         for entry in contract.published_by(role):
             self.publisher(entry.name)
+        node.exit_report = self.exit_report  # run_node prints it at exit
 
     def publisher(self, name: str):
         if name not in self.publishers:
@@ -139,6 +140,16 @@ class GraphIo:
         for part, name in zip(messages.READING_PARTS, names):
             self.subscribe(name, lambda raw, part=part: feed(part, *messages.decode_reading_part(part, raw)))
         return feed
+
+    def exit_report(self) -> list[str]:
+        """What this node dropped (malformed messages, late / given-up / duplicate parts): said at
+        exit, never silent."""
+        lines = [f'{name}: {count} malformed message(s) dropped' for name, count in self.malformed.items()]
+        for name, assembler in self.assemblers.items():
+            if assembler.dropped:
+                lines.append(f'samples from {name.rsplit("/", 1)[0]}: {assembler.late} late, {assembler.given_up} '
+                             f'given up (incomplete), {assembler.duplicates} duplicate part(s) dropped')
+        return lines
 
     def requirements(self) -> list[tuple]:
         """(publisher, subscribers it needs) for the start-up handshake."""

@@ -34,7 +34,6 @@ number when SIGINT/SIGTERM stopped an unfinished run.
 from __future__ import annotations
 
 import collections
-import json
 import sys
 import time
 
@@ -44,12 +43,13 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
 from .. import contract, messages
+from ..core.rig import RUN_MODES
 from ..core.parameters import PlantParameters
 from ..core.plant import ActuatorFaults, EhraPlant
 from ..ros_common import LATCHED_READER_QOS, ParameterSpec, declare_parameters, request_shutdown, run_node
 from .graph_support import Announcer, GraphIo, declare_dataclass, declare_rig_parameters, steady_clock
 
-MODES = ('lockstep', 'realtime')
+MODES = RUN_MODES
 
 #: Exit status of a lockstep run stopped by the watchdog.
 WATCHDOG_EXIT_CODE = 5
@@ -128,10 +128,11 @@ class Plant(Node):
 
     # --- start-up -------------------------------------------------------------------
     def on_run_info(self, msg: String) -> None:
-        try:
-            self.announced.add(json.loads(msg.data).get('node'))
-        except (ValueError, AttributeError):
+        info = contract.parse_run_info(msg.data)
+        if info is None:
             self.get_logger().warning(f'ignoring malformed run info: {msg.data[:80]!r}')
+        else:
+            self.announced.add(info['node'])
 
     def try_start(self) -> None:
         if self.started:

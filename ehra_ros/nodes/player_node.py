@@ -55,7 +55,6 @@ replay-fdi` then fails its completeness check).
 """
 from __future__ import annotations
 
-import json
 import sys
 import time
 
@@ -207,10 +206,9 @@ class Player(Node):
 
     # --- start-up -------------------------------------------------------------------
     def on_run_info(self, msg: String) -> None:
-        try:
-            self.announced_nodes.add(json.loads(msg.data).get('node'))
-        except (ValueError, AttributeError):
-            pass
+        info = contract.parse_run_info(msg.data)
+        if info is not None:
+            self.announced_nodes.add(info['node'])
 
     def waiting_for(self) -> list[str]:
         missing = [f'node {n}' for n in sorted(self.awaited_nodes - self.announced_nodes)]
@@ -304,11 +302,8 @@ class Player(Node):
     def _is_excluded_run_info(self, raw: bytes) -> bool:
         if not self.excluded_run_info:
             return False
-        msg = _deserialize_string(raw)
-        try:
-            return json.loads(msg).get('node') in self.excluded_run_info
-        except (ValueError, AttributeError):
-            return False
+        info = contract.parse_run_info(_deserialize_string(raw))
+        return info is not None and info['node'] in self.excluded_run_info
 
     def stop(self, code: int) -> None:
         self.finished = True
