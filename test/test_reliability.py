@@ -73,6 +73,30 @@ class Rig:
             time.sleep(0.05)
         raise AssertionError('the graph did not start stepping:\n' + self.stderr)
 
+    def wait_sim_time(self, domain_id: int, sim_s: float, timeout_s: float = 60.0) -> None:
+        """Wait until the graph's /clock has reached ``sim_s`` (however slow the machine is)."""
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rosgraph_msgs.msg import Clock
+
+        from helpers import spin_until
+
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain_id)
+        node = rclpy.create_node('sim_time_probe', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        latest = [0.0]
+        node.create_subscription(Clock, contract.CLOCK,
+                                 lambda m: latest.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
+        try:
+            reached = spin_until(executor, lambda: latest[0] >= sim_s or self.process.poll() is not None, timeout_s)
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.shutdown(context=context)
+        assert reached and latest[0] >= sim_s, f'the graph reached only t = {latest[0]} s:\n{self.stderr}'
+
     def finish(self, timeout_s: float = 90.0) -> int:
         # Not communicate(): it would also read stderr, racing the reader thread for lines.
         self.stdout = self.process.stdout.read()
@@ -283,7 +307,8 @@ def test_sigkill_of_a_node_is_noticed_named_and_the_bag_closed(tmp_path, node):
     pytest.importorskip('rclpy')
     domain_id = pick_free_domain_id()
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
-    rig.wait_stepping(after_s=0.5)
+    rig.wait_stepping()
+    rig.wait_sim_time(domain_id, 0.2)
     os.kill(node_pid(domain_id, node), signal.SIGKILL)
     killed_at = time.monotonic()
     assert rig.finish() == 1, rig.stderr
@@ -302,7 +327,8 @@ def test_signal_to_a_node_stops_the_run_cleanly(tmp_path, node, sig):
     pytest.importorskip('rclpy')
     domain_id = pick_free_domain_id()
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
-    rig.wait_stepping(after_s=0.5)
+    rig.wait_stepping()
+    rig.wait_sim_time(domain_id, 0.2)
     os.kill(node_pid(domain_id, node), sig)
     assert rig.finish() == 1, rig.stderr
     if node == 'plant':

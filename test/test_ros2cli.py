@@ -15,17 +15,17 @@ By hand, the same steps::
     PATH="$PWD/.venv/bin:$PATH" bash -c 'source /tmp/ws/install/setup.bash && scripts/run_rig.sh ...'
 
 One realtime run of the graph (RUN_DURATION_S at CONTROL_PERIOD_S, on a ROS_DOMAIN_ID of its own
-in DOMAIN_IDS) is shared by the tests of this module, which run in file order: the ``ros2``
-calls while it runs, then ``test_run_completes_and_leaves_no_process`` waits for its end.  The
-topic names and types checked come from ehra_ros.contract.  Every ``ros2`` call has a timeout
-and uses ``--no-daemon`` (``topic hz`` never uses the daemon); the daemon is stopped anyway at
-the end and no process may be left on the domain.
+in DOMAIN_IDS) is shared by the module: once it steps, the ``cli`` fixture makes all the ``ros2``
+calls (at once) and each test checks one of their outputs; the last test waits for the run's
+end.  The topic names, types and fields checked come from
+ehra_ros.contract.  Every ``ros2`` call has a timeout and uses ``--no-daemon`` (``topic hz``
+never uses the daemon); the daemon is stopped anyway at the end and no process may be left on
+the domain.
 """
 from __future__ import annotations
 
 import os
 import re
-import shutil
 import signal
 import subprocess
 import time
@@ -52,14 +52,18 @@ NODES = (*contract.GRAPH_NODES, contract.RECORDER)
 #: Outside the 1..100 that conftest.ros_domain_id and run_rig.sh hand out: this module's run
 #: cannot meet the other tests' graphs (nor a developer's run_rig.sh) even when they run at once.
 DOMAIN_IDS = range(150, 201)
-CONTROL_PERIOD_S = 0.002
-#: Long enough for the ros2 calls below on a loaded 2-core machine (each takes 2-5 s there).
-RUN_DURATION_S = 40.0
+#: 200 Hz: the graph at 500 Hz takes most of a 2-core machine and starves the ros2 calls.
+CONTROL_PERIOD_S = 0.005
+#: Long enough for the ros2 calls on a loaded 2-core machine (one takes 2-10 s there).
+RUN_DURATION_S = 45.0
 #: One ros2 call; the run itself gets RUN_DURATION_S + RUN_MARGIN_S.
 CLI_TIMEOUT_S = 60.0
 RUN_MARGIN_S = 90.0
-HZ_LISTEN_S = 6.0
-#: ros2 topic hz may report less than 1/T on a noisy machine, not much more in realtime mode.
+#: `ros2 topic hz` prints a rate each second once messages flow: HZ_REPORTS of them (the last
+#: averages over all the messages it got), at most HZ_TIMEOUT_S after it started.
+HZ_REPORTS = 3
+HZ_TIMEOUT_S = 40.0
+#: ros2 topic hz may report less than 1/T on a noisy machine (realtime: not much more).
 HZ_MIN_FRACTION = 0.5
 
 
@@ -74,7 +78,18 @@ def _clean_env() -> dict:
 
 
 def _run(command, env, timeout, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run(command, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    """subprocess.run in a session of its own, as run_rig.sh starts the nodes: a timeout kills the
+    whole group, and (with the kernel's autogroup scheduling) the call gets a CPU share of its own
+    instead of splitting this session's among calls made at once."""
+    process = subprocess.Popen(command, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               stdin=subprocess.DEVNULL, text=True, start_new_session=True)
+    try:
+        stdout, stderr = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.communicate()
+        raise
+    return subprocess.CompletedProcess(command, process.returncode, stdout, stderr)
 
 
 def _works(command, env) -> bool:
@@ -239,58 +254,165 @@ def rig(ament_prefix, tmp_path_factory):
                 pass
 
 
-def _graph_nodes(rig) -> set:
-    result = rig.ros2('node', 'list', '--no-daemon', '--spin-time', '1.0')
+# --- the ros2 calls, while the graph runs -----------------------------------------------------
+# Mostly at once (threads, one ros2 process each, each in a session of its own): on a loaded
+# 2-core machine one call takes several seconds, most of it waiting for CPU and discovery, and
+# one after another they would outlast a run of reasonable length.
+def _node_list(rig) -> subprocess.CompletedProcess:
+    """`ros2 node list`, repeated until the whole graph is discovered (for 30 s at most)."""
+    expected = {f'/{name}' for name in NODES}
+    deadline = time.monotonic() + 30
+    while True:
+        result = rig.ros2('node', 'list', '--no-daemon', '--spin-time', '2.0')
+        if result.returncode != 0 or expected <= set(result.stdout.split()) or time.monotonic() > deadline:
+            return result
+
+
+def _topic_list(rig) -> subprocess.CompletedProcess:
+    """`ros2 topic list -t`, repeated (3 times at most) until every contract topic is listed."""
+    for _ in range(3):
+        result = rig.ros2('topic', 'list', '-t', '--no-daemon', '--spin-time', '2.0')
+        if result.returncode != 0 or all(t.name in result.stdout.split() for t in contract.TOPICS):
+            break
+    return result
+
+
+def _echo(topic_name):
+    """`ros2 topic echo --once` with the contract's type: it subscribes at once (without the type
+    it gives up if its first second of discovery has not seen the topic yet)."""
+    def call(rig):
+        return rig.ros2('topic', 'echo', '--once', '--no-daemon', '--timeout', '20', topic_name,
+                        contract.topic(topic_name).msgtype)
+    return call
+
+
+def _param_describe(rig):
+    return rig.ros2('param', 'describe', '/plant', 'control_period_s', '--no-daemon', '--timeout', '20')
+
+
+def _param_get_set_get(rig):
+    get = ('param', 'get', '/fault_injector', 'leakage.enabled', '--no-daemon', '--timeout', '20')
+    return (rig.ros2(*get),
+            rig.ros2('param', 'set', '/fault_injector', 'leakage.enabled', 'true', '--no-daemon', '--timeout', '20'),
+            rig.ros2(*get))
+
+
+def _topic_hz(rig) -> str:
+    """`ros2 topic hz` until it has printed HZ_REPORTS rates (or HZ_TIMEOUT_S), stopped with
+    SIGINT as by Ctrl-C: its output (stdout and stderr)."""
+    import threading
+
+    process = subprocess.Popen(['ros2', 'topic', 'hz', '--spin-time', '1.0', HZ_TOPIC], env=rig.env,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+                               start_new_session=True)
+    lines = []
+    reader = threading.Thread(target=lambda: lines.extend(process.stdout), daemon=True)
+    reader.start()
+    try:
+        deadline = time.monotonic() + HZ_TIMEOUT_S
+        while (time.monotonic() < deadline and process.poll() is None
+               and sum('average rate:' in line for line in lines) < HZ_REPORTS):
+            time.sleep(0.2)
+        process.send_signal(signal.SIGINT)
+        process.wait(timeout=20)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait(timeout=10)
+        reader.join(timeout=10)
+    return ''.join(lines)
+
+
+ECHOED = (contract.RAW_JOINT_STATE, contract.MEASURED_CHAMBER_1_PRESSURE)
+HZ_TOPIC = contract.VALVE_COMMAND
+#: Made at once, while two lanes make their calls one at a time (`node list` until the whole
+#: graph is seen; param get, set, get); `topic hz` follows the burst (its rate is the graph's,
+#: and many ros2 processes starting at once slow the graph and the reader down).
+PROBES = {'topic list': _topic_list, 'param describe': _param_describe,
+          **{f'echo {name}': _echo(name) for name in ECHOED}}
+LANES = {'node list': _node_list, 'param get/set/get': _param_get_set_get}
+
+
+@dataclass
+class CliResults:
+    results: dict          # probe name -> its result, or the exception it raised
+    seconds: dict          # probe name -> wall time [s]
+    graph_command_lines: list
+    still_running_after: dict   # probe name -> run_rig.sh was still running when it ended
+
+    def __getitem__(self, name):
+        result = self.results[name]
+        if isinstance(result, BaseException):
+            raise result
+        assert self.still_running_after[name], f'the run ended before `{name}` did (a machine too slow for ' \
+            f'RUN_DURATION_S = {RUN_DURATION_S}? wall times {self.seconds}); its result: {str(result)[-2000:]}'
+        return result
+
+
+@pytest.fixture(scope='module')
+def cli(rig) -> CliResults:
+    from concurrent.futures import ThreadPoolExecutor
+
+    command_lines = []
+    for pid in processes_on_domain(rig.domain_id):
+        try:
+            command_lines.append([w.decode() for w in Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0') if w])
+        except OSError:
+            continue
+    results, seconds, running = {}, {}, {}
+
+    def timed(name, probe):
+        start = time.monotonic()
+        try:
+            results[name] = probe(rig)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the test that reads it
+            results[name] = exc
+        seconds[name] = round(time.monotonic() - start, 1)
+        running[name] = rig.process.poll() is None
+
+    start = time.monotonic()
+    with ThreadPoolExecutor(max_workers=len(PROBES) + len(LANES)) as pool:
+        lanes = [pool.submit(timed, name, probe) for name, probe in LANES.items()]
+        for future in [pool.submit(timed, name, probe) for name, probe in PROBES.items()]:
+            future.result()
+        timed('topic hz', _topic_hz)
+        for future in lanes:
+            future.result()
+    print(f'\nros2 calls: {time.monotonic() - start:.1f} s in all; {seconds}')
+    return CliResults(results, seconds, command_lines, running)
+
+
+def _tail_of(results) -> str:
+    return '\n'.join(_tail(r) for r in (results if isinstance(results, tuple) else (results,)))
+
+
+def test_nodes_were_started_by_ros2_run_from_the_ament_prefix(rig, cli):
+    _, stderr = rig.output()
+    assert "ehra rig: nodes started as 'ros2 run ehra_ros <node>'" in stderr, stderr
+    assert f'parameters from {rig.prefix / "share" / "ehra_ros" / "config"}' in stderr, stderr
+    words = cli.graph_command_lines
+    for node in NODES:
+        # `ros2 run` itself (python .venv/bin/ros2 run ...), and the executable it started:
+        # the colcon-installed one, not .venv/bin/<node>
+        assert [str(VENV / 'bin' / 'ros2'), 'run', 'ehra_ros', node] in [w[1:5] for w in words], (node, words)
+        assert str(rig.prefix / 'lib' / 'ehra_ros' / node) in [w[1] for w in words if len(w) > 1], (node, words)
+
+
+def test_ros2_node_list_shows_the_graph(cli):
+    result = cli['node list']
     assert result.returncode == 0, _tail(result)
-    return {line.strip() for line in result.stdout.splitlines() if line.strip()}
+    assert set(result.stdout.split()) == {f'/{name}' for name in NODES}, result.stdout
 
 
-def _topics_and_types(rig) -> dict:
-    result = rig.ros2('topic', 'list', '-t', '--no-daemon', '--spin-time', '1.0')
+def test_ros2_topic_list_has_every_contract_topic_with_its_type(cli):
+    result = cli['topic list']
     assert result.returncode == 0, _tail(result)
     listed = {}
     for line in result.stdout.splitlines():
         match = re.fullmatch(r'(\S+) \[(.*)\]', line.strip())
         if match:
             listed[match.group(1)] = sorted(t.strip() for t in match.group(2).split(','))
-    return listed
-
-
-# --- while the graph runs -----------------------------------------------------------------
-def test_nodes_were_started_by_ros2_run_from_the_ament_prefix(rig):
-    _, stderr = rig.output()
-    assert "ehra rig: nodes started as 'ros2 run ehra_ros <node>'" in stderr, stderr
-    assert f'parameters from {rig.prefix / "share" / "ehra_ros" / "config"}' in stderr, stderr
-    command_lines = []
-    for pid in processes_on_domain(rig.domain_id):
-        try:
-            command_lines.append(Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0'))
-        except OSError:
-            continue
-    words = [[w.decode() for w in line if w] for line in command_lines]
-    for node in NODES:
-        # `ros2 run` itself, and the executable it started: the colcon-installed one
-        assert any(w[1:5] == [str(VENV / 'bin' / 'ros2'), 'run', 'ehra_ros', node] for w in words if len(w) > 4), \
-            (node, words)
-        assert any(len(w) > 1 and w[1] == str(rig.prefix / 'lib' / 'ehra_ros' / node) for w in words), (node, words)
-
-
-def test_ros2_node_list_shows_the_graph(rig):
-    expected = {f'/{name}' for name in NODES}
-    deadline = time.monotonic() + 20
-    nodes = _graph_nodes(rig)
-    while not expected <= nodes and time.monotonic() < deadline:
-        nodes = _graph_nodes(rig)
-    assert nodes == expected
-
-
-def test_ros2_topic_list_has_every_contract_topic_with_its_type(rig):
-    # requires the nodes converted to ehra_ros.contract (CONTRACT_VERSION 2)
     expected = {t.name: [t.msgtype] for t in contract.TOPICS}
-    for _ in range(3):   # discovery by a fresh participant on a loaded machine may need a second look
-        listed = _topics_and_types(rig)
-        if all(name in listed for name in expected):
-            break
     missing = sorted(set(expected) - set(listed))
     mistyped = {name: (listed[name], types) for name, types in expected.items()
                 if name in listed and listed[name] != types}
@@ -306,15 +428,14 @@ def _field(message: dict, dotted: str):
     return value
 
 
-@pytest.mark.parametrize('topic_name', [contract.RAW_JOINT_STATE, contract.MEASURED_CHAMBER_1_PRESSURE])
-def test_ros2_topic_echo_once_prints_a_stamped_sensor_reading(rig, topic_name):
-    # requires the nodes converted to ehra_ros.contract (JointState / FluidPressure readings)
-    topic = contract.topic(topic_name)
+@pytest.mark.parametrize('topic_name', ECHOED)
+def test_ros2_topic_echo_once_prints_a_stamped_sensor_reading(cli, topic_name):
     assert topic_name in (*contract.RAW_SENSOR_TOPICS, *contract.MEASURED_SENSOR_TOPICS)
-    result = rig.ros2('topic', 'echo', '--once', '--no-daemon', '--spin-time', '1.0', '--timeout', '15',
-                      topic_name)
+    topic = contract.topic(topic_name)
+    result = cli[f'echo {topic_name}']
     assert result.returncode == 0 and result.stdout.strip(), _tail(result)
     message = yaml.safe_load(result.stdout.split('\n---')[0])
+    assert set(message) == {name.split('.')[0] for name, _ in topic.fields}, message
     for name, meaning in topic.fields:
         value = _field(message, name)
         if name == 'header.stamp':
@@ -333,31 +454,20 @@ def test_ros2_topic_echo_once_prints_a_stamped_sensor_reading(rig, topic_name):
             assert all(isinstance(v, float) for v in value), (name, value)
         else:                                                  # FluidPressure: fluid_pressure, variance
             assert isinstance(value, float), (name, value)
-    assert set(message) == {name.split('.')[0] for name, _ in topic.fields}, message
 
 
-def test_ros2_topic_hz_of_a_step_topic_is_near_the_control_rate(rig):
-    topic_name = contract.VALVE_COMMAND
-    assert topic_name in contract.STEP_TOPICS
-    process = subprocess.Popen(['ros2', 'topic', 'hz', '--spin-time', '1.0', topic_name], env=rig.env,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        time.sleep(HZ_LISTEN_S)
-        process.send_signal(signal.SIGINT)
-        stdout, stderr = process.communicate(timeout=20)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait(timeout=10)
-    rates = [float(r) for r in re.findall(r'average rate: ([0-9.]+)', stdout)]
-    assert rates, (stdout, stderr)
+def test_ros2_topic_hz_of_a_step_topic_is_near_the_control_rate(cli):
+    assert HZ_TOPIC in contract.STEP_TOPICS
+    output = cli['topic hz']
+    rates = [float(r) for r in re.findall(r'average rate: ([0-9.]+)', output)]
+    assert len(rates) >= HZ_REPORTS, output
     # one-sided: the plant paces the run by the wall clock, a loaded machine only slows it down
-    assert rates[-1] >= HZ_MIN_FRACTION / CONTROL_PERIOD_S, stdout
+    assert rates[-1] >= HZ_MIN_FRACTION / CONTROL_PERIOD_S, output
 
 
-def test_ros2_param_describe_shows_the_rig_parameter(rig):
+def test_ros2_param_describe_shows_the_rig_parameter(cli):
     expected = next(p for p in contract.RIG_PARAMETERS if p.name == 'control_period_s')
-    result = rig.ros2('param', 'describe', '/plant', 'control_period_s', '--no-daemon', '--timeout', '15')
+    result = cli['param describe']
     assert result.returncode == 0, _tail(result)
     lines = [line.strip() for line in result.stdout.splitlines()]
     assert 'Parameter name: control_period_s' in lines, result.stdout
@@ -368,14 +478,11 @@ def test_ros2_param_describe_shows_the_rig_parameter(rig):
         float(values['Max value']) == expected.maximum, result.stdout
 
 
-def test_ros2_param_set_switches_a_fault_at_run_time(rig):
-    name = 'leakage.enabled'
-    result = rig.ros2('param', 'get', '/fault_injector', name, '--no-daemon', '--timeout', '15')
-    assert result.returncode == 0 and result.stdout.strip() == 'Boolean value is: False', _tail(result)
-    result = rig.ros2('param', 'set', '/fault_injector', name, 'true', '--no-daemon', '--timeout', '15')
-    assert result.returncode == 0 and result.stdout.strip() == 'Set parameter successful', _tail(result)
-    result = rig.ros2('param', 'get', '/fault_injector', name, '--no-daemon', '--timeout', '15')
-    assert result.returncode == 0 and result.stdout.strip() == 'Boolean value is: True', _tail(result)
+def test_ros2_param_set_switches_a_fault_at_run_time(rig, cli):
+    before, set_, after = results = cli['param get/set/get']
+    assert before.returncode == 0 and before.stdout.strip() == 'Boolean value is: False', _tail_of(results)
+    assert set_.returncode == 0 and set_.stdout.strip() == 'Set parameter successful', _tail_of(results)
+    assert after.returncode == 0 and after.stdout.strip() == 'Boolean value is: True', _tail_of(results)
     assert 'faults reconfigured: leakage.enabled=True' in (rig.logs / 'fault_injector.log').read_text()
 
 
