@@ -54,6 +54,7 @@ class RecordedRun:
     notes: list[str] = field(default_factory=list)
     contract_version: int = 1
     log_time_offsets_ns: dict[str, int] = field(default_factory=dict)  # topic -> max |log time - sample time|
+    present: dict[str, np.ndarray] = field(default_factory=dict)  # scalar step signal -> steps with a message
 
     @property
     def scenario(self) -> dict:
@@ -175,7 +176,7 @@ def read_bag(path: str | Path) -> RecordedRun:
     if recovered is not None:
         run.notes.append(f'bag was NOT closed cleanly: recovered by `ehra bag reindex` ({recovered})')
     if data:
-        run.series = _step_signals(data, _control_period_s(run_info, path) if run_info else None)
+        run.series, run.present = _step_signals(data, _control_period_s(run_info, path) if run_info else None)
     return run
 
 
@@ -191,8 +192,9 @@ def _contract_version(path: Path) -> int:
         return 1
 
 
-def _step_signals(data: dict[str, _TopicData], period_s: float | None) -> dict[str, np.ndarray]:
-    """Every step signal the bag has, as arrays indexed by the control step."""
+def _step_signals(data: dict[str, _TopicData], period_s: float | None) -> tuple[dict, dict]:
+    """Every step signal the bag has, as arrays indexed by the control step, and for the
+    scalar ones the steps that had a message."""
     if period_s is None:
         period_s = 1.0
     period_ns = period_s * 1e9
@@ -214,6 +216,12 @@ def _step_signals(data: dict[str, _TopicData], period_s: float | None) -> dict[s
         return out
 
     series: dict[str, np.ndarray] = {}
+    present: dict[str, np.ndarray] = {}
+
+    def mark(name: str, topic: str) -> None:
+        mask = np.zeros(steps, dtype=bool)
+        mask[list(columns[topic])] = True
+        present[name] = mask
 
     def joined(topics_: tuple[str, ...], reference: str | None) -> np.ndarray | None:
         """t, angle, velocity, P1, P2 (and q_d) from the reading messages of one stamp; t is NaN
@@ -251,14 +259,16 @@ def _step_signals(data: dict[str, _TopicData], period_s: float | None) -> dict[s
             series[name] = gather(topic, 1, lambda v, i=field_index: (v[i],))[:, 0]
         else:
             series[name] = gather(topic, 1)[:, 0]
+        mark(name, topic)
     for name, topic in ((FAULT_FLAG, contract.FAULT_FLAG), (FAULT_ESTIMATE, contract.FAULT_ESTIMATE)):
         if topic in columns:
             series[name] = gather(topic, 1)[:, 0]
+            mark(name, topic)
     for name, topic in ((TRUTH_FAULTS, contract.TRUTH_FAULTS), (CONTROLLER_STATE, contract.CONTROLLER_STATE),
                         (ACTUATOR_FAULTS, contract.ACTUATOR_FAULTS)):
         if topic in columns:
             series[name] = gather(topic, len(contract.LAYOUTS[topic]))
-    return series
+    return series, present
 
 
 def complete_steps(run: RecordedRun, signals: tuple[str, ...]) -> int:
@@ -272,21 +282,31 @@ def complete_steps(run: RecordedRun, signals: tuple[str, ...]) -> int:
 
 
 def run_metrics(run: RecordedRun) -> RunMetrics:
-    """The paper's metrics of a recorded run (same function as the in-process runner)."""
-    required = (TRUTH, TRUTH_FAULTS, COMMAND, FAULT_FLAG, FAULT_ESTIMATE)
-    missing = [t for t in required if t not in run.series]
+    """The paper's metrics of a recorded run (same function as the in-process runner).
+
+    The steps analysed are those with the true state and the true faults (the plant's and
+    the injector's record of what happened); a step whose command, flag or f_s_hat is
+    missing from the bag (a message the recorder lost, or a sample a realtime consumer gave
+    up) takes the previous step's value, as the plant holds a command, and a note says how
+    many were filled."""
+    truth_signals = (TRUTH, TRUTH_FAULTS)
+    filled_signals = (COMMAND, FAULT_FLAG, FAULT_ESTIMATE)
+    missing = [t for t in truth_signals + filled_signals if t not in run.series]
     if missing:
         raise BagError(f'bag {run.path} lacks the step signal(s) {", ".join(missing)}')
-    n = complete_steps(run, required)
-    longest = max(len(run.series[t]) for t in required)
-    if n < longest:
-        run.notes.append(f'steps after {n} lack messages (' + ', '.join(
-            f'{t}: {int(np.sum(~np.isnan(_first_column(run.series[t]))))}' for t in required)
-            + f'); analysing the first {n} steps')
+    n = complete_steps(run, truth_signals)
     expected = _expected_steps(run)
     if expected is not None and n < expected:
         run.notes.append(f'incomplete bag: only {n} of {expected} steps are complete (messages were lost '
                          f'while recording, or the run was cut short); metrics of the first {n}')
+    filled = {}
+    for name in filled_signals:
+        values, gaps = _hold_last(run.series[name][:n], run.present[name][:n])
+        if len(values) < n:
+            raise BagError(f'bag {run.path}: {name} ends at step {len(values)} of {n}')
+        filled[name] = values
+        if gaps:
+            run.notes.append(f'{name}: {gaps} step(s) without a message took the previous value')
     truth = run.series[TRUTH][:n]
     faults = run.series[TRUTH_FAULTS][:n]
     if np.abs(truth[:, 0] - faults[:, 0]).max(initial=0.0) > 1e-9:
@@ -294,10 +314,25 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
     onset = run.scenario.get('sensor_fault', {}).get('onset_s') if run.scenario.get('sensor_fault') else None
     return compute_metrics(
         time_s=truth[:, 0], true_angle_rad=truth[:, 1], reference_rad=truth[:, 5],
-        command_V=run.series[COMMAND][:n], fault_flag=run.series[FAULT_FLAG][:n] > 0.5,
-        fault_estimate_rad=run.series[FAULT_ESTIMATE][:n], true_sensor_fault_rad=faults[:, 1],
+        command_V=filled[COMMAND], fault_flag=filled[FAULT_FLAG] > 0.5,
+        fault_estimate_rad=filled[FAULT_ESTIMATE], true_sensor_fault_rad=faults[:, 1],
         sample_period_s=run.control_period_s, sensor_fault_onset_s=onset,
         scenario_name=str(run.scenario.get('name', '?')), controller=run.controller_type)
+
+
+def _hold_last(values: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, int]:
+    """``values`` with each step that had no message (``present`` false) after the first one
+    that had replaced by the previous step's value, and the number replaced."""
+    values = np.array(values, dtype=float)
+    gaps = ~present[:len(values)]
+    if not gaps.any():
+        return values, 0
+    index = np.where(gaps, 0, np.arange(len(values)))
+    np.maximum.accumulate(index, out=index)
+    held = values[index]
+    filled = gaps & present[index]
+    held[gaps & ~filled] = np.nan
+    return held, int(filled.sum())
 
 
 def _first_column(values: np.ndarray) -> np.ndarray:

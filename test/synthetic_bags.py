@@ -29,13 +29,16 @@ def qos(latched: bool = False) -> Qos:
 class BagBuilder:
     """Adds connections on first use and writes CDR messages stamped with the given ns."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, drop=()):
+        self.drop = set(drop)
         self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.set_custom_data(CONTRACT_VERSION_KEY, str(contract.CONTRACT_VERSION))
         self.writer.open()
         self.connections = {}
 
     def write(self, topic: str, msgtype: str, message, stamp_ns: int, latched: bool = False) -> None:
+        if (topic, round(stamp_ns / (PERIOD_S * 1e9))) in self.drop:
+            return
         if topic not in self.connections:
             msgdef, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
             self.connections[topic] = self.writer.add_connection(
@@ -126,9 +129,10 @@ def known_signals(step: int) -> dict:
     }
 
 
-def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2') -> Path:
-    """A bag as our recorder writes it, with the signals of ``known_signals``."""
-    bag = BagBuilder(path)
+def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2', drop=()) -> Path:
+    """A bag as our recorder writes it, with the signals of ``known_signals``; ``drop``: (topic, step)
+    pairs whose message is left out (a message the recorder lost)."""
+    bag = BagBuilder(path, drop)
     rig = {'control_period_s': PERIOD_S, 'scenario_file': f'{scenario}.yaml', 'duration_s': STEPS * PERIOD_S,
            'recording': True}
     infos = [

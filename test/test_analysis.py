@@ -30,6 +30,22 @@ def known_bags(tmp_path_factory):
             for controller in ('abtsmc', 'pidc')}
 
 
+def test_a_step_without_its_command_or_flag_takes_the_previous_value(tmp_path, known_bags):
+    """A lost message leaves a gap that is held, noted, and not shifted onto later steps."""
+    bag = known.write_known_run(tmp_path / 'gaps', 'pidc', drop=(
+        (contract.VALVE_COMMAND, 20), (contract.FAULT_FLAG, 150), (contract.FAULT_FLAG, 151)))
+    complete, gappy = read_bag(known_bags['pidc']), read_bag(bag)
+    metrics = run_metrics(gappy)
+    assert metrics.samples == known.STEPS                    # not cut at the first gap
+    assert metrics.detection_time_s == pytest.approx(1.52)   # flag held False over 1.50-1.51 s
+    assert run_metrics(complete).detection_time_s == pytest.approx(1.5)
+    command = gappy.series[bag_analysis.COMMAND]
+    assert math.isnan(command[20]) and not gappy.present[bag_analysis.COMMAND][20]
+    assert np.array_equal(np.delete(command, 20), np.delete(complete.series[bag_analysis.COMMAND], 20))
+    assert any('command_V: 1 step(s)' in note for note in gappy.notes)
+    assert any('fault_flag: 2 step(s)' in note for note in gappy.notes)
+
+
 def test_metrics_of_a_bag_with_known_content(known_bags):
     metrics = run_metrics(read_bag(known_bags['pidc']))
     assert metrics.case == 2 and metrics.controller == 'pidc'
