@@ -59,7 +59,8 @@ class Topic:
         consumers: graph nodes that subscribe to it (the recorder is implied when
             recording).
         qos: one of the QOS_* names.
-        rate: 'step' (exactly one message per control period), 'latched' or 'event'.
+        rate: 'step' (exactly one message per control period), 'clock' (every clock_period_s),
+            'latched' or 'event'.
         stamp: how a message's sample time is read (STAMP_* or 'after:<topic>').
         fields: (field, meaning with unit) in message order.
         description: one line.
@@ -145,9 +146,10 @@ CONTROLLER_STATE = f'{NAMESPACE}/controller/state'
 RUN_INFO = f'{NAMESPACE}/run_info'
 
 TOPICS: tuple[Topic, ...] = (
-    Topic(CLOCK, 'rosgraph_msgs/msg/Clock', 'plant', SIMULATION_NODES, QOS_STEP, 'step', STAMP_CLOCK,
-          (('clock', 'sim time of the current sample [s]'),), 'the simulation clock (the plant owns it)',
-          consumed_by_all=True),
+    Topic(CLOCK, 'rosgraph_msgs/msg/Clock', 'plant', SIMULATION_NODES, QOS_STEP, 'clock', STAMP_CLOCK,
+          (('clock', 'sim time of the current sample [s]'),),
+          "the simulation clock (the plant owns it), every clock_period_s of sim time (plant parameter, "
+          "10 ms) and at the run's end", consumed_by_all=True),
     *_RAW,
     Topic(REFERENCE, 'sensor_msgs/msg/JointState', 'plant', (), QOS_STEP, 'step', STAMP_HEADER,
           _joint_state_fields('[q_d] [rad]', '[dq_d/dt] [rad/s]'),

@@ -35,7 +35,7 @@ def test_every_topic_is_produced_and_consumed_by_nodes_of_the_graph():
     for entry in contract.TOPICS:
         assert entry.producer in nodes | {'*'}, entry.name
         assert set(entry.consumers) <= nodes, entry.name
-        assert entry.qos in ('step', 'latched', 'events') and entry.rate in ('step', 'latched', 'event')
+        assert entry.qos in ('step', 'latched', 'events') and entry.rate in ('step', 'clock', 'latched', 'event')
         assert entry.name == contract.CLOCK or contract.is_recorded(entry.name)
         if entry.stamped_after:
             leader = contract.topic(entry.stamped_after)

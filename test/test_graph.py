@@ -66,7 +66,8 @@ def test_graph_bag_counts_equal_the_steps(case1_graph_run):
     steps = 5000
     for topic in contract.STEP_TOPICS:
         assert recorded.counts[topic] == steps, topic
-    assert recorded.counts[contract.CLOCK] == steps + 1  # the final /clock marks the end of the run
+    clock_every = round(recorded.run_info['plant']['clock_period_s'] / recorded.control_period_s)
+    assert clock_every == 10 and recorded.counts[contract.CLOCK] == steps // clock_every + 1  # + the run's end
     assert set(recorded.run_info) == {'plant', 'fault_injector', 'fdi', 'controller'}
     assert recorded.scenario['name'] == 'case1'
 

@@ -1,7 +1,9 @@
 """plant node: the EHRA and servo-valve, owner of the simulation clock.
 
 Publishes the raw sensor readings of each sample (sensor_msgs, stamped with the sample
-time), /clock and the reference; subscribes to the valve command and the actuator-side
+time) and the reference, and /clock every ``clock_period_s`` of sim time (the samples carry
+their own stamps, so nobody needs /clock per step; each message costs every node with
+use_sim_time a callback) and at the end of the run; subscribes to the valve command and the actuator-side
 faults (ehra_ros.contract has the topics).
 
 lockstep (default): sample k is published, and the plant advances to k + 1 only when it
@@ -73,6 +75,9 @@ class Plant(Node):
             ParameterSpec('watchdog_wall_s', 2.0, 'lockstep: wall time without the command/faults of the '
                           'published sample before the valve is centred and the run stops [s]; 0 = off',
                           0.0, 3600.0),
+            ParameterSpec('clock_period_s', 0.01, 'sim time between /clock messages [s] (rounded to whole control '
+                          'periods; the samples carry their own stamps); 0 = every control period',
+                          0.0, 10.0),
             ParameterSpec('watchdog_sim_s', 0.05, 'realtime: sim time without a valve command before 0 V is '
                           'applied [s]; 0 = off', 0.0, 3600.0),
         ])
@@ -99,6 +104,7 @@ class Plant(Node):
         self.raw_pubs = [self.io.publishers[name] for name in contract.RAW_SENSOR_TOPICS]
         self.reference_pub = self.io.publishers[contract.REFERENCE]
         self.clock = Clock()
+        self.clock_every = max(1, round(settings['clock_period_s'] / period))
         self.displacement_m3_rad = params.displacement_m3_rad
         # Lockstep: the command and the actuator faults of the published sample, by stamp.
         self.inputs = messages.StepAssembler(('command', 'faults'))
@@ -122,7 +128,8 @@ class Plant(Node):
         self.start_timer = self.create_timer(0.02, self.try_start, clock=steady_clock())
         self.real_time_factor = settings['real_time_factor']
         self.announcer = Announcer(self, self.rig, [], {'plant': params, 'mode': self.mode,
-                                                        'real_time_factor': self.real_time_factor})
+                                                        'real_time_factor': self.real_time_factor,
+                                                        'clock_period_s': self.clock_every * period})
         self.get_logger().info(f'plant ready: {self.mode}, T = {period} s, {self.steps} steps, '
                                f'scenario {self.rig.scenario.name}')
 
@@ -174,8 +181,9 @@ class Plant(Node):
                 self.sent_wall_s.popitem(last=False)
             for publisher, raw in zip(self.raw_pubs, messages.encode_readings(sample, self.displacement_m3_rad)):
                 publisher.publish(raw)
-        self.clock.clock.sec, self.clock.clock.nanosec = divmod(stamp, 1_000_000_000)
-        self.clock_pub.publish(self.clock)
+        if not running or self.plant.step_index % self.clock_every == 0:  # and always the last one
+            self.clock.clock.sec, self.clock.clock.nanosec = divmod(stamp, 1_000_000_000)
+            self.clock_pub.publish(self.clock)
         if running:
             reference = self.reference(t)
             self.reference_pub.publish(messages.encode_joint_position(t, reference[0], reference[1]))
@@ -277,7 +285,7 @@ class Plant(Node):
         status = DiagnosticStatus(level=level, name=WATCHDOG_STATUS_NAME, message=message, hardware_id='ehra_plant',
                                   values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
         array = DiagnosticArray(status=[status])
-        array.header.stamp = self.clock.clock
+        array.header.stamp.sec, array.header.stamp.nanosec = contract.seconds_to_stamp(self.plant.time_s)
         array.header.frame_id = contract.FRAME_ID
         self.diagnostics_pub.publish(array)
 
