@@ -151,9 +151,10 @@ TOPICS: tuple[Topic, ...] = (
           "the simulation clock (the plant owns it), every clock_period_s of sim time (plant parameter, "
           "10 ms) and at the run's end", consumed_by_all=True),
     *_RAW,
-    Topic(REFERENCE, 'sensor_msgs/msg/JointState', 'plant', (), QOS_STEP, 'step', STAMP_HEADER,
+    Topic(REFERENCE, 'sensor_msgs/msg/JointState', 'plant', ('controller',), QOS_STEP, 'step', STAMP_HEADER,
           _joint_state_fields('[q_d] [rad]', '[dq_d/dt] [rad/s]'),
-          "the scenario's reference trajectory at the sample time"),
+          "the scenario's reference trajectory at the sample time, published with the sample's readings "
+          '(pair it by stamp)'),
     *_MEASURED,
     Topic(ACTUATOR_FAULTS, 'std_msgs/msg/Float64MultiArray', 'fault_injector', ('plant',), QOS_STEP, 'step',
           STAMP_FIRST_FIELD, _array_fields(ACTUATOR_FAULT_FIELDS),
@@ -178,8 +179,9 @@ TOPICS: tuple[Topic, ...] = (
           STAMP_FIRST_FIELD, _array_fields(CONTROLLER_STATE_FIELDS),
           "the controller's internal signals (x_bar_1, q_d, d_hat, f_a_hat, flag, input valid)"),
     Topic(RUN_INFO, 'std_msgs/msg/String', '*', ('plant',), QOS_LATCHED, 'latched', STAMP_NONE,
-          (('data', "JSON: the node's name, parameters, scenario, design report"),),
-          "every node's start-up announcement (published once its publishers are matched)"),
+          (('data', 'JSON announcement: required `node` (role), `name` (label), `contract_version`; '
+                    'ours add their parameters, scenario, design report'),),
+          "every node's start-up announcement (published once its publishers are matched; the join protocol)"),
     Topic(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', '*', (), QOS_EVENTS, 'event', STAMP_HEADER,
           (('header.stamp', 'sim time of the event [s]'), ('status', 'watchdog, controller input states')),
           'watchdog and input-validity events (plant, controller)'),
@@ -217,6 +219,87 @@ def subscriber_count(name: str, recording: bool, use_sim_time: bool = True) -> i
 def is_recorded(name: str) -> bool:
     """The recorder takes everything under /ehra plus /clock and /diagnostics."""
     return name == NAMESPACE or name.startswith(NAMESPACE + '/') or name in (CLOCK, DIAGNOSTICS)
+
+
+# --- the join protocol: the announcement on RUN_INFO ------------------------------------
+#: Roles a user's node may take instead of ours (`run_rig.sh --external ROLE`).
+EXTERNAL_ROLES = ('controller', 'fdi')
+#: Roles that announce themselves (the plant waits for SIMULATION_NODES).
+ANNOUNCING_ROLES = GRAPH_NODES
+#: The label our FDI announces (the controller announces its type: abtsmc, pidc, ...).
+BUILT_IN_FDI_NAME = 'nuio'
+#: A label: letters, digits, '_', '-', '.' (it names figure files and table rows).
+NAME_PATTERN = r'^[A-Za-z0-9_.-]{1,40}$'
+
+#: The announcement every node publishes once (latched) on RUN_INFO, as a JSON Schema
+#: (draft 2020-12) document; :func:`validate_announcement` checks the same rules without a
+#: jsonschema dependency.  Further fields are free (ours add their parameters).
+ANNOUNCEMENT_SCHEMA = {
+    '$schema': 'https://json-schema.org/draft/2020-12/schema',
+    '$id': 'ehra_ros/run_info/announcement',
+    'title': f'{RUN_INFO} announcement (std_msgs/String data, JSON object)',
+    'type': 'object',
+    'required': ['node', 'name', 'contract_version'],
+    'properties': {
+        'node': {'enum': list(ANNOUNCING_ROLES),
+                 'description': 'the role the node plays in the graph (its outputs are those the contract '
+                                'table lists for this producer)'},
+        'name': {'type': 'string', 'pattern': NAME_PATTERN,
+                 'description': "the label of the node's method in the analysis (e.g. 'my_pid'); ours: "
+                                'the controller type, \'nuio\' for the FDI, the node name otherwise'},
+        'contract_version': {'const': CONTRACT_VERSION,
+                             'description': 'the contract the node was written against'},
+        'rig': {'type': 'object', 'description': 'optional: the rig parameters the node runs with; '
+                                                 'control_period_s, if given, must be the rig\'s',
+                'properties': {'control_period_s': {'type': 'number', 'exclusiveMinimum': 0}}},
+    },
+}
+
+
+def validate_announcement(info, control_period_s: float | None = None) -> list[str]:
+    """What is wrong with an announcement (a parsed JSON value) by ANNOUNCEMENT_SCHEMA, one
+    short text per problem; [] when it is valid.  With ``control_period_s``, an announced
+    rig.control_period_s must equal it."""
+    import re
+
+    if not isinstance(info, dict):
+        return [f'not a JSON object but {type(info).__name__}']
+    errors = []
+    for key in ANNOUNCEMENT_SCHEMA['required']:
+        if key not in info:
+            errors.append(f"missing field '{key}'")
+    node = info.get('node')
+    if 'node' in info and node not in ANNOUNCING_ROLES:
+        errors.append(f"'node' is {node!r}, expected one of {', '.join(ANNOUNCING_ROLES)}")
+    name = info.get('name')
+    if 'name' in info and not (isinstance(name, str) and re.match(NAME_PATTERN, name)):
+        errors.append(f"'name' is {name!r}, expected 1-40 characters of letters, digits, '_', '-', '.'")
+    version = info.get('contract_version')
+    if 'contract_version' in info and (type(version) is not int or version != CONTRACT_VERSION):
+        errors.append(f"'contract_version' is {version!r}, this rig runs contract {CONTRACT_VERSION}")
+    rig = info.get('rig')
+    if rig is not None:
+        period = rig.get('control_period_s') if isinstance(rig, dict) else None
+        if not isinstance(rig, dict):
+            errors.append("'rig' is not a JSON object")
+        elif period is not None and (not isinstance(period, (int, float)) or isinstance(period, bool) or period <= 0):
+            errors.append(f"'rig.control_period_s' is {period!r}, expected a positive number")
+        elif period is not None and control_period_s is not None and abs(period - control_period_s) > 1e-12:
+            errors.append(f"'rig.control_period_s' is {period!r} s, the rig runs at {control_period_s!r} s")
+    return errors
+
+
+def read_announcement(text: str, control_period_s: float | None = None) -> tuple[dict | None, list[str]]:
+    """(the announcement as a dict or None when it is no JSON object, its problems) of a
+    RUN_INFO message's text."""
+    import json
+
+    try:
+        info = json.loads(text)
+    except (ValueError, TypeError) as error:
+        return None, [f'not JSON ({error})']
+    errors = validate_announcement(info, control_period_s)
+    return (info if isinstance(info, dict) else None), errors
 
 
 def parse_run_info(text: str) -> dict | None:

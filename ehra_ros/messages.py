@@ -99,6 +99,12 @@ def decode_joint_position(raw: bytes) -> tuple[int, float]:
     return msg.stamp_ns, msg.value(contract.VANE_JOINT, 'position')
 
 
+def decode_reference(raw: bytes) -> tuple[int, tuple[float, float]]:
+    """(stamp [ns], (q_d [rad], dq_d [rad/s])) of a /ehra/reference message."""
+    msg = cdr.decode_joint_state(raw)
+    return msg.stamp_ns, (msg.value(contract.VANE_JOINT, 'position'), msg.value(contract.VANE_JOINT, 'velocity'))
+
+
 class LayoutCodec:
     """A Float64MultiArray topic of the contract (labelled fields, sample time first)."""
 

@@ -1,9 +1,11 @@
 """controller node: ABTSMC (default), TSMC, PIDC, PID or flow_ftc from ehra_ros.core.controllers.
 
-Pairs each measured sample (its three reading messages) with the FDI's estimated angle of
-the same stamp and the fault flag published right after that estimate (ehra_ros.contract,
-ehra_ros.messages), forms x_bar_1 of eq 23 and publishes the valve command [V] stamped
-with the sample's time (sensor_msgs/JointState, effort) and its internal estimates.
+Pairs each measured sample (its three reading messages) with the reference of the same
+stamp, the FDI's estimated angle of the same stamp and the fault flag published right after
+that estimate (ehra_ros.contract, ehra_ros.messages), forms x_bar_1 of eq 23 and publishes
+the valve command [V] stamped with the sample's time (sensor_msgs/JointState, effort) and
+its internal estimates.  q_d and dq_d come from the reference message; the higher
+derivatives the backstepping needs from the same scenario's analytic reference.
 
 Bad data: a NaN/inf input the controller reads (sensor read-out, FDI estimate; flow_ftc reads no
 angle channel) never reaches the valve: the
@@ -51,11 +53,14 @@ class Controller(Node):
         self.diagnostics_pub = self.io.publisher(contract.DIAGNOSTICS)
         # The flag (headerless) belongs to the estimated angle published just before it.
         self.fdi_pairing = messages.OrderedPairing()
-        self.feed = self.io.subscribe_readings(contract.MEASURED_SENSOR_TOPICS, self.compute, extra_parts=('fdi',))
+        self.feed = self.io.subscribe_readings(contract.MEASURED_SENSOR_TOPICS, self.compute,
+                                               extra_parts=('fdi', 'reference'))
         self.io.subscribe(contract.ESTIMATED_ANGLE, self.on_angle)
         self.io.subscribe(contract.FAULT_FLAG, self.on_flag)
+        self.io.subscribe(contract.REFERENCE, lambda raw: self.feed('reference', *messages.decode_reference(raw)))
         self.input_valid = True
-        self.announcer = Announcer(self, self.rig, self.io.requirements(), {'controller': config})
+        self.announcer = Announcer(self, self.rig, self.io.requirements(), {'controller': config},
+                                   name=config.controller_type)
 
     def on_angle(self, raw: bytes) -> None:
         self.feed_fdi(self.fdi_pairing.add_stamp(*messages.decode_joint_position(raw)))
@@ -72,7 +77,7 @@ class Controller(Node):
         estimate, detected = parts['fdi']
         fdi = FdiOutput(sample.time_s, estimate, float('nan'), detected,
                         estimate if detected else sample.angle_rad, True)
-        reference = self.reference(sample.time_s)
+        reference = (*parts['reference'], *self.reference(sample.time_s)[2:])
         u = self.controller.compute(sample, fdi, reference)
         self.command_pub.publish(messages.encode_command(sample.time_s, u))
         self.state_pub.publish(self.state_encode([sample.time_s, fdi.selected_angle_rad, reference[0],

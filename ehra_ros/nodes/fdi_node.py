@@ -37,7 +37,7 @@ class Fdi(Node):
         self.detected = False
         self.announcer = Announcer(self, self.rig, self.io.requirements(), {
             'fdi': fdi_params, 'nuio_design': design_params, 'model': model, 'design_report': design.report,
-            'L': design.L.tolist(), 'N': design.N.tolist(), 'M': design.M.tolist()})
+            'L': design.L.tolist(), 'N': design.N.tolist(), 'M': design.M.tolist()}, name=contract.BUILT_IN_FDI_NAME)
 
     def step(self, time_s: float, parts: dict) -> None:
         sample = messages.sample_of(time_s, parts)

@@ -165,13 +165,17 @@ class GraphIo:
 
 
 class Announcer:
-    """Publishes this node's run info (latched) once its publishers are matched."""
+    """Publishes this node's run info (latched) once its publishers are matched: the
+    announcement of the contract's join protocol (contract.ANNOUNCEMENT_SCHEMA: role = the
+    node name, ``name`` = the label of its method, default the node name) plus ``run_info``."""
 
-    def __init__(self, node, rig: RigSettings, requirements: list[tuple], run_info: dict, on_ready=None):
+    def __init__(self, node, rig: RigSettings, requirements: list[tuple], run_info: dict, on_ready=None,
+                 name: str | None = None):
         self.node = node
         self.requirements = requirements  # (publisher, minimum subscriber count)
         self.publisher = node.create_publisher(String, contract.RUN_INFO, LATCHED_QOS)
-        self.run_info = dict(run_info, node=node.get_name(), rig={
+        self.run_info = dict(run_info, node=node.get_name(), name=name or node.get_name(),
+                             contract_version=contract.CONTRACT_VERSION, rig={
             'control_period_s': rig.control_period_s, 'scenario_file': rig.scenario_path,
             'duration_s': rig.scenario.duration_s, 'recording': rig.recording})
         self.on_ready = on_ready

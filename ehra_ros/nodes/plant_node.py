@@ -80,6 +80,8 @@ class Plant(Node):
                           0.0, 10.0),
             ParameterSpec('watchdog_sim_s', 0.05, 'realtime: sim time without a valve command before 0 V is '
                           'applied [s]; 0 = off', 0.0, 3600.0),
+            ParameterSpec('external_nodes', [''], 'roles played by a user\'s node (controller, fdi): named as '
+                          'external in the start-up messages'),
         ])
         if settings['mode'] not in MODES:
             raise ValueError(f'parameter mode = {settings["mode"]!r}: allowed {", ".join(MODES)}')
@@ -118,7 +120,12 @@ class Plant(Node):
         self.io.subscribe(contract.VALVE_COMMAND, self.on_command)
         self.io.subscribe(contract.ACTUATOR_FAULTS, self.on_actuator_faults)
 
-        self.announced = set()
+        self.announced = {}      # role -> its (valid) announcement
+        self.rejected = []       # run info texts that are no announcement of a role (foreign)
+        self.external = [n for n in settings['external_nodes'] if n]
+        unknown = [n for n in self.external if n not in contract.EXTERNAL_ROLES]
+        if unknown:
+            raise ValueError(f'parameter external_nodes = {unknown}: allowed {", ".join(contract.EXTERNAL_ROLES)}')
         self.create_subscription(String, contract.RUN_INFO, self.on_run_info, LATCHED_READER_QOS)
         # Every node runs with use_sim_time (the plant included), so /clock is matched when
         # all of them and the recorder subscribe to it.
@@ -135,21 +142,42 @@ class Plant(Node):
 
     # --- start-up -------------------------------------------------------------------
     def on_run_info(self, msg: String) -> None:
-        info = contract.parse_run_info(msg.data)
-        if info is None:
-            self.get_logger().warning(f'ignoring malformed run info: {msg.data[:80]!r}')
-        else:
-            self.announced.add(info['node'])
+        """Validate an announcement (contract.validate_announcement); an invalid one of a role
+        the plant waits for ends the start-up at once with one line naming the problem."""
+        info, errors = contract.read_announcement(msg.data, self.rig.control_period_s)
+        role = info.get('node') if info is not None else None
+        if not errors:
+            previous = self.announced.get(role)
+            if previous is not None and previous['name'] != info['name'] and role in contract.SIMULATION_NODES:
+                self.get_logger().error(f"two nodes announced the role {role}: '{previous['name']}' and "
+                                        f"'{info['name']}' (external {role}: start the rig with --external {role})")
+            self.announced[role] = info
+            if role in self.external:
+                self.get_logger().info(f"external {role} joined: '{info['name']}'")
+            return
+        if self.started or role not in contract.SIMULATION_NODES:
+            self.rejected.append(msg.data[:80])
+            self.get_logger().warning(f'ignoring a run info that is no valid announcement ({"; ".join(errors)}): '
+                                      f'{msg.data[:80]!r}')
+            return
+        if self.exit_code is None:
+            self.get_logger().error(f'start-up failed: the {self.role_text(role)} announced itself on '
+                                    f'{contract.RUN_INFO} with an invalid announcement: {"; ".join(errors)} '
+                                    f'(schema: `ehra contract --schema`)')
+            self.finish(3)
+
+    def role_text(self, role: str) -> str:
+        return f'external {role}' if role in self.external else role
 
     def try_start(self) -> None:
-        if self.started:
+        if self.started or self.exit_code is not None:
             return
         missing = [n for n in contract.SIMULATION_NODES if n not in self.announced]
-        unmatched = [pub.topic_name for pub, need in self.own_requirements if pub.get_subscription_count() < need]
+        unmatched = [(pub.topic_name, pub.get_subscription_count(), need)
+                     for pub, need in self.own_requirements if pub.get_subscription_count() < need]
         if missing or unmatched:
             if time.monotonic() > self._start_wall_deadline:
-                self.get_logger().error(f'start-up timed out: waiting for nodes {missing} '
-                                        f'and subscribers on {unmatched}')
+                self.get_logger().error('start-up timed out: ' + self.waiting_text(missing, unmatched))
                 self.finish(3)
             return
         self.started = True
@@ -166,6 +194,20 @@ class Plant(Node):
             period = self.rig.control_period_s / self.real_time_factor
             self.publish_sample()
             self.step_timer = self.create_timer(period, self.realtime_step, clock=steady_clock())
+
+    def waiting_text(self, missing: list[str], unmatched: list[tuple]) -> str:
+        parts = []
+        if missing:
+            parts.append('no announcement on ' + contract.RUN_INFO + ' from the ' +
+                         ', '.join(self.role_text(n) for n in missing))
+        for name, count, need in unmatched:
+            entry = contract.topic(name)
+            consumers = ['every node (use_sim_time)'] if entry.consumed_by_all else list(entry.consumers)
+            parts.append(f'{name} has {count} of {need} subscribers ({", ".join(consumers)}'
+                         f'{", recorder" if self.rig.recording else ""})')
+        if self.rejected:
+            parts.append(f'{len(self.rejected)} run info message(s) ignored, e.g. {self.rejected[0]!r}')
+        return '; '.join(parts)
 
     # --- stepping -------------------------------------------------------------------
     def publish_sample(self) -> None:
