@@ -61,8 +61,28 @@ class RecordedRun:
         return self.run_info.get('fault_injector', {}).get('scenario', {})
 
     @property
+    def controller_name(self) -> str:
+        """The controller's announced name (ours: its type); bags before the join protocol:
+        the type from its parameters."""
+        info = self.run_info.get('controller', {})
+        return str(info.get('name') or info.get('controller', {}).get('controller_type', '?'))
+
+    @property
+    def fdi_name(self) -> str:
+        """The FDI's announced name (ours: 'nuio', also for bags before the join protocol)."""
+        info = self.run_info.get('fdi', {})
+        return str(info.get('name') or contract.BUILT_IN_FDI_NAME)
+
+    def is_external(self, role: str) -> bool:
+        """True when the node of ``role`` was not one of ours (it announced no parameters of ours)."""
+        info = self.run_info.get(role)
+        return info is not None and role not in info
+
+    @property
     def controller_type(self) -> str:
-        return self.run_info.get('controller', {}).get('controller', {}).get('controller_type', '?')
+        """The run's label: the controller's name, '+<fdi name>' when the FDI is not ours."""
+        fdi = self.fdi_name
+        return self.controller_name + ('' if fdi == contract.BUILT_IN_FDI_NAME else f'+{fdi}')
 
     @property
     def control_period_s(self) -> float:
@@ -71,8 +91,9 @@ class RecordedRun:
 
 def _control_period_s(run_info: dict, path) -> float:
     for info in run_info.values():
-        if 'rig' in info:
-            return float(info['rig']['control_period_s'])
+        rig = info.get('rig')
+        if isinstance(rig, dict) and 'control_period_s' in rig:
+            return float(rig['control_period_s'])
     raise BagError(f'bag {path} holds no run info with the control period')
 
 
@@ -408,3 +429,39 @@ def detection_threshold_deg(run: RecordedRun) -> float | None:
     """chi of eq 23 [deg] as the recorded fdi node announced it."""
     value = run.run_info.get('fdi', {}).get('fdi', {}).get('threshold_deg')
     return None if value is None else float(value)
+
+
+def compare_table(runs: list[tuple[RecordedRun, RunMetrics]]) -> str:
+    """One table over runs of different controllers and FDIs, built-in and external (the
+    announced names), with the paper's L2 beside ours where the paper has the method, and a
+    line with the paper's figures of each case in the table."""
+    from .core.metrics import PAPER_L2_DEG
+
+    def who(run: RecordedRun, role: str, name: str) -> str:
+        return f'{name} ({"external" if run.is_external(role) else "ours"})'
+
+    def number(value, spec: str = '.4g') -> str:
+        return '-' if value is None else format(value, spec)
+
+    header = ('case', 'run', 'controller', 'fdi', 'L2 [deg]', 'paper', 'L2/paper', 'IAE [deg s]', 'detect [s]',
+              'false al.', 'max|u| [V]', 'samples', 'bag')
+    rows = []
+    for run, m in runs:
+        paper = m.paper_l2_error_deg
+        rows.append((number(m.case, 'd'), run.controller_type, who(run, 'controller', run.controller_name),
+                     who(run, 'fdi', run.fdi_name), number(m.l2_error_deg), number(paper, '.2f'),
+                     number(None if not paper else m.l2_error_deg / paper, '.2f'), number(m.iae_deg_s, '.3f'),
+                     number(m.detection_time_s, '.3f') if m.detection_time_s is not None else 'never',
+                     str(m.false_alarms_before_onset), number(m.max_abs_command_V, '.2f'), str(m.samples),
+                     run.path.name))
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
+    left = {1, 2, 3, 12}
+
+    def line(cells) -> str:
+        return '  '.join(c.ljust(w) if i in left else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+
+    lines = [line(header), '-' * len(line(header)), *(line(r) for r in rows)]
+    for case in sorted({m.case for _, m in runs if m.case in PAPER_L2_DEG}):
+        lines.append(f'paper, case {case} (L2 [deg]): ' + ', '.join(
+            f'{name.upper()} {value:g}' for name, value in PAPER_L2_DEG[case].items()))
+    return '\n'.join(lines)

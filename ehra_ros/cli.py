@@ -3,8 +3,8 @@
     ehra sim --case 3 --controller abtsmc [--control-period 0.001] [--json]
     ehra sim --table [--json]
     ehra nuio [--json]
-    ehra contract [--update-readme]
-    ehra analyze BAG... [--json] [--figures DIR]
+    ehra contract [--update-readme | --schema]
+    ehra analyze BAG... [--json | --compare] [--figures DIR]
     ehra replay-fdi BAG OUT_BAG [--threshold-deg X] [-p NAME:=VALUE ...]
     ehra topic list [-t] [-v] | echo TOPIC [--once] | hz TOPIC [--window N] [--clock wall|sim]
     ehra bag reindex BAG
@@ -68,6 +68,9 @@ def cmd_sim(args) -> int:
 def cmd_contract(args) -> int:
     from . import contract
 
+    if args.schema:
+        print(json.dumps(contract.ANNOUNCEMENT_SCHEMA, indent=2))
+        return 0
     table = contract.markdown_table()
     print(table)
     if args.update_readme:
@@ -128,7 +131,13 @@ def cmd_analyze(args) -> int:
     runs.sort(key=lambda entry: table_order(entry[2]))
     rows = [m for _, _, m in runs]
     if args.json:
-        print(json.dumps([dict(m.to_dict(), bag=p) for p, _, m in runs], indent=1))
+        print(json.dumps([dict(m.to_dict(), bag=p, controller_name=r.controller_name, fdi_name=r.fdi_name,
+                               external=[role for role in ('controller', 'fdi') if r.is_external(role)])
+                          for p, r, m in runs], indent=1))
+    elif rows and args.compare:
+        from .bag_analysis import compare_table
+
+        print(compare_table([(run, m) for _, run, m in runs]))
     elif rows:
         print(format_table(rows))
         print()
@@ -185,7 +194,7 @@ def cmd_replay_fdi(args) -> int:
         print(f'ehra replay-fdi: error: {exc}', file=sys.stderr)
         return 1
     print(f'bag: {args.out}')
-    return cmd_analyze(argparse.Namespace(bags=[args.out], json=False, figures=None))
+    return cmd_analyze(argparse.Namespace(bags=[args.out], json=False, figures=None, compare=False))
 
 
 def cmd_bag_reindex(args) -> int:
@@ -295,15 +304,22 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.set_defaults(func=cmd_sweep)
     contract_parser = sub.add_parser('contract', help="the graph's topics: type, producer, consumers, stamp, fields")
     contract_parser.add_argument('--update-readme', action='store_true', help="rewrite the README's topic table")
+    contract_parser.add_argument('--schema', action='store_true',
+                                 help='print the JSON Schema of the announcement on /ehra/run_info (join protocol)')
     contract_parser.set_defaults(func=cmd_contract)
     nuio = sub.add_parser('nuio', help='design the NUIO (rank test, LMIs) and compare with the paper')
     nuio.add_argument('--json', action='store_true')
     nuio.set_defaults(func=cmd_nuio)
     analyze = sub.add_parser('analyze', help='metrics of recorded bags')
     analyze.add_argument('bags', nargs='+', metavar='BAG')
-    analyze.add_argument('--json', action='store_true', help='JSON list, field names as `ehra sim --json` + bag')
+    analyze.add_argument('--json', action='store_true',
+                         help='JSON list, field names as `ehra sim --json` + bag, controller_name, fdi_name, external')
     analyze.add_argument('--figures', metavar='DIR', default=None,
-                         help='write the paper\'s Figs. 3-7 equivalents as PNG files into DIR')
+                         help='write the paper\'s Figs. 3-7 equivalents as PNG files into DIR (bags of one case '
+                              'with 2+ controllers: their overlay, Figs. 4-6)')
+    analyze.add_argument('--compare', action='store_true',
+                         help='one table over bags of different controllers/FDIs, built-in and external (by the '
+                              'names they announced), beside the paper\'s numbers')
     analyze.set_defaults(func=cmd_analyze)
     replay = sub.add_parser('replay-fdi', help='re-run a fresh fdi node on the measured sensors of a bag')
     replay.add_argument('bag', metavar='BAG', help='recorded run')
