@@ -4,6 +4,7 @@
 #   scripts/run_rig.sh [--case 1|2|3 | --scenario NAME|FILE] [--controller abtsmc|tsmc|pidc|pid|flow_ftc]
 #                      [--duration S] [--mode lockstep|realtime] [--control-period S]
 #                      [--config DIR] [--bag DIR] [--no-record]
+#                      [--external controller|fdi]... [--startup-timeout S]
 #
 # Each node is started with `ros2 run ehra_ros <node> --ros-args --params-file ...` where
 # ros2 and a built ehra_ros exist (apt ROS 2 Jazzy + colcon build), else with the same
@@ -13,13 +14,20 @@
 # replaces the parameter files of config/ (rig, plant, fdi, controller .yaml).  The bag
 # directory must not exist (its parent is created); node logs go to <bag>.logs/.
 # --no-record runs without the recorder (benchmarks).
+# --external ROLE (controller or fdi; repeat it, or 'controller,fdi', for both): do not start
+# our node of that role; the rig waits (--startup-timeout, default 30 s) for a user's node
+# to join by the contract's join protocol (README, "Bring your own node") on the printed
+# ROS_DOMAIN_ID.  The script never starts, signals or stops an external node: it should
+# end by itself when the run ends (/clock reaches the run's duration, or the plant's /clock
+# publisher is gone), else the user stops it; the recorder waits up to 20 s for it.
 # Exit status: 0 run complete and bag closed; 2 invalid input (one error line, nothing
 # written); 1 a node failed, died or was stopped during the run (named on stderr; the
 # others are stopped cleanly and the bag is closed); 130 the script got SIGINT/SIGTERM.
 set -uo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-CASE=3 CONTROLLER=abtsmc DURATION="" MODE=lockstep PERIOD="" BAG="" RECORD=1 SCENARIO="" PARAM_DIR=""
+CASE=3 CONTROLLER=abtsmc DURATION="" MODE=lockstep PERIOD="" BAG="" RECORD=1 SCENARIO="" PARAM_DIR="" STARTUP_TIMEOUT=""
+EXTERNAL=()
 
 usage() { awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; }
 die() { echo "run_rig.sh: error: $*" >&2; exit 2; }
@@ -35,6 +43,8 @@ while [ $# -gt 0 ]; do
         --config) PARAM_DIR="${2:-}"; shift 2 ;;
         --bag) BAG="${2:-}"; shift 2 ;;
         --no-record) RECORD=0; shift ;;
+        --external) IFS=, read -r -a roles <<< "${2:-}"; EXTERNAL+=("${roles[@]}"); shift 2 ;;
+        --startup-timeout) STARTUP_TIMEOUT="${2:-}"; shift 2 ;;
         -h|--help) usage; exit 0 ;;
         *) usage >&2; die "unknown argument '$1'" ;;
     esac
@@ -45,6 +55,12 @@ case "$MODE" in lockstep|realtime) ;; *) die "--mode must be lockstep or realtim
 is_positive() { [[ "$1" =~ ^[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?$ ]] && awk "BEGIN{exit !($1 > 0)}"; }
 [ -z "$DURATION" ] || is_positive "$DURATION" || die "--duration must be a positive number of seconds, got '$DURATION'"
 [ -z "$PERIOD" ] || is_positive "$PERIOD" || die "--control-period must be a positive number of seconds, got '$PERIOD'"
+[ -z "$STARTUP_TIMEOUT" ] || is_positive "$STARTUP_TIMEOUT" || die "--startup-timeout must be a positive number of seconds, got '$STARTUP_TIMEOUT'"
+[ "${#EXTERNAL[@]}" -gt 0 ] || [ -z "${roles+x}" ] || die "--external needs a role: controller or fdi"
+for role in "${EXTERNAL[@]}"; do
+    case "$role" in controller|fdi) ;; *) die "--external must be controller or fdi, got '$role'" ;; esac
+done
+is_external() { local role; for role in "${EXTERNAL[@]}"; do [ "$role" = "$1" ] && return 0; done; return 1; }
 [ -n "$SCENARIO" ] || SCENARIO="case$CASE"
 case "$SCENARIO" in */*|*.yaml|*.yml) [ -e "$SCENARIO" ] && SCENARIO="$(cd "$(dirname "$SCENARIO")" && pwd)/$(basename "$SCENARIO")" ;; esac
 
@@ -64,7 +80,8 @@ EHRA="$(node_cmd ehra)"
 [ -d "$PARAM_DIR" ] || die "config directory $PARAM_DIR does not exist"
 PARAM_DIR="$(cd "$PARAM_DIR" && pwd)"
 
-LABEL="$(basename "${SCENARIO%.*}")_${CONTROLLER}"
+if is_external controller; then LABEL="$(basename "${SCENARIO%.*}")_external"; else LABEL="$(basename "${SCENARIO%.*}")_${CONTROLLER}"; fi
+is_external fdi && LABEL="${LABEL}_external-fdi"
 [ -n "$BAG" ] || BAG="$ROOT/bags/$(date +%Y%m%d-%H%M%S)_${LABEL}"
 case "$BAG" in /*) ;; *) BAG="$PWD/$BAG" ;; esac
 
@@ -92,7 +109,8 @@ COMMON=(--ros-args --params-file "$PARAM_DIR/rig.yaml" -p "scenario:=$SCENARIO")
 [ -z "$DURATION" ] || COMMON+=(-p "duration_s:=$DURATION")
 
 declare -A PIDS=() CODES=()
-SIM_NODES=(controller fdi fault_injector plant)
+SIM_NODES=()
+for name in controller fdi fault_injector plant; do is_external "$name" || SIM_NODES+=("$name"); done
 ALL_NODES=("${SIM_NODES[@]}")
 [ "$RECORD" = 1 ] && ALL_NODES=(recorder "${SIM_NODES[@]}")
 
@@ -177,18 +195,32 @@ on_signal() {
 trap on_signal INT TERM
 trap 'for n in "${!PIDS[@]}"; do kill -KILL -- "-${PIDS[$n]}" 2>/dev/null; done' EXIT
 
-echo "ehra rig: $SCENARIO, $CONTROLLER, $MODE, ROS_DOMAIN_ID=$ROS_DOMAIN_ID, bag $BAG" >&2
+WHO="$CONTROLLER"
+is_external controller && WHO="external controller"
+is_external fdi && WHO="$WHO, external fdi"
+echo "ehra rig: $SCENARIO, $WHO, $MODE, ROS_DOMAIN_ID=$ROS_DOMAIN_ID, bag $BAG" >&2
 echo "ehra rig: nodes started as '$(node_cmd '<node>')', parameters from $PARAM_DIR" >&2
 [ "$RECORD" = 1 ] && start_node recorder -p "bag_path:=$BAG" -p "run_label:=$LABEL" \
     -p "stop_after_clock_s:=$RUN_SECONDS" -p "stop_wait_for_publishers_s:=20.0"
-start_node controller --params-file "$PARAM_DIR/controller.yaml" -p "controller_type:=$CONTROLLER"
-start_node fdi --params-file "$PARAM_DIR/fdi.yaml"
+is_external controller || start_node controller --params-file "$PARAM_DIR/controller.yaml" -p "controller_type:=$CONTROLLER"
+is_external fdi || start_node fdi --params-file "$PARAM_DIR/fdi.yaml"
 start_node fault_injector --params-file "$PARAM_DIR/plant.yaml"
-start_node plant --params-file "$PARAM_DIR/plant.yaml" -p "mode:=$MODE"
+PLANT_ARGS=(-p "mode:=$MODE")
+[ -z "$STARTUP_TIMEOUT" ] || PLANT_ARGS+=(-p "startup_timeout_s:=$STARTUP_TIMEOUT")
+[ "${#EXTERNAL[@]}" = 0 ] || PLANT_ARGS+=(-p "external_nodes:=[$(IFS=,; echo "${EXTERNAL[*]}")]")
+start_node plant --params-file "$PARAM_DIR/plant.yaml" "${PLANT_ARGS[@]}"
+for role in "${EXTERNAL[@]}"; do
+    echo "ehra rig: waiting for the external $role to announce itself on /ehra/run_info (ROS_DOMAIN_ID=$ROS_DOMAIN_ID," \
+         "up to ${STARTUP_TIMEOUT:-30} s) ..." >&2
+done
 
 # --- supervise: every node is polled each 0.1 s ------------------------------------------
-FAILED="" RECORDER_DONE=0
+FAILED="" RECORDER_DONE=0 JOINED=0
 while alive plant; do
+    if [ "$JOINED" = 0 ] && [ "${#EXTERNAL[@]}" -gt 0 ] && stepped; then
+        JOINED=1
+        grep -o "external [a-z]* joined: .*" "$LOGS/plant.log" | sed 's/^/ehra rig: /' >&2
+    fi
     for name in "${ALL_NODES[@]}"; do
         [ "$name" = plant ] && continue
         [ -n "${PIDS[$name]:-}" ] || continue
@@ -221,7 +253,7 @@ if [ -z "$FAILED" ]; then
         FAILED=plant
         case "$PLANT_CODE" in
             5) why="its watchdog stopped the run: $(grep -m1 'watchdog:' "$LOGS/plant.log" | sed 's/^.*\]: //')" ;;
-            3) why="start-up timed out: $(grep -m1 'start-up timed out' "$LOGS/plant.log" | sed 's/^.*\]: //')" ;;
+            3) why="$(grep -m1 'start-up timed out\|start-up failed' "$LOGS/plant.log" | sed 's/^.*\]: //')" ;;
             2) why="invalid configuration: $(grep -m1 'error' "$LOGS/plant.log")" ;;
             130|143) why="it was stopped by signal $((PLANT_CODE - 128)) before the run completed" ;;
             *) why="$(describe_code "$PLANT_CODE") before the run completed" ;;
