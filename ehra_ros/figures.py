@@ -25,6 +25,8 @@ from .core.parameters import DEG
 CONTROLLER_LABELS = {'pid': 'PID', 'pidc': 'PIDC', 'tsmc': 'TSMC', 'abtsmc': 'ABTSMC (proposed)'}
 CONTROLLER_COLOURS = {'pid': 'tab:orange', 'pidc': 'tab:green', 'tsmc': 'tab:purple', 'abtsmc': 'tab:blue',
                       'flow_ftc': 'tab:red'}
+#: Colours of the runs labelled by a user's node (``run_rig.sh --external``), in turn.
+EXTERNAL_COLOURS = ('tab:cyan', 'tab:olive', 'tab:brown', 'tab:pink', 'tab:gray', 'gold')
 ONSET_STYLES = {'sensor_fault': dict(color='0.25', linestyle='--', linewidth=1.1),
                 'disturbance': dict(color='tab:brown', linestyle='--', linewidth=1.1),
                 'leakage': dict(color='tab:pink', linestyle='-.', linewidth=1.3)}
@@ -137,11 +139,12 @@ def figure_tracking(runs: list[RecordedRun], path: Path) -> Path:
     zoom_limit_deg = 0.0
     time_range_s = (np.inf, -np.inf)
     reference_drawn = False
+    others = iter(EXTERNAL_COLOURS * len(runs))
     for run in runs:
         s = step_series(run)
         metrics = run_metrics(run)
         kind = run.controller_type
-        colour = CONTROLLER_COLOURS.get(kind)
+        colour = CONTROLLER_COLOURS.get(kind) or next(others)  # an external node's label: one colour in all panels
         label = f'{CONTROLLER_LABELS.get(kind, kind)} (L2 = {metrics.l2_error_deg:.2f} deg)'
         t = s.time_s
         time_range_s = (min(time_range_s[0], t[0]), max(time_range_s[1], t[-1]))

@@ -134,9 +134,10 @@ def format_fdi_table(rows: list[RunMetrics]) -> str:
 
 def _run_table(columns, rows: list[RunMetrics]) -> str:
     """Header, rule, and per run its case and controller followed by ``columns``."""
-    header = f'{"case":>4} {"controller":<10} ' + ' '.join(f'{title:>{width}}' for title, width, _ in columns)
+    label = max([10, *(len(r.controller) for r in rows)])  # an external node's label may be longer
+    header = f'{"case":>4} {"controller":<{label}} ' + ' '.join(f'{title:>{width}}' for title, width, _ in columns)
     lines = [header, '-' * len(header)]
     for r in rows:
         cells = ' '.join(f'{text(r):>{width}}' for _, width, text in columns)
-        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<10} {cells}')
+        lines.append(f'{r.case if r.case is not None else "-":>4} {r.controller:<{label}} {cells}')
     return '\n'.join(lines)

@@ -197,9 +197,15 @@ class Plant(Node):
 
     def waiting_text(self, missing: list[str], unmatched: list[tuple]) -> str:
         parts = []
-        if missing:
-            parts.append('no announcement on ' + contract.RUN_INFO + ' from the ' +
-                         ', '.join(self.role_text(n) for n in missing))
+        external = [n for n in missing if n in self.external]
+        ours = [n for n in missing if n not in self.external]
+        if external:
+            parts.append(f'no announcement on {contract.RUN_INFO} from the ' +
+                         ', '.join(self.role_text(n) for n in external) +
+                         (f' (and from {", ".join(ours)}, which announce once it subscribed to their outputs)'
+                          if ours else ''))
+        elif ours:
+            parts.append(f'no announcement on {contract.RUN_INFO} from the {", ".join(ours)}')
         for name, count, need in unmatched:
             entry = contract.topic(name)
             consumers = ['every node (use_sim_time)'] if entry.consumed_by_all else list(entry.consumers)
