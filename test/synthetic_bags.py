@@ -129,9 +129,11 @@ def known_signals(step: int) -> dict:
     }
 
 
-def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2', drop=()) -> Path:
+def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2', drop=(),
+                    external: dict | None = None) -> Path:
     """A bag as our recorder writes it, with the signals of ``known_signals``; ``drop``: (topic, step)
-    pairs whose message is left out (a message the recorder lost)."""
+    pairs whose message is left out (a message the recorder lost); ``external``: role -> name of a
+    user's node whose bare announcement (the join protocol's fields only) replaces ours."""
     bag = BagBuilder(path, drop)
     rig = {'control_period_s': PERIOD_S, 'scenario_file': f'{scenario}.yaml', 'duration_s': STEPS * PERIOD_S,
            'recording': True}
@@ -144,6 +146,10 @@ def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2
         {'node': 'fdi', 'rig': rig, 'fdi': {'threshold_deg': 5.0}},
         {'node': 'plant', 'rig': rig, 'plant': asdict(PlantParameters())},
     ]
+    for role, name in (external or {}).items():
+        infos = [info for info in infos if info['node'] != role]
+        infos.append({'node': role, 'name': name, 'contract_version': contract.CONTRACT_VERSION,
+                      'rig': {'control_period_s': PERIOD_S}})
     for info in infos:
         bag.write(contract.RUN_INFO, 'std_msgs/msg/String', string(json.dumps(info)), 0, latched=True)
     for k in range(STEPS):

@@ -190,3 +190,36 @@ def test_figures_from_a_graph_bag(case1_abtsmc_graph_bag, tmp_path):
     series = step_series(read_bag(case1_abtsmc_graph_bag))
     assert math.isclose(series.time_s[-1], 5.0 - 1e-3) and series.fault_flag[-1]
     assert abs(series.fault_estimate_rad[-1] - series.true_sensor_fault_rad[-1]) < 0.5 * DEG
+
+
+def test_runs_are_labelled_by_the_names_their_nodes_announced(known_bags, tmp_path):
+    ours = read_bag(known_bags['pidc'])                  # announcements without a name: bags before the protocol
+    assert (ours.controller_type, ours.controller_name, ours.fdi_name) == ('pidc', 'pidc', 'nuio')
+    assert not ours.is_external('controller') and not ours.is_external('fdi')
+    theirs = read_bag(known.write_known_run(tmp_path / 'ext', external={'controller': 'my_ctl', 'fdi': 'my_fdi'}))
+    assert theirs.controller_type == 'my_ctl+my_fdi' and theirs.is_external('controller') and theirs.is_external('fdi')
+    metrics = run_metrics(theirs)
+    assert metrics.controller == 'my_ctl+my_fdi' and metrics.paper_l2_error_deg is None
+    assert metrics.l2_error_deg == pytest.approx(known.ERROR_DEG, abs=1e-12)
+
+
+def test_analyze_compare_puts_built_in_and_external_runs_side_by_side(known_bags, tmp_path, capsys):
+    external = known.write_known_run(tmp_path / 'case2_ext', external={'controller': 'my_ctl'})
+    figures = tmp_path / 'figures'
+    assert ehra_main(['analyze', str(known_bags['pidc']), str(external), '--compare', '--figures', str(figures)]) == 0
+    out = capsys.readouterr().out
+    table = out.split('figure:')[0]
+    rows = {line.split()[1]: line for line in table.splitlines() if line.strip().startswith('2 ')}
+    assert set(rows) == {'pidc', 'my_ctl'}
+    assert 'pidc (ours)' in rows['pidc'] and ' 0.46 ' in rows['pidc']        # the paper's case-2 PIDC figure
+    assert 'my_ctl (external)' in rows['my_ctl'] and 'nuio (ours)' in rows['my_ctl']
+    assert 'paper, case 2 (L2 [deg]): PID 8.6, PIDC 0.46, TSMC 0.32, ABTSMC 0.24' in table
+    assert (figures / 'fig5_case2_controllers.png').exists()   # the overlay of both
+
+
+def test_our_nodes_announce_by_the_join_protocol(case1_abtsmc_graph_bag):
+    recorded = read_bag(case1_abtsmc_graph_bag)
+    assert sorted(recorded.run_info) == sorted(contract.GRAPH_NODES)
+    for role, info in recorded.run_info.items():
+        assert contract.validate_announcement(info, recorded.control_period_s) == [], role
+    assert (recorded.controller_name, recorded.fdi_name, recorded.controller_type) == ('abtsmc', 'nuio', 'abtsmc')

@@ -190,3 +190,50 @@ def test_no_module_writes_a_topic_name_by_hand():
     offenders = [f'{p.relative_to(ROOT)}:{n + 1}' for p in (ROOT / 'ehra_ros').rglob('*.py') if p.name not in allowed
                  for n, line in enumerate(p.read_text().splitlines()) if pattern.search(line)]
     assert offenders == []
+
+
+# --- the join protocol ------------------------------------------------------------------------
+def test_a_valid_announcement_has_no_errors_and_extra_fields_are_free():
+    info = {'node': 'controller', 'name': 'my_pid', 'contract_version': contract.CONTRACT_VERSION,
+            'rig': {'control_period_s': 0.001}, 'parameters': {'kp': 50.0}}
+    assert contract.validate_announcement(info, 0.001) == []
+    assert contract.read_announcement(json_text(info)) == (info, [])
+
+
+@pytest.mark.parametrize('info, problem', [
+    ({'node': 'controller', 'contract_version': 2}, "missing field 'name'"),
+    ({'name': 'x', 'contract_version': 2}, "missing field 'node'"),
+    ({'node': 'controller', 'name': 'x'}, "missing field 'contract_version'"),
+    ({'node': 'ctrl', 'name': 'x', 'contract_version': 2}, "'node' is 'ctrl'"),
+    ({'node': 'fdi', 'name': 'my fdi', 'contract_version': 2}, "'name' is 'my fdi'"),
+    ({'node': 'fdi', 'name': '', 'contract_version': 2}, "'name' is ''"),
+    ({'node': 'fdi', 'name': 'x', 'contract_version': 1}, "'contract_version' is 1"),
+    ({'node': 'fdi', 'name': 'x', 'contract_version': '2'}, "'contract_version' is '2'"),
+    ({'node': 'fdi', 'name': 'x', 'contract_version': 2, 'rig': {'control_period_s': 0.002}},
+     "'rig.control_period_s' is 0.002 s, the rig runs at 0.001 s"),
+    ({'node': 'fdi', 'name': 'x', 'contract_version': 2, 'rig': []}, "'rig' is not a JSON object"),
+    ([1, 2], 'not a JSON object but list'),
+])
+def test_an_invalid_announcement_names_each_problem(info, problem):
+    errors = contract.validate_announcement(info, 0.001)
+    assert any(problem in error for error in errors), errors
+
+
+def test_text_that_is_no_json_is_no_announcement():
+    info, errors = contract.read_announcement('{"node": controller}')
+    assert info is None and errors[0].startswith('not JSON')
+
+
+def test_the_schema_document_states_the_rules_the_validator_checks():
+    schema = contract.ANNOUNCEMENT_SCHEMA
+    assert schema['required'] == ['node', 'name', 'contract_version']
+    assert schema['properties']['contract_version'] == {'const': contract.CONTRACT_VERSION,
+                                                        'description': schema['properties']['contract_version']['description']}
+    assert set(contract.EXTERNAL_ROLES) <= set(schema['properties']['node']['enum'])
+    assert contract.topic(contract.REFERENCE).consumers == ('controller',)  # a user's controller pairs it by stamp
+
+
+def json_text(value) -> str:
+    import json
+
+    return json.dumps(value)
