@@ -77,6 +77,7 @@ def cmd_contract(args) -> int:
         from .bench.suite import replace_readme_section
 
         replace_readme_section(table, contract.README_START, contract.README_END)
+        replace_readme_section(contract.schema_markdown(), contract.SCHEMA_START, contract.SCHEMA_END)
     return 0
 
 

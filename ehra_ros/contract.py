@@ -321,6 +321,14 @@ def seconds_to_stamp(time_s: float) -> tuple[int, int]:
 
 
 README_START, README_END = '<!-- contract:start -->', '<!-- contract:end -->'
+SCHEMA_START, SCHEMA_END = '<!-- announcement-schema:start -->', '<!-- announcement-schema:end -->'
+
+
+def schema_markdown() -> str:
+    """The README's announcement schema block."""
+    import json
+
+    return '```json\n' + json.dumps(ANNOUNCEMENT_SCHEMA, indent=2) + '\n```'
 
 
 def markdown_table() -> str:
