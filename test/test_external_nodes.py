@@ -5,8 +5,8 @@ examples/my_pid_controller is started beside it as the user would, with only the
 PYTHONPATH (rclpy and the standard messages from the venv's site-packages) and ``-X importtime``
 to prove it never imports ehra_ros.  The bag is then checked against the same law computed
 in-process, and the start-up failures (no announcement, an invalid one) must name the problem
-in one line.  Each graph run is 5 s simulated in lockstep (the case-1 fault is detected at
-~4.62 s).
+in one line.  Each lockstep graph run is 5 s simulated (the case-1 fault is detected at
+~4.62 s); the realtime one 2 s at 200 Hz.
 """
 from __future__ import annotations
 
@@ -239,4 +239,17 @@ def test_a_missing_external_node_times_out_naming_it(tmp_path, ros_domain_id):
     lines = [line for line in result.script_stderr.splitlines() if 'start-up timed out' in line]
     assert len(lines) == 1, result.script_stderr
     assert 'no announcement on /ehra/run_info from the external controller' in lines[0], lines[0]
+    assert_no_orphans(ros_domain_id)
+
+
+def test_external_controller_in_realtime_runs_to_the_end_and_exits_by_itself(tmp_path, ros_domain_id):
+    """Realtime (200 Hz, 2 s): the plant steps on its wall-clock timer with the newest command;
+    the external node keeps up, the run completes and the node ends by itself at the end."""
+    result = run_with_external(tmp_path, 'controller', 'my_pid_controller.controller', '--mode', 'realtime',
+                               '--control-period', '0.005', '--duration', '2')
+    assert result.script_code == 0, result.script_stderr[-3000:]
+    assert result.node_code == 0 and 'run complete at t = 2 s' in result.node_stderr, result.node_stderr[-2000:]
+    recorded = read_bag(result.bag)
+    assert recorded.controller_type == 'my_pid' and recorded.run_info['plant']['mode'] == 'realtime'
+    assert recorded.counts[contract.VALVE_COMMAND] > 0
     assert_no_orphans(ros_domain_id)
