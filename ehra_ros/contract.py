@@ -303,16 +303,10 @@ def read_announcement(text: str, control_period_s: float | None = None) -> tuple
 
 
 def parse_run_info(text: str) -> dict | None:
-    """A /ehra/run_info announcement as a dict with a string 'node', or None if it is not one."""
-    import json
-
-    try:
-        info = json.loads(text)
-    except (ValueError, TypeError):
-        return None
-    if not isinstance(info, dict) or not isinstance(info.get('node'), str):
-        return None
-    return info
+    """A /ehra/run_info message as a dict with a string 'node' (bags of any version: the
+    announcement's other required fields are not asked for), or None if it is not one."""
+    info, _ = read_announcement(text)
+    return info if info is not None and isinstance(info.get('node'), str) else None
 
 
 def seconds_to_stamp(time_s: float) -> tuple[int, int]:

@@ -159,7 +159,7 @@ def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), 
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
-    _check_complete(out_bag)
+    _check_complete(out_bag, run)
     return out_bag
 
 
@@ -177,13 +177,17 @@ def _tail(path: Path, lines: int = 8) -> str:
         return ''
 
 
-def _check_complete(out_bag: Path) -> None:
-    """Every replayed measured sample has the new fdi's three outputs in the new bag."""
+def _check_complete(out_bag: Path, original) -> None:
+    """The new bag holds every step message the original has (the replayed ones and the new
+    fdi's three outputs per measured sample): nothing was lost on the way."""
     try:
         replayed = read_bag(out_bag)
     except BagError as exc:
         raise FdiReplayError(str(exc)) from None
     measured = min(replayed.counts.get(t, 0) for t in contract.MEASURED_SENSOR_TOPICS)
-    short = {t: replayed.counts.get(t, 0) for t in FDI_OUTPUTS if replayed.counts.get(t, 0) != measured}
+    expected = {t: measured for t in FDI_OUTPUTS}
+    expected.update({t: n for t, n in original.counts.items() if t in contract.STEP_TOPICS and t not in FDI_OUTPUTS
+                     and t not in contract.MEASURED_SENSOR_TOPICS})
+    short = {t: (replayed.counts.get(t, 0), n) for t, n in expected.items() if replayed.counts.get(t, 0) != n}
     if short:
-        raise FdiReplayError(f'{out_bag}: {measured} measured samples but fdi outputs {json.dumps(short)}')
+        raise FdiReplayError(f'{out_bag} is incomplete (topic: (messages, expected)): {json.dumps(short)}')

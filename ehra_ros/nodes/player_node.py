@@ -98,8 +98,10 @@ PARAMETERS = (
 
 #: Playback timer period [s] (wall time); every due message is published at each tick.
 TICK_PERIOD_S = 0.0005
-#: Keep-last depth of volatile publishers: a briefly slow subscriber loses nothing.
-VOLATILE_DEPTH = 1000
+#: Keep-last depth of volatile publishers: a slow subscriber loses nothing.  As the graph's
+#: step topics (ros_common.STEP_QOS): a recorder that lags a replay by up to 10 000 messages
+#: of a topic (the replay of a contract-2 bag carries ~15 messages per step) still gets all.
+VOLATILE_DEPTH = 10000
 
 
 def _strings(values) -> list[str]:
