@@ -14,11 +14,14 @@
       reaching_linear_gain_per_s: 50.0      # rho
       singularity_band_rad_s: 1.0e-3        # Lambda_s (not given in the paper)
       rbf_learning_rate: 500.0              # Gamma1
-      rbf_weight_decay: 0.1                 # lambda1
+      rbf_weight_decay: 1.0e-4              # lambda1 (paper: 0.1; see BacksteppingParameters)
       rbf_width_deg: 15.0                   # r_j
-      rbf_centres_deg: [-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0]
+      rbf_centres_deg: [-20.0, -10.0, 0.0, 10.0, 20.0]            # angle parts of c_j
+      rbf_velocity_centres_deg_s: [-20.0, -10.0, 0.0, 10.0, 20.0] # velocity parts of c_j
+      rbf_centre_layout: grid               # every pair | diagonal (paper: c_j = (c, c), c = -30..30 step 10)
       leakage_learning_rate: 1500.0         # Gamma2
       max_leakage_coefficient: 4.5e-10      # Ct bound behind the projection limits (eq 40)
+      max_load_pressure_Pa: 2.0e+5          # |P_L| bound behind them (paper's literal: Ps - Pr = 9.9e+6)
     flow_ftc:                               # ours, not in the paper (core.controllers.FlowFtc)
       position_error_gain_per_s: 50.0       # k_p: velocity demand per rad of position error
       position_integral_gain_per_s2: 400.0  # k_i
@@ -26,6 +29,7 @@
       proportional_gain_V_rad: 50.0         # kp
       integral_gain_V_rad_s: 10.0           # ki
       derivative_gain_V_s_rad: 1.3          # kd
+      derivative_source: velocity           # de/dt = q_dot_d - q_dot (velocity) | error_difference (backward)
     model:                                  # the controller's model of the rig (Table 1)
       inertia_kg_m2: 0.37
       displacement_m3_rad: 1.2e-4

@@ -2,6 +2,8 @@
 /**:
   ros__parameters:
     threshold_deg: 5.0                       # chi of eq 23
+    flag_policy: latched                     # latched (eq 23 once) | hysteresis | literal (eq 23 each sample)
+    clear_threshold_deg: 2.5                 # hysteresis only: clear below this
     lipschitz_constant: 1.0                  # kappa: M passes only xi_1 = x2 (Lipschitz 1)
     output_error_decay_rate_per_s: 0.5586    # mu; the paper's printed L is C^+ (0.5586 I)
     lmi_margin: 1.0e-6                       # epsilon of the strict LMIs

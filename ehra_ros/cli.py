@@ -1,6 +1,7 @@
 """`ehra` command line: in-process simulation, observer design report, and (with ROS) tools.
 
     ehra sim --case 3 --controller abtsmc [--control-period 0.001] [--json]
+    ehra sim --scenario NAME|FILE [--controller C] [--control-period S] [--json]
     ehra sim --table [--json]
     ehra nuio [--json]
     ehra analyze BAG... [--json] [--figures DIR]
@@ -33,31 +34,41 @@ not in the paper) uses the NUIO angle all the time.  See README, 'Paper vs ours'
 def _run_one(job):
     from .core.runner import run_case
 
-    case, controller, period = job
-    return run_case(f'case{case}', controller, period).metrics
+    scenario, controller, period = job
+    return run_case(scenario, controller, period).metrics
 
 
 def simulate(jobs, workers: int | None = None):
-    """Metrics of each (case, controller, period) job, in order, over worker processes."""
+    """Metrics of each (scenario name or file, controller, period) job, in order, over worker processes."""
     from .core.runner import map_runs
 
     return map_runs(_run_one, jobs, workers)
 
 
 def cmd_sim(args) -> int:
-    from .core.metrics import format_table
+    from .core.metrics import format_fdi_table, format_table
 
     if args.table:
         from .core.metrics import CONTROLLER_ORDER
 
-        jobs = [(case, controller, args.control_period) for case in CASES for controller in CONTROLLER_ORDER]
+        jobs = [(f'case{case}', controller, args.control_period) for case in CASES for controller in CONTROLLER_ORDER]
     else:
-        jobs = [(args.case, args.controller, args.control_period)]
+        from .rig_check import check_rig
+
+        scenario = args.scenario or f'case{args.case}'
+        try:  # the checks run_rig.sh makes, one error line
+            check_rig(scenario, args.controller, args.control_period)
+        except (ConfigError, ValueError, TypeError, OSError) as exc:
+            print(f'ehra sim: error: {" ".join(str(exc).split())}', file=sys.stderr)
+            return 2
+        jobs = [(scenario, args.controller, args.control_period)]
     rows = simulate(jobs, args.workers)
     if args.json:
         print(json.dumps([r.to_dict() for r in rows], indent=1))
     else:
         print(format_table(rows))
+        print()
+        print(format_fdi_table(rows))
         if args.table:
             print()
             print(TABLE_NOTE)
@@ -255,6 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest='command', required=True)
     sim = sub.add_parser('sim', help='run the paper cases in-process (no ROS)')
     sim.add_argument('--case', type=int, choices=CASES, default=3)
+    sim.add_argument('--scenario', default=None, metavar='NAME|FILE',
+                     help='any scenario: a name in config/scenarios/ or a YAML file (instead of --case)')
     sim.add_argument('--controller', choices=CONTROLLER_TYPES, default='abtsmc')
     sim.add_argument('--control-period', type=float, default=None, metavar='S',
                      help='control period [s] (default: config/rig.yaml, 0.001)')

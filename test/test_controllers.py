@@ -181,10 +181,14 @@ def test_projection_keeps_the_leakage_estimate_bounded():
     model = PlantParameters()
     gains = BacksteppingParameters()
     controller = BacksteppingTsmc(gains, model, PERIOD, adaptive=True)
-    # Eq 40 bound from eq 9: Ct_max beta A / J (1/V01 + 1/V02) sqrt(Ps - Pr).
+    # Eq 40 bound from eq 9 at the operating load pressure: Ct_max beta A / J (1/V01 + 1/V02) sqrt(P_L,max).
     bound = (gains.max_leakage_coefficient * model.bulk_modulus_Pa * model.displacement_m3_rad
-             / model.inertia_kg_m2 * (2.0 / 1.2e-4) * math.sqrt(model.supply_pressure_Pa - model.return_pressure_Pa))
+             / model.inertia_kg_m2 * (2.0 / 1.2e-4) * math.sqrt(gains.max_load_pressure_Pa))
     assert controller.leakage_bound == pytest.approx(bound, rel=1e-12)
+    assert controller.leakage_bound == pytest.approx(1631.7, abs=0.1)
+    # The paper's literal bound (|P_L| <= Ps - Pr) stays reachable.
+    literal = BacksteppingTsmc(dataclasses.replace(gains, max_load_pressure_Pa=9.9e6), model, PERIOD, adaptive=True)
+    assert literal.leakage_bound == pytest.approx(bound * math.sqrt(9.9e6 / 2.0e5), rel=1e-12)
     # A persistent large tracking error drives s hard one way: the estimate saturates at the bound.
     for sign in (1.0, -1.0):
         for k in range(3000):
@@ -195,7 +199,7 @@ def test_projection_keeps_the_leakage_estimate_bounded():
     tsmc = BacksteppingTsmc(gains, model, PERIOD, adaptive=False)
     sample = SensorSample(0.0, 0.3, 0.0, 5.05e6, 5.05e6)
     tsmc.compute(sample, fdi_for(sample), (0.0, 0.0, 0.0, 0.0))
-    assert tsmc.leakage_estimate == 0.0 and tsmc.weights == [0.0] * 7   # TSMC adapts nothing
+    assert tsmc.leakage_estimate == 0.0 and tsmc.weights == [0.0] * 25   # TSMC adapts nothing (5 x 5 grid)
 
 
 def test_projection_holds_in_case_3(case3_abtsmc):
@@ -208,8 +212,14 @@ def test_projection_holds_in_case_3(case3_abtsmc):
 
 # --- command behaviour in the runs --------------------------------------------------------------
 
-def test_pidc_derivative_kick_at_detection(case1):
-    trace, metrics = case1['pidc'].trace, case1['pidc'].metrics
+def test_pidc_derivative_kick_at_detection_only_with_the_error_difference(case1):
+    # Default: de/dt from the velocity sensor, which does not see the jump of x_bar_1.
+    assert case1['pidc'].metrics.max_abs_command_V < SATURATION
+    config = short_config('case1', 'pidc', 5.0)
+    config = dataclasses.replace(config, controller=dataclasses.replace(
+        config.controller, pid=dataclasses.replace(config.controller.pid, derivative_source='error_difference')))
+    result = runner.run(config)
+    trace, metrics = result.trace, result.metrics
     t, u = trace['time_s'], trace['command_V']
     detection = metrics.detection_time_s
     # x_bar_1 jumps by ~f_s = 5 deg at detection; kd * 5 deg / T = 113 V >> u_max: a saturated pulse.
@@ -227,8 +237,20 @@ def test_command_always_within_saturation(case1, kind):
     assert np.isfinite(u).all() and np.abs(u).max() <= SATURATION
 
 
-def test_pid_law():
+def test_pid_law_with_the_velocity_derivative():
     gains = PidParameters()
+    assert gains.derivative_source == 'velocity'
+    pid = Pid(gains, PlantParameters(), PERIOD, use_observer=False)
+    s0 = SensorSample(0.0, 0.002, 0.05, 5e6, 5e6)
+    u0 = pid.compute(s0, fdi_for(s0), (0.01, 0.2, 0, 0))
+    assert u0 == pytest.approx(gains.proportional_gain_V_rad * 0.008 + gains.integral_gain_V_rad_s * PERIOD * 0.008
+                               + gains.derivative_gain_V_s_rad * (0.2 - 0.05))
+    with pytest.raises(ConfigError, match='derivative_source'):
+        PidParameters(derivative_source='backward')
+
+
+def test_pid_law():
+    gains = PidParameters(derivative_source='error_difference')
     pid = Pid(gains, PlantParameters(), PERIOD, use_observer=False)
     s0 = SensorSample(0.0, 0.0, 0.0, 5e6, 5e6)
     u0 = pid.compute(s0, fdi_for(s0, detected=True, estimate=1.0), (0.01, 0, 0, 0))

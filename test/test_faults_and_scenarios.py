@@ -247,3 +247,18 @@ def test_faults_whose_onset_is_after_the_run_are_named():
     assert faults_after_the_run(specs, 5.0) == ['leakage (onset 8 s)']
     assert faults_after_the_run(specs, 4.0) == ['sensor_fault (onset 4 s)', 'leakage (onset 8 s)']
     assert faults_after_the_run({**specs, 'leakage': None}, 3.0) == ['sensor_fault (onset 4 s)']
+
+
+def test_signed_quantities_may_be_negative_and_periodic_terms_take_a_phase():
+    from ehra_ros.core.scenario import SineReference
+
+    reference = SineReference(amplitude_deg=-10.0, offset_deg=-5.0, phase_deg=90.0, frequency_hz=0.5)
+    q, q_dot, q_ddot, q_dddot = reference(0.0)
+    omega = math.pi
+    assert q == pytest.approx((-5.0 - 10.0) * DEG)                # sin(90 deg) = 1
+    assert q_dot == pytest.approx(0.0, abs=1e-15)
+    assert q_ddot == pytest.approx(10.0 * DEG * omega ** 2)
+    assert SineReference()(1.3) == SineReference(phase_deg=0.0)(1.3)
+    spec = SensorFaultSpec(zeta_offset_deg_s=-10.0, zeta_amplitude_deg_s=-1.0, zeta_phase_deg=-90.0)
+    fault = SensorFault(spec)
+    assert fault.zeta(0.0) == pytest.approx((-10.0 + 1.0) * DEG)   # -1 * sin(-90 deg) = +1

@@ -12,7 +12,7 @@ from ehra_ros.core.nuio_design import (C_MATRIX, F_MATRIX, PAPER_L, PAPER_Q, Nui
                                        ObserverDesignError, cached_design, decoupling_matrices, design_nuio,
                                        paper_lmi_status)
 from ehra_ros.core.observer import FdiParameters, Nuio
-from ehra_ros.core.parameters import DEG, PlantParameters
+from ehra_ros.core.parameters import DEG, ConfigError, PlantParameters
 from ehra_ros.core.plant import SensorSample
 from ehra_ros.core.runner import run, run_case
 from ehra_ros.core.scenario import scenario_from_dict
@@ -179,9 +179,13 @@ def test_cached_design_is_solved_once_then_read(tmp_path, monkeypatch, design):
 def test_without_fault_the_estimated_angle_tracks_the_true_angle(no_fault_runs, controller):
     trace = no_fault_runs[controller].trace
     error = (trace['estimated_angle_rad'] - trace['true_angle_rad']) / DEG
-    assert np.abs(error).max() < 0.01
+    # The forward-Euler dead reckoning lags by T/2 (q_dot - q_dot(0)): ~0.01 deg at the start-up
+    # transient's 0.35 rad/s (ABTSMC), 0.002 deg in the steady tracking.
+    velocity = trace['true_velocity_rad_s']
+    assert np.abs(error).max() < 1.05 * 0.5 * PERIOD * np.abs(velocity - velocity[0]).max() / DEG + 1e-4
+    assert np.abs(error).max() < 0.011
     assert not trace['fault_flag'].any()
-    assert np.abs(trace['fault_estimate_rad']).max() / DEG < 0.01
+    assert np.abs(trace['fault_estimate_rad']).max() / DEG < 0.011   # = the angle error (x_hat_1 + x_hat_4 = y1)
 
 
 @pytest.mark.parametrize('controller', ['tsmc', 'abtsmc'])
@@ -295,3 +299,39 @@ def test_detector_switches_to_the_estimate_at_the_threshold(design):
     above = observer.update(SensorSample(2 * PERIOD, 5.0 * DEG, 0.0, 5e6, 5e6))
     assert above.fault_detected
     assert above.selected_angle_rad == above.estimated_angle_rad == pytest.approx(0.0, abs=1e-12)
+
+
+def _flag_sequence(design, policy, readings_deg):
+    """Flags of an observer fed a frozen true angle and these angle readings (f_s_hat = reading)."""
+    observer = Nuio(design, FdiParameters(flag_policy=policy), PlantParameters(), PERIOD)
+    observer.update(SensorSample(0.0, 0.0, 0.0, 5e6, 5e6))
+    flags = [observer.update(SensorSample((k + 1) * PERIOD, r * DEG, 0.0, 5e6, 5e6)).fault_detected
+             for k, r in enumerate(readings_deg)]
+    return flags, observer
+
+
+@pytest.mark.parametrize('policy, expected, rises', [
+    ('literal', [False, True, False, True, False, False, True], 3),
+    ('latched', [False, True, True, True, True, True, True], 1),
+    ('hysteresis', [False, True, True, True, False, False, True], 2),
+])
+def test_flag_policies(design, policy, expected, rises):
+    """chi = 5 deg, clear level 2.5 deg: |f_s_hat| 4.9, 5, 4, 6, 2, 3, 5 deg."""
+    flags, observer = _flag_sequence(design, policy, [4.9, 5.0, 4.0, 6.0, 2.0, 3.0, 5.0])
+    assert flags == expected
+    assert observer.flag_rises == rises
+
+
+def test_latched_flag_clears_only_on_reset(design):
+    flags, observer = _flag_sequence(design, 'latched', [6.0, 0.0])
+    assert flags == [True, True]
+    observer.reset_flag()
+    after = observer.update(SensorSample(3 * PERIOD, 0.0, 0.0, 5e6, 5e6))
+    assert not after.fault_detected and after.selected_angle_rad == 0.0
+
+
+def test_flag_policy_parameters_are_checked():
+    with pytest.raises(ConfigError, match='flag_policy'):
+        FdiParameters(flag_policy='sticky')
+    with pytest.raises(ConfigError, match='clear_threshold_deg'):
+        FdiParameters(clear_threshold_deg=6.0)

@@ -195,3 +195,73 @@ def test_the_0_1_ms_control_period_runs_and_agrees_with_1_ms():
         late = trace['time_s'] >= 1.5
         assert np.abs(trace['true_angle_rad'][late] - trace['reference_rad'][late]).max() / DEG < 0.05
         assert np.abs(trace['command_V']).max() <= 10.0
+
+
+# --- issue 13: the paper's controllers as their authors would tune them --------------------------
+
+@pytest.fixture(scope='module')
+def table_rows():
+    """`ehra sim --table --json` at 1 ms, as a user runs it."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get('PYTHONPATH', '')]))
+    done = subprocess.run([sys.executable, '-m', 'ehra_ros.cli', 'sim', '--table', '--json'], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    return {(row['case'], row['controller']): row for row in json.loads(done.stdout)}
+
+
+@pytest.mark.parametrize('case', (1, 2, 3))
+def test_table_targets_at_1_ms(table_rows, case):
+    rows = {controller: row for (c, controller), row in table_rows.items() if c == case}
+    abtsmc = rows['abtsmc']
+    assert abtsmc['l2_error_deg'] < rows['tsmc']['l2_error_deg']
+    assert abtsmc['l2_error_deg'] < rows['pidc']['l2_error_deg']
+    assert abtsmc['max_abs_error_after_recovery_deg'] <= 0.6
+    assert rows['pidc']['l2_error_deg'] <= 0.66
+    for controller in ('pidc', 'tsmc', 'abtsmc', 'flow_ftc'):
+        assert rows[controller]['fault_flag_rises'] == 1, controller
+    for row in rows.values():
+        assert row['false_alarms_before_onset'] == 0
+        assert row['max_abs_error_after_recovery_deg'] is not None
+        assert 4.6 < row['detection_time_s'] < 4.65
+
+
+def _disturbance_gain(result):
+    """Least-squares gain of d_hat on d over 12-20 s (1: d_hat tracks d)."""
+    trace = result.trace
+    late = trace['time_s'] >= 12.0
+    d, d_hat = trace['true_disturbance_rad_s2'][late], trace['disturbance_estimate_rad_s2'][late]
+    return float(np.dot(d_hat, d) / np.dot(d, d))
+
+
+def test_fig_7a_the_grid_rbf_tracks_the_disturbance_the_paper_layout_does_not():
+    ours = run_case('case2', 'abtsmc')
+    assert 0.8 <= _disturbance_gain(ours) <= 1.2
+    config = load_rig_config('case2', 'abtsmc')
+    paper = dataclasses.replace(config.controller.backstepping, rbf_centre_layout='diagonal', rbf_weight_decay=0.1,
+                                rbf_centres_deg=(-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0),
+                                rbf_velocity_centres_deg_s=(-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0))
+    literal = run(dataclasses.replace(config, controller=dataclasses.replace(config.controller, backstepping=paper)))
+    assert _disturbance_gain(literal) < 0.3                    # a proportional term, not an estimate of d
+    assert ours.metrics.l2_error_deg < literal.metrics.l2_error_deg
+
+
+def test_cli_sim_runs_any_scenario_file_and_rejects_a_bad_one_in_one_line(tmp_path):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get('PYTHONPATH', '')]))
+    good = tmp_path / 'mirrored.yaml'
+    good.write_text('name: mirrored\nduration_s: 3.0\n'
+                    'reference: {amplitude_deg: -8.0, frequency_hz: 0.2, offset_deg: -3.0, phase_deg: 30.0}\n'
+                    'sensor_fault: {onset_s: 1.0, zeta_offset_deg_s: -10.0, zeta_amplitude_deg_s: -2.0, '
+                    'zeta_phase_deg: 90.0}\n')
+    done = subprocess.run([sys.executable, '-m', 'ehra_ros.cli', 'sim', '--scenario', str(good), '--controller',
+                           'tsmc', '--control-period', '0.001', '--json'], cwd=REPO, env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    (row,) = json.loads(done.stdout)
+    assert row['controller'] == 'tsmc' and row['case'] is None and row['samples'] == 3000
+    assert row['fault_flag_rises'] == 1 and 1.0 < row['detection_time_s'] < 2.0
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(good.read_text().replace('phase_deg: 30.0', 'phase_deg: 900.0'))
+    done = subprocess.run([sys.executable, '-m', 'ehra_ros.cli', 'sim', '--scenario', str(bad)], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and done.stdout == ''
+    assert done.stderr.count('\n') == 1 and 'ehra sim: error:' in done.stderr and 'phase_deg' in done.stderr

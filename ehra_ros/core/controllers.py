@@ -20,11 +20,25 @@ from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
 
 CONTROLLER_TYPES = ('abtsmc', 'tsmc', 'pidc', 'pid', 'flow_ftc')
+RBF_CENTRE_LAYOUTS = ('diagonal', 'grid')
 
 
 @dataclass(frozen=True)
 class BacksteppingParameters:
-    """ABTSMC / TSMC gains (paper Sec. IV.A); paper symbols in brackets."""
+    """ABTSMC / TSMC gains (paper Sec. IV.A); paper symbols in brackets.
+
+    RBF network (eqs 30-33): the paper's centres c_j = (c, c), c = -30..30 deg(/s) in
+    steps of 10, make every Gaussian a function of q + q_dot on its trajectory (q and
+    q_dot in deg, deg/s are a quarter period apart with equal amplitude 10), so the
+    network cannot represent d = a q_dot + b sign(q_dot); and its sigma-modification
+    lambda1 = 0.1 pulls the weights to w = phi z2 / lambda1, making d_hat a proportional
+    term in z2 (d_hat / d ~ 0.2).  Ours: a 5 x 5 grid of centres over -20..20 deg x
+    -20..20 deg/s (the trajectory visits +-10 deg, +-10 deg/s; one width beyond) and
+    lambda1 = 1e-4 (weights forget over 1 / (Gamma1 lambda1) = 20 s, three reference
+    periods), so the weights integrate what z2 shows.  Least-squares gain of d_hat on d
+    over 12-20 s of case 2: 1.11 (paper's layout: 0.20).  The paper's values stay
+    reachable: rbf_centre_layout diagonal, the 7 centres, rbf_weight_decay 0.1.
+    """
 
     position_error_gain_per_s: float = info(15.0, '[k1] virtual-control gain of z1 [1/s]', 0.0, exclusive_minimum=True)
     velocity_error_gain_per_s: float = info(50.0, '[k2] virtual-control gain of z2 [1/s]', 0.0, exclusive_minimum=True)
@@ -38,18 +52,37 @@ class BacksteppingParameters:
     singularity_band_rad_s: float = info(1.0e-3, '[Lambda_s] |z2| below which eq 44 uses the polynomial '
                                           '(paper gives no value) [rad/s]', 0.0, 1.0, exclusive_minimum=True)
     rbf_learning_rate: float = info(500.0, '[Gamma1] RBF weight adaptation gain', 0.0)
-    rbf_weight_decay: float = info(0.1, '[lambda1] sigma-modification of the RBF weights', 0.0)
+    rbf_weight_decay: float = info(1.0e-4, '[lambda1] sigma-modification of the RBF weights (paper: 0.1)', 0.0)
     rbf_width_deg: float = info(15.0, '[r_j] width of every Gaussian basis function [deg]', 0.0,
                                 exclusive_minimum=True)
-    rbf_centres_deg: tuple = (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
+    rbf_centres_deg: tuple = (-20.0, -10.0, 0.0, 10.0, 20.0)
+    rbf_velocity_centres_deg_s: tuple = (-20.0, -10.0, 0.0, 10.0, 20.0)
+    rbf_centre_layout: str = info('grid', 'RBF centres c_j: grid (every angle with every velocity centre) or '
+                                  'diagonal (j-th angle with j-th velocity centre; the paper\'s c_j = (c, c))')
     leakage_learning_rate: float = info(1500.0, '[Gamma2] adaptation gain of f_a_hat (eq 39)', 0.0)
     max_leakage_coefficient: float = info(4.5e-10, 'largest fault leakage Ct the projection bounds admit '
                                           '[m^4/(N^0.5 s)]', 0.0)
+    max_load_pressure_Pa: float = info(2.0e5, 'largest operating |P_L| the projection bounds admit (the paper\'s '
+                                       'literal bound: Ps - Pr = 9.9e6) [Pa]', 0.0, 1.0e9, exclusive_minimum=True)
 
     def __post_init__(self):
         validate(self)
-        if len(self.rbf_centres_deg) == 0:
-            raise ConfigError('rbf_centres_deg must hold at least one centre')
+        if len(self.rbf_centres_deg) == 0 or len(self.rbf_velocity_centres_deg_s) == 0:
+            raise ConfigError('rbf_centres_deg and rbf_velocity_centres_deg_s must hold at least one centre')
+        if self.rbf_centre_layout not in RBF_CENTRE_LAYOUTS:
+            raise ConfigError(f'parameter rbf_centre_layout = {self.rbf_centre_layout!r}; choose one of '
+                              f'{", ".join(RBF_CENTRE_LAYOUTS)}')
+        if self.rbf_centre_layout == 'diagonal' and len(self.rbf_centres_deg) != len(self.rbf_velocity_centres_deg_s):
+            raise ConfigError('rbf_centre_layout diagonal needs as many rbf_velocity_centres_deg_s as rbf_centres_deg')
+
+    def rbf_centre_pairs(self) -> list[tuple[float, float]]:
+        """(angle [deg], velocity [deg/s]) of every Gaussian's centre c_j (eq 31)."""
+        if self.rbf_centre_layout == 'grid':
+            return [(c, v) for c in self.rbf_centres_deg for v in self.rbf_velocity_centres_deg_s]
+        return list(zip(self.rbf_centres_deg, self.rbf_velocity_centres_deg_s))
+
+
+PID_DERIVATIVE_SOURCES = ('velocity', 'error_difference')
 
 
 @dataclass(frozen=True)
@@ -57,9 +90,14 @@ class PidParameters:
     proportional_gain_V_rad: float = info(50.0, '[kp] [V/rad]', 0.0)
     integral_gain_V_rad_s: float = info(10.0, '[ki] [V/(rad s)]', 0.0)
     derivative_gain_V_s_rad: float = info(1.3, '[kd] [V s/rad]', 0.0)
+    derivative_source: str = info('velocity', 'de/dt from: velocity (q_dot_d - measured q_dot) or '
+                                  'error_difference (backward difference of e over T)')
 
     def __post_init__(self):
         validate(self)
+        if self.derivative_source not in PID_DERIVATIVE_SOURCES:
+            raise ConfigError(f'parameter derivative_source = {self.derivative_source!r}; choose one of '
+                              f'{", ".join(PID_DERIVATIVE_SOURCES)}')
 
 
 @dataclass(frozen=True)
@@ -83,19 +121,29 @@ class BacksteppingTsmc:
     not continuous at |z2| = Lambda_s (it mixes nu with alpha and drops Lambda); we use
     the C1 version Lambda (k1s z2 + k2s z2^2 sign z2), k1s = (2 - alpha) Ls^(alpha-1),
     k2s = (alpha - 1) Ls^(alpha-2), which equals Lambda |z2|^alpha sign(z2) and its slope
-    at |z2| = Ls.  The projection bounds of eq 40 follow from eq 9:
-    |f_a| <= Ct_max beta_e A / J (1/V01 + 1/V02) sqrt(Ps - Pr).
+    at |z2| = Ls.
+
+    The projection bounds of eq 40 follow from eq 9 at the operating load pressure:
+    |f_a| <= Ct_max beta_e A / J (1/V01 + 1/V02) sqrt(P_L,max) = 1632 rad/s^3 with
+    P_L,max = 0.2 MPa, i.e. a leakage flow of at most Ct_max sqrt(P_L,max) = 2.0e-7 m^3/s.
+    The paper leaves P_L,max open; |P_L| <= Ps - Pr (9.9 MPa, 11480 rad/s^3) holds for any
+    load but is ~100x the load pressure the rig works at: A P_L = J (q_dd + d) + B q_dot
+    needs 0.074 MPa on the paper's trajectory with its disturbance (|q_dd|, |q_dot| <=
+    0.175, |d| <= 2.37 rad/s^2), and the TSMC's switch transient peaks at 0.16 MPa.  With
+    the supply-pressure bound f_a_hat winds up to ~5900 rad/s^3 in cases 1-2 (no leakage
+    at all; the true peak of f_a in case 3 is ~900) and the RBF weights follow it.
     """
 
     def __init__(self, gains: BacksteppingParameters, model: PlantParameters, period_s: float, adaptive: bool):
         self.gains, self.model, self.period_s, self.adaptive = gains, model, period_s, adaptive
-        self.weights = [0.0] * len(gains.rbf_centres_deg)
+        self.centres = gains.rbf_centre_pairs()
+        self.weights = [0.0] * len(self.centres)
         self.leakage_estimate = 0.0  # f_a_hat [rad/s^3]
         m = model
         self.leakage_bound = (gains.max_leakage_coefficient * m.bulk_modulus_Pa * m.displacement_m3_rad
                               / m.inertia_kg_m2 * (1.0 / m.chamber_1_initial_volume_m3
                                                    + 1.0 / m.chamber_2_initial_volume_m3)
-                              * math.sqrt(m.supply_pressure_Pa - m.return_pressure_Pa))
+                              * math.sqrt(gains.max_load_pressure_Pa))
         ls, alpha = gains.singularity_band_rad_s, gains.surface_exponent
         self._k1s = (2.0 - alpha) * ls ** (alpha - 1.0)
         self._k2s = (alpha - 1.0) * ls ** (alpha - 2.0)
@@ -128,7 +176,7 @@ class BacksteppingTsmc:
         in_1, in_2 = x1 / DEG, x2 / DEG
         if self.adaptive:
             exp, scale = math.exp, -0.5 / width_sq
-            phi = [exp(((in_1 - c) ** 2 + (in_2 - c) ** 2) * scale) for c in g.rbf_centres_deg]
+            phi = [exp(((in_1 - c) ** 2 + (in_2 - v) ** 2) * scale) for c, v in self.centres]
             d_hat = sum(map(operator.mul, self.weights, phi))
         else:
             phi, d_hat = None, 0.0
@@ -145,8 +193,8 @@ class BacksteppingTsmc:
             rate, decay = g.rbf_learning_rate, g.rbf_weight_decay
             weight_rates = [rate * (p * z2 - decay * w) for w, p in zip(self.weights, phi)]   # eq 33
             in_rate_1, in_rate_2 = x2 / DEG, accel / DEG
-            phi_dot = [-p * ((in_1 - c) * in_rate_1 + (in_2 - c) * in_rate_2) / width_sq
-                       for p, c in zip(phi, g.rbf_centres_deg)]
+            phi_dot = [-p * ((in_1 - c) * in_rate_1 + (in_2 - v) * in_rate_2) / width_sq
+                       for p, (c, v) in zip(phi, self.centres)]
             d_hat_dot = sum(map(operator.mul, weight_rates, phi)) + sum(map(operator.mul, self.weights, phi_dot))
         else:
             weight_rates, d_hat_dot = None, 0.0
@@ -189,11 +237,16 @@ class BacksteppingTsmc:
 
 
 class Pid:
-    """u = kp e + ki int(e) + kd de/dt, e = q_d - position [rad]; de/dt by backward difference.
+    """u = kp e + ki int(e) + kd de/dt, e = q_d - position [rad].
 
     ``use_observer`` True (PIDC): position = x_bar_1 of eq 23; False (PID): the measured
-    angle.  The backward difference kicks when x_bar_1 switches at detection: the pulse
-    the paper reports for PIDC.
+    angle.  The paper does not say how de/dt is formed.  Default: de/dt = q_dot_d - y2,
+    from the velocity sensor the rig has (the NUIO reads it too).  The backward
+    difference of e ('error_difference') multiplies the angle's step-to-step change by
+    kd / T = 1300 V/rad at T = 1 ms: it sustains a 50 Hz limit cycle (steady error
+    0.70 deg RMS against 0.42 deg) and kicks the valve to saturation when x_bar_1 jumps
+    by chi at detection (the pulse the paper reports for PIDC).  The velocity derivative
+    sees neither; it is also what kd would act on at the paper's 0.1 ms.
     """
 
     def __init__(self, gains: PidParameters, model: PlantParameters, period_s: float, use_observer: bool):
@@ -206,7 +259,10 @@ class Pid:
         position = fdi.selected_angle_rad if self.use_observer else sample.angle_rad
         error = reference[0] - position
         self.integral += self.period_s * error
-        rate = 0.0 if self._previous_error is None else (error - self._previous_error) / self.period_s
+        if self.gains.derivative_source == 'velocity':
+            rate = reference[1] - sample.velocity_rad_s
+        else:
+            rate = 0.0 if self._previous_error is None else (error - self._previous_error) / self.period_s
         self._previous_error = error
         g = self.gains
         u = g.proportional_gain_V_rad * error + g.integral_gain_V_rad_s * self.integral + g.derivative_gain_V_s_rad * rate

@@ -80,7 +80,7 @@ def drift_offset_rad(spec: PositionDriftSpec | None, t: float) -> float:
 
 
 class SensorFault:
-    """f_s' = -k_s f_s + zeta(t), zeta = offset + amplitude sin(2 pi f t) [rad/s], from onset.
+    """f_s' = -k_s f_s + zeta(t), zeta = offset + amplitude sin(2 pi f t + phase) [rad/s], from onset.
 
     Integrated with RK4 between successive query times: one step per control period in a
     run (exact to ~1e-15 rad for this smooth linear ODE), split into steps of at most
@@ -96,7 +96,8 @@ class SensorFault:
 
     def zeta(self, t: float) -> float:
         s = self.spec
-        return (s.zeta_offset_deg_s + s.zeta_amplitude_deg_s * math.sin(2.0 * math.pi * s.zeta_frequency_hz * t)) * DEG
+        return (s.zeta_offset_deg_s + s.zeta_amplitude_deg_s
+                * math.sin(2.0 * math.pi * s.zeta_frequency_hz * t + s.zeta_phase_deg * DEG)) * DEG
 
     def value_at(self, t: float) -> float:
         """f_s(t) [rad]; t must not decrease between calls."""

@@ -2,6 +2,11 @@
 
 The paper's L2[e] = sqrt((1/T) integral e^2 dt) of the TRUE angle error in degrees; with
 samples every T_s over a duration T = n T_s this is the RMS of the samples.
+
+Recovery quality: ``max_abs_error_after_recovery_deg`` is the largest true-angle error from
+detection + RECOVERY_DELAY_S to the end (None when nothing was detected): the switch to
+x_hat_1 costs every NUIO-based controller the same pre-detection window, what differs is
+how it settles afterwards.  ``fault_flag_rises`` counts the flag's rising edges over the run.
 """
 from __future__ import annotations
 
@@ -19,6 +24,8 @@ PAPER_L2_DEG = {
     3: {'pid': 8.8, 'pidc': 0.49, 'tsmc': 0.82, 'abtsmc': 0.25},
 }
 
+RECOVERY_DELAY_S = 1.0   # recovery is judged from detection + this to the end [s]
+
 
 @dataclass
 class RunMetrics:
@@ -34,6 +41,8 @@ class RunMetrics:
     max_abs_command_V: float
     duration_s: float
     samples: int
+    fault_flag_rises: int = 0
+    max_abs_error_after_recovery_deg: float | None = None
 
     def to_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
@@ -78,6 +87,7 @@ def compute_metrics(*, time_s, true_angle_rad, reference_rad, command_V, fault_f
         estimate_error = (np.asarray(fault_estimate_rad) - np.asarray(true_sensor_fault_rad))[after] / DEG
         rmse = float(np.sqrt(np.mean(estimate_error ** 2))) if estimate_error.size else None
     case = case_number(scenario_name)
+    recovered = t >= detection + RECOVERY_DELAY_S if detection is not None else np.zeros(n, dtype=bool)
     return RunMetrics(
         case=case, controller=controller,
         l2_error_deg=float(np.sqrt(np.mean(error_deg ** 2))),
@@ -87,7 +97,9 @@ def compute_metrics(*, time_s, true_angle_rad, reference_rad, command_V, fault_f
         detection_time_s=detection, false_alarms_before_onset=false_alarms,
         fault_estimate_rmse_deg=rmse,
         max_abs_command_V=float(np.max(np.abs(np.asarray(command_V)))),
-        duration_s=float(n * sample_period_s), samples=n)
+        duration_s=float(n * sample_period_s), samples=n,
+        fault_flag_rises=_rising_edges(flag),
+        max_abs_error_after_recovery_deg=float(np.max(np.abs(error_deg[recovered]))) if recovered.any() else None)
 
 
 def _rising_edges(flag: np.ndarray) -> int:
@@ -111,11 +123,13 @@ _MAIN_COLUMNS = (
     ('IAE [deg s]', 11, lambda r: f'{r.iae_deg_s:.3f}'),
     ('max|e| [deg]', 12, lambda r: f'{r.max_abs_error_deg:.3f}'),
     ('detect [s]', 10, _detection_text),
+    ('max|e| rec [deg]', 16, lambda r: _optional(r.max_abs_error_after_recovery_deg, '.3f')),
     ('max|u| [V]', 10, lambda r: f'{r.max_abs_command_V:.2f}'),
 )
 _FDI_COLUMNS = (
     ('detect [s]', 10, _detection_text),
     ('false alarms', 12, lambda r: f'{r.false_alarms_before_onset:d}'),
+    ('flag rises', 10, lambda r: f'{r.fault_flag_rises:d}'),
     ('f_s_hat RMSE [deg]', 18, lambda r: _optional(r.fault_estimate_rmse_deg, '.4f')),
     ('duration [s]', 12, lambda r: f'{r.duration_s:.3f}'),
     ('samples', 8, lambda r: f'{r.samples:d}'),

@@ -15,6 +15,16 @@ valid channels keep updating, the invalid channels taken as 0 (their coefficient
 the update are zero); f_s_hat = z4 + y1 needs the angle, so on an angle-only failure it
 and the flag are held and x_hat_1 goes on.  With a z channel invalid, or before the
 first fully valid sample, the whole output is held.
+
+The fault flag.  Eq 23 taken literally (policy 'literal': flagged while |f_s_hat| >= chi,
+sample by sample) chatters as soon as |f_s_hat| hovers at chi: the controllers' switch to
+x_hat_1 moves the actuator, f_s_hat = y1 - x_hat_1 moves with it (PID/PIDC limit cycle,
+a stuck sensor against the moving vane), and every fall of the flag switches the used
+angle back by ~chi and kicks the valve.  The default 'latched' applies eq 23 once: the
+first crossing sets the flag, held until ``reset_flag()`` (a maintenance action; a
+sensor whose fault has gone is not trusted again by itself).  'hysteresis' sets at chi
+and clears below clear_threshold_deg, for faults that end.  ``flag_rises`` counts the
+flag's rising edges (one per detected fault when the policy holds).
 """
 from __future__ import annotations
 
@@ -23,24 +33,46 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from .nuio_design import NuioDesign
-from .parameters import DEG, PlantParameters, info, validate
+from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
+
+FLAG_POLICIES = ('latched', 'hysteresis', 'literal')
 
 
 @dataclass(frozen=True)
 class FdiParameters:
     threshold_deg: float = info(5.0, 'chi: |f_s_hat| at and above which a sensor fault is flagged [deg]', 0.0,
                                 180.0, exclusive_minimum=True)
+    flag_policy: str = info('latched', 'fault flag: latched (eq 23 once, held until reset), hysteresis (set at '
+                            'chi, clear below clear_threshold_deg) or literal (eq 23 every sample)')
+    clear_threshold_deg: float = info(2.5, 'hysteresis policy: the flag clears when |f_s_hat| falls below this '
+                                      '[deg] (at most threshold_deg)', 0.0, 180.0)
 
     def __post_init__(self):
         validate(self)
+        if self.flag_policy not in FLAG_POLICIES:
+            raise ConfigError(f'parameter flag_policy = {self.flag_policy!r}; choose one of {", ".join(FLAG_POLICIES)}')
+        if self.clear_threshold_deg > self.threshold_deg:
+            raise ConfigError(f'parameter clear_threshold_deg = {self.clear_threshold_deg!r} must not exceed '
+                              f'threshold_deg = {self.threshold_deg!r}')
+
+
+def next_flag(previous, magnitude_rad, threshold_rad: float, clear_rad: float, policy: str):
+    """The fault flag after a sample with |f_s_hat| = ``magnitude_rad`` (module doc); bools or
+    numpy arrays alike (the sweep's lanes use it too)."""
+    raised = magnitude_rad >= threshold_rad
+    if policy == 'latched':
+        return raised | previous
+    if policy == 'hysteresis':
+        return raised | (previous & (magnitude_rad >= clear_rad))
+    return raised
 
 
 class FdiOutput(NamedTuple):
     time_s: float
     estimated_angle_rad: float      # x_hat_1
     fault_estimate_rad: float       # f_s_hat = x_hat_4
-    fault_detected: bool            # |f_s_hat| >= chi
+    fault_detected: bool            # the flag: |f_s_hat| >= chi under the flag policy
     selected_angle_rad: float       # x_bar_1 of eq 23
     sensor_valid: bool              # False while a read-out is NaN/inf (estimates held)
 
@@ -74,6 +106,9 @@ class Nuio:
         self.params = params
         self.period_s = period_s
         self.threshold_rad = params.threshold_deg * DEG
+        self.clear_threshold_rad = params.clear_threshold_deg * DEG
+        self.flag_rises = 0   # rising edges of the fault flag so far
+        self._flag = False
         self._m_col1, self._n, self._l, self._c = terms.m_col1, terms.n, terms.l, terms.c
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
         self.z_channels = z_update_channels(design)
@@ -97,7 +132,7 @@ class Nuio:
             self._z = [y[0], 0.0, 0.0, -y[0]]
         x_hat = self._step(y)
         fault = x_hat[3]
-        detected = abs(fault) >= self.threshold_rad
+        detected = self._flag_after(fault)
         out = FdiOutput(sample.time_s, x_hat[0], fault, detected, x_hat[0] if detected else y[0], True)
         self._last = out
         return out
@@ -112,10 +147,21 @@ class Nuio:
             fault, detected = self._last.fault_estimate_rad, self._last.fault_detected
         else:
             fault = x_hat[3]
-            detected = abs(fault) >= self.threshold_rad
+            detected = self._flag_after(fault)
         out = FdiOutput(time_s, x_hat[0], fault, detected, x_hat[0] if detected else y[0], False)
         self._last = out
         return out
+
+    def _flag_after(self, fault_rad: float) -> bool:
+        flag = next_flag(self._flag, abs(fault_rad), self.threshold_rad, self.clear_threshold_rad,
+                         self.params.flag_policy)
+        self.flag_rises += flag and not self._flag
+        self._flag = flag
+        return flag
+
+    def reset_flag(self) -> None:
+        """Clear the fault flag (the latched policy holds it until this is called)."""
+        self._flag = False
 
     def _step(self, y) -> list:
         """x_hat_k = z_k + N y_k, then z_{k+1}; returns x_hat_k."""

@@ -26,17 +26,19 @@ from .parameters import DEG, ConfigError, from_mapping, info
 
 @dataclass(frozen=True)
 class SineReference:
-    """q_d(t) = offset + amplitude sin(2 pi f t) [deg in the file, rad in code]."""
+    """q_d(t) = offset + amplitude sin(2 pi f t + phase) [deg in the file, rad in code]."""
 
-    amplitude_deg: float = info(10.0, 'reference amplitude [deg]', 0.0, 45.0)
+    amplitude_deg: float = info(10.0, 'reference amplitude (negative: mirrored) [deg]', -45.0, 45.0)
     frequency_hz: float = info(1.0 / (2.0 * math.pi), 'reference frequency [Hz] (1 rad/s = 0.159 Hz)', 0.0, 50.0)
     offset_deg: float = info(0.0, 'reference offset [deg]', -45.0, 45.0)
+    phase_deg: float = info(0.0, 'phase of the sine at t = 0 [deg]', -360.0, 360.0)
 
     def __call__(self, t: float) -> tuple[float, float, float, float]:
         """q_d and its first three time derivatives at t [rad, rad/s, rad/s^2, rad/s^3]."""
         omega = 2.0 * math.pi * self.frequency_hz
         a = self.amplitude_deg * DEG
-        s, c = math.sin(omega * t), math.cos(omega * t)
+        angle = omega * t + self.phase_deg * DEG
+        s, c = math.sin(angle), math.cos(angle)
         return (self.offset_deg * DEG + a * s, a * omega * c, -a * omega * omega * s, -a * omega ** 3 * c)
 
 
@@ -44,14 +46,15 @@ class SineReference:
 class SensorFaultSpec:
     """Position-sensor fault, eq 7: f_s' = -k_s f_s + zeta(t) for t >= onset, f_s(onset) = 0.
 
-    zeta(t) = offset + amplitude sin(2 pi f t)  [deg/s]; the paper: 10 + sin(pi t).
+    zeta(t) = offset + amplitude sin(2 pi f t + phase)  [deg/s]; the paper: 10 + sin(pi t).
     """
 
     onset_s: float = info(4.0, 'fault onset time [s]', 0.0)
     decay_rate_per_s: float = info(1.0, 'k_s [1/s]', 0.0)
     zeta_offset_deg_s: float = info(10.0, 'constant part of zeta [deg/s]', -1000.0, 1000.0)
-    zeta_amplitude_deg_s: float = info(1.0, 'sine amplitude of zeta [deg/s]', 0.0, 1000.0)
+    zeta_amplitude_deg_s: float = info(1.0, 'sine amplitude of zeta [deg/s]', -1000.0, 1000.0)
     zeta_frequency_hz: float = info(0.5, 'sine frequency of zeta [Hz] (pi rad/s = 0.5 Hz)', 0.0, 1000.0)
+    zeta_phase_deg: float = info(0.0, 'phase of the sine of zeta at t = 0 [deg]', -360.0, 360.0)
 
 
 @dataclass(frozen=True)

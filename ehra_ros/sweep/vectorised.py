@@ -32,7 +32,7 @@ import numpy as np
 from ..core.config import RigConfig
 from ..core.controllers import BacksteppingParameters, ControllerConfig, PidParameters
 from ..core.nuio_design import NuioDesign
-from ..core.observer import NuioTerms, z_update_channels
+from ..core.observer import FdiParameters, NuioTerms, next_flag, z_update_channels
 from ..core.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
 from ..core.parameters import DEG, MPA, PlantParameters
 from ..core.plant import MIN_VOLUME_FRACTION, check_step
@@ -246,6 +246,7 @@ class ScenarioFaults:
         self.zeta_offset_deg_s = field_of('sensor_fault', 'zeta_offset_deg_s')
         self.zeta_amplitude_deg_s = field_of('sensor_fault', 'zeta_amplitude_deg_s')
         self.zeta_omega_rad_s = 2.0 * math.pi * field_of('sensor_fault', 'zeta_frequency_hz')
+        self.zeta_phase_rad = field_of('sensor_fault', 'zeta_phase_deg') * DEG
         self.has_sensor_fault = np.isfinite(self.sensor_onset_s)
         self.leakage_onset_s = field_of('leakage', 'onset_s', inf)
         self.leakage_max = field_of('leakage', 'coefficient_m4_sqrtN_s')
@@ -260,7 +261,7 @@ class ScenarioFaults:
     def zeta(self, t) -> np.ndarray:
         """zeta(t) [rad/s] per scenario (t scalar or per scenario)."""
         with np.errstate(invalid='ignore'):
-            phase = np.sin(self.zeta_omega_rad_s * t)
+            phase = np.sin(self.zeta_omega_rad_s * t + self.zeta_phase_rad)
         return (self.zeta_offset_deg_s + self.zeta_amplitude_deg_s * phase) * DEG
 
     def sensor_fault_at(self, t: float) -> np.ndarray:
@@ -429,13 +430,15 @@ class LaneInjector:
 # --------------------------------------------------------------------------- NUIO
 
 class LaneNuio:
-    """core.observer.Nuio on N lanes (forward Euler at T, detection |f_s_hat| >= chi)."""
+    """core.observer.Nuio on N lanes (forward Euler at T, the flag of core.observer.next_flag)."""
 
-    def __init__(self, design: NuioDesign, threshold_deg: float, model: PlantParameters, period_s: float,
+    def __init__(self, design: NuioDesign, params: FdiParameters, model: PlantParameters, period_s: float,
                  lanes: int):
         terms = NuioTerms.of(design)
         self.period_s = period_s
-        self.threshold_rad = threshold_deg * DEG
+        self.threshold_rad = params.threshold_deg * DEG
+        self.clear_threshold_rad = params.clear_threshold_deg * DEG
+        self.flag_policy = params.flag_policy
         self._m_col1, self._n, self._l, self._c = terms.m_col1, terms.n, terms.l, terms.c
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
         # core.observer.Nuio's partial update: the channels z reads, and those each x_hat_i reads via N.
@@ -492,7 +495,8 @@ class LaneNuio:
         for i, j, value in self._l:
             z[i] += period * value * innovation[j]
         np.abs(x_hat[3], out=self._abs)
-        np.greater_equal(self._abs, self.threshold_rad, out=self.detected)
+        self.detected[...] = next_flag(self.detected, self._abs, self.threshold_rad, self.clear_threshold_rad,
+                                       self.flag_policy)
         np.copyto(self.selected, y[0])
         np.copyto(self.selected, x_hat[0], where=self.detected)
         if not all_valid:
@@ -534,12 +538,13 @@ class BacksteppingLanes:
         self.c0_beta = ma('nominal_leakage_m5_N_s') * beta
         self.input_gain = beta * ma('valve_gain_m3_s_V_sqrtPa') * self.area / self.inertia
         self.leakage_bound = (gains.max_leakage_coefficient * beta * self.area / self.inertia
-                              * (1.0 / self.v01 + 1.0 / self.v02) * np.sqrt(self.ps - self.pr))
+                              * (1.0 / self.v01 + 1.0 / self.v02) * math.sqrt(gains.max_load_pressure_Pa))
         ls, alpha = gains.singularity_band_rad_s, gains.surface_exponent
         self._k1s = (2.0 - alpha) * ls ** (alpha - 1.0)
         self._k2s = (alpha - 1.0) * ls ** (alpha - 2.0)
-        self.centres = np.array(gains.rbf_centres_deg, dtype=float)[:, None]
-        self.weights = np.zeros((len(gains.rbf_centres_deg), s))
+        centres = np.array(gains.rbf_centre_pairs(), dtype=float)
+        self.centres, self.velocity_centres = centres[:, :1], centres[:, 1:]
+        self.weights = np.zeros((len(centres), s))
         self.leakage_estimate = np.zeros(s)
         self.disturbance_estimate = np.zeros(s)
 
@@ -571,7 +576,7 @@ class BacksteppingLanes:
         if self.adaptive:
             scale = -0.5 / width_sq
             dev_1 = in_1 - self.centres
-            dev_2 = in_2 - self.centres
+            dev_2 = in_2 - self.velocity_centres
             phi = np.exp((np.square(dev_1) + np.square(dev_2)) * scale)
             d_hat = (self.weights * phi).sum(axis=0)
         else:
@@ -617,7 +622,7 @@ class BacksteppingLanes:
 
 
 class PidLanes:
-    """core.controllers.Pid on one controller's lanes: backward-difference derivative."""
+    """core.controllers.Pid on one controller's lanes (velocity or backward-difference derivative)."""
 
     def __init__(self, gains: PidParameters, models: list[PlantParameters], period_s: float, use_observer: bool):
         self.gains, self.period_s, self.use_observer = gains, period_s, use_observer
@@ -635,11 +640,14 @@ class PidLanes:
         position = selected if self.use_observer else measured_angle
         error = reference[0] - position
         self.integral += self.period_s * error
-        rate = (error - self.previous_error) / self.period_s
-        if self._first_pending:
-            first = np.isnan(self.previous_error)
-            rate = np.where(first, 0.0, rate)
-            self._first_pending = bool(np.isnan(error[first]).any())
+        if self.gains.derivative_source == 'velocity':
+            rate = reference[1] - velocity
+        else:
+            rate = (error - self.previous_error) / self.period_s
+            if self._first_pending:
+                first = np.isnan(self.previous_error)
+                rate = np.where(first, 0.0, rate)
+                self._first_pending = bool(np.isnan(error[first]).any())
         self.previous_error[...] = error
         g = self.gains
         u = g.proportional_gain_V_rad * error + g.integral_gain_V_rad_s * self.integral \
@@ -784,7 +792,7 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
                       slice(dist_scen.start * c_count, dist_scen.stop * c_count))
     injector = LaneInjector(ordered, period, c_count)
     faults = injector.faults
-    nuio = LaneNuio(design, base.fdi.threshold_deg, base.fdi_model, period, n)
+    nuio = LaneNuio(design, base.fdi, base.fdi_model, period, n)
     models = [sc.controller_model for sc in ordered]
     lane_controllers = [LANE_CONTROLLERS[c](base.controller, models, period) for c in controllers]
     hold_steps = round(base.controller.invalid_input_hold_s / period)
