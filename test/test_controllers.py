@@ -199,7 +199,7 @@ def test_projection_keeps_the_leakage_estimate_bounded():
     tsmc = BacksteppingTsmc(gains, model, PERIOD, adaptive=False)
     sample = SensorSample(0.0, 0.3, 0.0, 5.05e6, 5.05e6)
     tsmc.compute(sample, fdi_for(sample), (0.0, 0.0, 0.0, 0.0))
-    assert tsmc.leakage_estimate == 0.0 and tsmc.weights == [0.0] * 25   # TSMC adapts nothing (5 x 5 grid)
+    assert tsmc.leakage_estimate == 0.0 and list(tsmc.weights) == [0.0] * 25   # TSMC adapts nothing (5 x 5 grid)
 
 
 def test_projection_holds_in_case_3(case3_abtsmc):

@@ -120,6 +120,57 @@ def test_vectorised_equals_scalar_with_computation_delay(base, design):
     _check_equal(scenarios, delayed, design, tuple(LANE_CONTROLLERS))
 
 
+@pytest.mark.parametrize('lanes', [1, 3])
+@pytest.mark.parametrize('layout', ['grid', 'diagonal'])
+def test_backstepping_lanes_compute_the_scalar_bits(base, layout, lanes):
+    """One step of the ABTSMC / TSMC from the same inputs and weights: the same bits, not just
+    1e-9 (core.numerics).  A closed loop that runs away (ABTSMC with a computation delay on
+    scenario 6 of seed 8) amplified the last-bit differences of np.exp / np.power against
+    math.exp / ** and of numpy's pairwise sum over a single lane's 25 RBF terms to 5e-4."""
+    from ehra_ros.core.controllers import BacksteppingTsmc
+    from ehra_ros.core.observer import FdiOutput
+    from ehra_ros.core.plant import SensorSample
+    from ehra_ros.sweep.vectorised import BacksteppingLanes
+
+    gains = base.controller.backstepping
+    if layout == 'diagonal':
+        paper = (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
+        gains = dataclasses.replace(gains, rbf_centre_layout='diagonal', rbf_centres_deg=paper,
+                                    rbf_velocity_centres_deg_s=paper)
+    model = base.controller.model
+    rng = np.random.default_rng(13)
+    for adaptive in (True, False):
+        for _ in range(40):
+            scalars = [BacksteppingTsmc(gains, model, base.control_period_s, adaptive) for _ in range(lanes)]
+            vector = BacksteppingLanes(gains, [model] * lanes, base.control_period_s, adaptive)
+            weights = rng.standard_normal((len(scalars[0].weights), lanes)) * 50.0
+            vector.weights[...] = weights
+            q, q_dot = rng.uniform(-0.3, 0.3, lanes), rng.uniform(-1.0, 1.0, lanes)
+            p1, p2 = rng.uniform(3e6, 7e6, lanes), rng.uniform(3e6, 7e6, lanes)
+            reference = tuple(rng.uniform(-0.2, 0.2, 4))
+            out = np.empty(lanes)
+            vector.compute(q, q_dot, p1, p2, q, q, reference, out)
+            for i, controller in enumerate(scalars):
+                controller.weights = weights[:, i].copy()
+                u = controller.compute(SensorSample(0.0, q[i], q_dot[i], p1[i], p2[i]),
+                                       FdiOutput(0.0, q[i], 0.0, False, q[i], True), reference)
+                assert u == out[i]
+                assert controller.leakage_estimate == vector.leakage_estimate[i]
+                assert np.array_equal(controller.weights, vector.weights[:, i])
+
+
+def test_leakage_coefficient_lanes_compute_the_scalar_bits(base):
+    from ehra_ros.core.faults import leakage_coefficient
+    from ehra_ros.sweep.vectorised import ScenarioFaults
+
+    drawn = [sc for sc in generate_scenarios(SEED, range(60), 2.0, base) if sc.scenario.leakage is not None][:8]
+    faults = ScenarioFaults(drawn, base.control_period_s)
+    out = np.empty(len(drawn))
+    for t in np.arange(0.0, 2.0, 0.0137):
+        faults.leakage_at(float(t), out)
+        assert [leakage_coefficient(sc.scenario.leakage, float(t)) for sc in drawn] == list(out)
+
+
 def test_vectorised_equals_scalar_with_nan_read_outs(base, design):
     """sensor_nan (not drawn by the generator, supported by the injector): one channel NaN
     for 30 ms, velocity, chamber 2 pressure and the angle in three scenarios."""

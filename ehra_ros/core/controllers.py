@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import collections
 import math
-import operator
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from .numerics import ordered_sum, power
 from .observer import FdiOutput
 from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
@@ -137,7 +139,9 @@ class BacksteppingTsmc:
     def __init__(self, gains: BacksteppingParameters, model: PlantParameters, period_s: float, adaptive: bool):
         self.gains, self.model, self.period_s, self.adaptive = gains, model, period_s, adaptive
         self.centres = gains.rbf_centre_pairs()
-        self.weights = [0.0] * len(self.centres)
+        self._centre_angles = np.array([c for c, _ in self.centres], dtype=float)
+        self._centre_velocities = np.array([v for _, v in self.centres], dtype=float)
+        self.weights = np.zeros(len(self.centres))
         self.leakage_estimate = 0.0  # f_a_hat [rad/s^3]
         m = model
         self.leakage_bound = (gains.max_leakage_coefficient * m.bulk_modulus_Pa * m.displacement_m3_rad
@@ -155,8 +159,8 @@ class BacksteppingTsmc:
         magnitude = abs(z2)
         sign = 1.0 if z2 > 0.0 else (-1.0 if z2 < 0.0 else 0.0)
         if magnitude > g.singularity_band_rad_s:
-            power = magnitude ** g.surface_exponent
-            return g.surface_gain * power * sign, g.surface_gain * g.surface_exponent * power / magnitude
+            powered = power(magnitude, g.surface_exponent)
+            return g.surface_gain * powered * sign, g.surface_gain * g.surface_exponent * powered / magnitude
         return (g.surface_gain * (self._k1s * z2 + self._k2s * z2 * z2 * sign),
                 g.surface_gain * (self._k1s + 2.0 * self._k2s * magnitude))
 
@@ -171,13 +175,14 @@ class BacksteppingTsmc:
         x3 = area * (p1 - p2) / inertia
         k1, k2 = g.position_error_gain_per_s, g.velocity_error_gain_per_s
 
-        # RBF network d_hat = W^T phi(x_bar1, x2) (eqs 30-31), inputs in deg, deg/s.
+        # RBF network d_hat = W^T phi(x_bar1, x2) (eqs 30-31), inputs in deg, deg/s; numpy's
+        # exp and sums in index order, as the sweep's lanes (core.numerics).
         width_sq = g.rbf_width_deg * g.rbf_width_deg
         in_1, in_2 = x1 / DEG, x2 / DEG
         if self.adaptive:
-            exp, scale = math.exp, -0.5 / width_sq
-            phi = [exp(((in_1 - c) ** 2 + (in_2 - v) ** 2) * scale) for c, v in self.centres]
-            d_hat = sum(map(operator.mul, self.weights, phi))
+            dev_1, dev_2 = in_1 - self._centre_angles, in_2 - self._centre_velocities
+            phi = np.exp((np.square(dev_1) + np.square(dev_2)) * (-0.5 / width_sq))
+            d_hat = float(ordered_sum(self.weights * phi))
         else:
             phi, d_hat = None, 0.0
 
@@ -191,11 +196,10 @@ class BacksteppingTsmc:
         x2d_ddot = -k1 * (accel - r_dd) + r_ddd
         if self.adaptive:
             rate, decay = g.rbf_learning_rate, g.rbf_weight_decay
-            weight_rates = [rate * (p * z2 - decay * w) for w, p in zip(self.weights, phi)]   # eq 33
+            weight_rates = rate * (phi * z2 - decay * self.weights)   # eq 33
             in_rate_1, in_rate_2 = x2 / DEG, accel / DEG
-            phi_dot = [-p * ((in_1 - c) * in_rate_1 + (in_2 - v) * in_rate_2) / width_sq
-                       for p, (c, v) in zip(phi, self.centres)]
-            d_hat_dot = sum(map(operator.mul, weight_rates, phi)) + sum(map(operator.mul, self.weights, phi_dot))
+            phi_dot = -phi * (dev_1 * in_rate_1 + dev_2 * in_rate_2) / width_sq
+            d_hat_dot = float(ordered_sum(weight_rates * phi) + ordered_sum(self.weights * phi_dot))
         else:
             weight_rates, d_hat_dot = None, 0.0
         x3d_dot = b_over_j * accel - k2 * z2_dot - d_hat_dot + x2d_ddot
@@ -208,7 +212,7 @@ class BacksteppingTsmc:
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         f = -(m.bulk_modulus_Pa * area * area * x2 / inertia + m.nominal_leakage_m5_N_s * m.bulk_modulus_Pa * x3) \
             * inverse_volumes
-        reaching = -g.reaching_linear_gain_per_s * s - g.reaching_power_gain * abs(s) ** g.reaching_exponent * (
+        reaching = -g.reaching_linear_gain_per_s * s - g.reaching_power_gain * power(abs(s), g.reaching_exponent) * (
             1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0))
         # g(x1) u must equal this (eq 38); g > 0, so sign(u) = sign(demand) fixes R1, R2.
         demand = -f - self.leakage_estimate + x3d_dot - sigma_slope * z2_dot + reaching
@@ -217,7 +221,7 @@ class BacksteppingTsmc:
 
         if self.adaptive:
             period = self.period_s
-            self.weights = [w + period * wr for w, wr in zip(self.weights, weight_rates)]
+            self.weights = self.weights + period * weight_rates
             estimate = self.leakage_estimate + period * g.leakage_learning_rate * s     # eqs 39-40
             self.leakage_estimate = min(max(estimate, -self.leakage_bound), self.leakage_bound)
         self.last_disturbance_estimate = d_hat

@@ -40,6 +40,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .numerics import exp
 from .parameters import DEG, MPA
 from .plant import ActuatorFaults, SensorSample
 from .scenario import (FAULT_SECTIONS, DisturbanceSpec, LeakageSpec, PositionBiasSpec, PositionDriftSpec,
@@ -125,7 +126,7 @@ def leakage_coefficient(spec: LeakageSpec | None, t: float) -> float:
     """Ct(t) of eq 46 [m^4/(N^0.5 s)]."""
     if spec is None or t < spec.onset_s:
         return 0.0
-    return (1.0 - math.exp(-spec.growth_rate_per_s * (t - spec.onset_s))) * spec.coefficient_m4_sqrtN_s
+    return (1.0 - exp(-spec.growth_rate_per_s * (t - spec.onset_s))) * spec.coefficient_m4_sqrtN_s  # numpy's, as the lanes
 
 
 def disturbance_gains(spec: DisturbanceSpec | None, t: float) -> tuple[float, float]:

@@ -34,6 +34,7 @@ from ..core.controllers import BacksteppingParameters, ControllerConfig, PidPara
 from ..core.nuio_design import NuioDesign
 from ..core.observer import FdiParameters, NuioTerms, next_flag, z_update_channels
 from ..core.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
+from ..core.numerics import ordered_sum
 from ..core.parameters import DEG, MPA, PlantParameters
 from ..core.plant import MIN_VOLUME_FRACTION, check_step
 from ..core.runner import TRACE_FIELDS
@@ -578,7 +579,7 @@ class BacksteppingLanes:
             dev_1 = in_1 - self.centres
             dev_2 = in_2 - self.velocity_centres
             phi = np.exp((np.square(dev_1) + np.square(dev_2)) * scale)
-            d_hat = (self.weights * phi).sum(axis=0)
+            d_hat = ordered_sum(self.weights * phi)   # in index order, as the scalar (core.numerics)
         else:
             d_hat = 0.0
         z1 = x1 - r
@@ -593,7 +594,7 @@ class BacksteppingLanes:
             weight_rates = g.rbf_learning_rate * (phi * z2 - g.rbf_weight_decay * self.weights)
             in_rate_1, in_rate_2 = x2 / DEG, accel / DEG
             phi_dot = -phi * (dev_1 * in_rate_1 + dev_2 * in_rate_2) / width_sq
-            d_hat_dot = (weight_rates * phi).sum(axis=0) + (self.weights * phi_dot).sum(axis=0)
+            d_hat_dot = ordered_sum(weight_rates * phi) + ordered_sum(self.weights * phi_dot)
         else:
             d_hat_dot = 0.0
         x3d_dot = b_over_j * accel - k2 * z2_dot - d_hat_dot + x2d_ddot
