@@ -40,6 +40,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .numerics import exp
 from .parameters import DEG, MPA
 from .plant import ActuatorFaults, SensorSample
 from .scenario import (FAULT_SECTIONS, DisturbanceSpec, LeakageSpec, PositionBiasSpec, PositionDriftSpec,
@@ -80,7 +81,7 @@ def drift_offset_rad(spec: PositionDriftSpec | None, t: float) -> float:
 
 
 class SensorFault:
-    """f_s' = -k_s f_s + zeta(t), zeta = offset + amplitude sin(2 pi f t) [rad/s], from onset.
+    """f_s' = -k_s f_s + zeta(t), zeta = offset + amplitude sin(2 pi f t + phase) [rad/s], from onset.
 
     Integrated with RK4 between successive query times: one step per control period in a
     run (exact to ~1e-15 rad for this smooth linear ODE), split into steps of at most
@@ -96,7 +97,8 @@ class SensorFault:
 
     def zeta(self, t: float) -> float:
         s = self.spec
-        return (s.zeta_offset_deg_s + s.zeta_amplitude_deg_s * math.sin(2.0 * math.pi * s.zeta_frequency_hz * t)) * DEG
+        return (s.zeta_offset_deg_s + s.zeta_amplitude_deg_s
+                * math.sin(2.0 * math.pi * s.zeta_frequency_hz * t + s.zeta_phase_deg * DEG)) * DEG
 
     def value_at(self, t: float) -> float:
         """f_s(t) [rad]; t must not decrease between calls."""
@@ -124,7 +126,7 @@ def leakage_coefficient(spec: LeakageSpec | None, t: float) -> float:
     """Ct(t) of eq 46 [m^4/(N^0.5 s)]."""
     if spec is None or t < spec.onset_s:
         return 0.0
-    return (1.0 - math.exp(-spec.growth_rate_per_s * (t - spec.onset_s))) * spec.coefficient_m4_sqrtN_s
+    return (1.0 - exp(-spec.growth_rate_per_s * (t - spec.onset_s))) * spec.coefficient_m4_sqrtN_s  # numpy's, as the lanes
 
 
 def disturbance_gains(spec: DisturbanceSpec | None, t: float) -> tuple[float, float]:
