@@ -167,7 +167,8 @@ TOPICS: tuple[Topic, ...] = (
           _joint_state_fields('[x_hat_1, the NUIO estimate of the vane angle] [rad]'),
           'the NUIO estimate of the vane angle (eq 13-14)'),
     Topic(FAULT_FLAG, 'std_msgs/msg/Bool', 'fdi', ('controller',), QOS_STEP, 'step', f'after:{ESTIMATED_ANGLE}',
-          (('data', '|f_s_hat| >= chi (eq 23)'),),
+          (('data', 'position-sensor fault detected: |f_s_hat| >= chi (eq 23) under the fdi flag_policy (latched '
+                    'by default, hysteresis, or eq 23 literally each step)'),),
           'position-sensor fault flag, published right after the estimated angle of the same sample'),
     Topic(FAULT_ESTIMATE, 'std_msgs/msg/Float64', 'fdi', (), QOS_STEP, 'step', f'after:{ESTIMATED_ANGLE}',
           (('data', 'f_s_hat = x_hat_4 [rad]'),), 'position-sensor fault estimate, after the estimated angle'),

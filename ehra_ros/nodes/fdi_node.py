@@ -39,6 +39,10 @@ class Fdi(Node):
             'fdi': fdi_params, 'nuio_design': design_params, 'model': model, 'design_report': design.report,
             'L': design.L.tolist(), 'N': design.N.tolist(), 'M': design.M.tolist()}, name=contract.BUILT_IN_FDI_NAME)
 
+    def finalize(self) -> None:
+        """The flag policy's result in one line (the bag has every flag; this is for the log)."""
+        self.get_logger().info(f'fault flag ({self.nuio.params.flag_policy}): {self.nuio.flag_rises} rise(s)')
+
     def step(self, time_s: float, parts: dict) -> None:
         sample = messages.sample_of(time_s, parts)
         out = self.nuio.update(sample)
