@@ -36,6 +36,7 @@ wheels (``ros-jazzy-rclpy``).
 from __future__ import annotations
 
 import math
+import os
 import resource
 import signal
 import sys
@@ -341,6 +342,34 @@ def wait_for_acknowledgements(node: Node, timeout_s: float = ACK_TIMEOUT_S) -> L
     return unacknowledged
 
 
+#: Wall time [s] the DDS teardown of a stopping node may take (destroy_node, rclpy shutdown).
+TEARDOWN_TIMEOUT_S = 5.0
+
+
+def _bounded_teardown(node: Node, exit_code: int) -> None:
+    """destroy_node and rclpy.try_shutdown, but never a hang: by then the node has finalized,
+    its samples were acknowledged (or it said which were not) and it printed its figures, so
+    if the teardown does not return within TEARDOWN_TIMEOUT_S (seen about once in 50 runs,
+    more often after a peer was SIGSTOPped: Fast DDS waits on a participant's shared memory)
+    the process exits with its exit code, saying so.  The OS frees what DDS held, except
+    shared-memory files in /dev/shm, which Fast DDS reclaims when it next starts."""
+    def teardown() -> None:
+        try:
+            node.destroy_node()
+            rclpy.try_shutdown()
+        except Exception:  # noqa: BLE001 - context already gone
+            pass
+
+    name = node.get_name()  # before the teardown: the handle may be locked by it
+    worker = threading.Thread(target=teardown, name='dds-teardown', daemon=True)
+    worker.start()
+    worker.join(TEARDOWN_TIMEOUT_S)
+    if worker.is_alive():
+        print(f'[{name}] DDS teardown did not return within {TEARDOWN_TIMEOUT_S} s: exiting '
+              f'with status {exit_code} without it', file=sys.stderr, flush=True)
+        os._exit(exit_code)
+
+
 def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = None, *,
              executor_kind: str = 'auto') -> int:
     """Run one node until SIGINT/SIGTERM, its own request, or context shutdown.
@@ -425,8 +454,7 @@ def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = N
         after = '' if ready is None else f' ({time.process_time() - ready:.3f} s after start-up)'
         print(f'[{node.get_name()}] peak RSS {usage.ru_maxrss / 1024.0:.1f} MiB, CPU {cpu_s:.3f} s{after}',
               file=sys.stderr, flush=True)
-        node.destroy_node()
-        rclpy.try_shutdown()
+        _bounded_teardown(node, exit_code if exit_code else int(getattr(node, 'exit_code', 0) or 0))
         for sig, handler in previous_handlers.items():
             signal.signal(sig, handler)
     if exit_code == 0:

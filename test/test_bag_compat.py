@@ -22,8 +22,15 @@ V1_BAG = Path(__file__).resolve().parent / 'fixtures' / 'bags' / 'v1_case1_pidc_
 
 
 def in_process_case1_pidc():
+    """The fixture's run in-process, with the choices of the version that recorded it: the PIDC
+    derivative as the backward difference of the error and eq 23 taken literally (issue 13
+    made the velocity derivative and the latched flag the defaults; both stay reachable)."""
     config = load_rig_config('case1', 'pidc')
-    return run(dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=0.05)))
+    controller = dataclasses.replace(config.controller, pid=dataclasses.replace(
+        config.controller.pid, derivative_source='error_difference'))
+    fdi = dataclasses.replace(config.fdi, flag_policy='literal')
+    return run(dataclasses.replace(config, controller=controller, fdi=fdi,
+                                   scenario=dataclasses.replace(config.scenario, duration_s=0.05)))
 
 
 def test_the_fixture_is_a_contract_1_bag():

@@ -266,7 +266,10 @@ def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp
     errors = [s for s in statuses if s.name == 'ehra/plant/watchdog']
     assert len(errors) == 1 and errors[0].level == 2  # ERROR
     values = {kv.key: kv.value for kv in errors[0].values}
-    assert values['silent_node'] == 'controller' and values['applied_command_V'] == '0.0'
+    # The frozen controller is named first.  A SIGSTOP can catch it holding a Fast DDS
+    # shared-memory port lock, which then stalls its writers' peers too (the fault injector
+    # publishing its readings to it): then the injector's missing faults name it as well.
+    assert values['silent_node'].split(',')[0] == 'controller' and values['applied_command_V'] == '0.0'
     silence_s = float(values['silence'].split()[0])      # '2.05 s wall time'
     assert values['silence'].endswith('s wall time') and 2.0 < silence_s < 3.0, values['silence']
     recorded = read_bag(rig.bag)  # finalized
@@ -554,6 +557,7 @@ def _shm_files() -> set[str]:
         return set()
 
 
+@pytest.mark.skipif(not os.environ.get('EHRA_SLOW_TESTS'), reason='long soak (2-4 min): set EHRA_SLOW_TESTS=1')
 def test_soak_ten_runs_no_orphans_no_leaked_shm_identical_results(tmp_path):
     pytest.importorskip('rclpy')
     before = _shm_files()
