@@ -84,7 +84,9 @@ def run_with_external(tmp_path: Path, role: str, node_module: str | None, *rig_a
         node_stderr = ''
         if node is not None:
             if announce is not None:
-                node.terminate()
+                # The stub is scaffolding: its rclpy teardown can hang (issue 14), so it is not
+                # asked to stop but killed; what is tested here is the script's reaction.
+                node.kill()
             node_stderr = node.communicate(timeout=60)[1]
     finally:
         for process in (script, node):
