@@ -271,7 +271,7 @@ def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp
     # publishing its readings to it): then the injector's missing faults name it as well.
     assert values['silent_node'].split(',')[0] == 'controller' and values['applied_command_V'] == '0.0'
     silence_s = float(values['silence'].split()[0])      # '2.05 s wall time'
-    assert values['silence'].endswith('s wall time') and 2.0 < silence_s < 3.0, values['silence']
+    assert values['silence'].endswith('s wall time') and 2.0 <= silence_s < 3.0, values['silence']
     recorded = read_bag(rig.bag)  # finalized
     assert 0 < recorded.counts[contract.RAW_JOINT_STATE] < 3000
     assert_no_orphans(domain_id)

@@ -300,7 +300,7 @@ class Plant(Node):
         waiting = self.inputs.pending.get(messages.stamp_ns(self.plant.time_s), {})
         missing = [name for name, part in (('valve command', 'command'), ('actuator faults', 'faults'))
                    if part not in waiting]
-        self.trip_watchdog(f'{silence_s:.3g} s wall time', missing)
+        self.trip_watchdog(f'{silence_s:.3f} s wall time', missing)
         self.finish(WATCHDOG_EXIT_CODE)
 
     def silent_nodes(self, missing_inputs) -> tuple[list[str], list[str]]:
