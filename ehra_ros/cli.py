@@ -11,6 +11,7 @@
     ehra bag reindex BAG
     ehra bench [--json] [--repeat N] [--graph-repeat N] [--duration S] [--update-readme]
     ehra faults [--json] [--update-readme] [--workers N]
+    ehra readme [--update] [--slow] [--list] [SECTION ...]
     ehra robustness [--cases ...] [--controllers ...] [--corners ...] [--no-noise] [--delay N] [--update-readme]
 """
 from __future__ import annotations
@@ -250,6 +251,41 @@ def cmd_robustness(args) -> int:
     return 0
 
 
+def cmd_readme(args) -> int:
+    """Check (default) or rewrite the README's generated sections."""
+    from . import readme_sections
+
+    sections = readme_sections.SECTIONS
+    if args.list:
+        for section in sections.values():
+            print(f'{section.name:22s} {section.cost:6s} {section.command}')
+        return 0
+    unknown = [name for name in args.names if name not in sections]
+    if unknown:
+        print(f'ehra readme: error: unknown section(s) {unknown}; known: {list(sections)}', file=sys.stderr)
+        return 2
+    names = args.names or [s.name for s in sections.values() if s.cost == 'cheap' or args.slow]
+    stale = []
+    for name in names:
+        print(f'ehra readme: {name} ...', file=sys.stderr, flush=True)
+        fresh = sections[name].render()
+        if args.update:
+            readme_sections.replace_section(name, fresh)
+            print(f'rewritten: README.md section {name}')
+            continue
+        diff = readme_sections.difference(name, fresh)
+        if diff:
+            stale.append(name)
+            print(diff)
+    if stale:
+        print(f'ehra readme: README.md differs from fresh output in {", ".join(stale)}: if the change is meant, '
+              f'run `ehra readme --update {" ".join(stale)}` and commit the README with it', file=sys.stderr)
+        return 1
+    if not args.update:
+        print(f'README.md sections up to date: {", ".join(names)}')
+    return 0
+
+
 def cmd_sweep(args) -> int:
     """Monte Carlo sweep: random scenarios x controllers, vectorised, sharded over processes."""
     from .sweep.scenarios import SweepRanges
@@ -380,6 +416,12 @@ def build_parser() -> argparse.ArgumentParser:
     faults.set_defaults(func=cmd_faults)
     from .core import robustness
 
+    readme = sub.add_parser('readme', help="check or rewrite README.md's generated sections (numbers from commands)")
+    readme.add_argument('names', nargs='*', metavar='SECTION', help='sections (default: the cheap ones; see --list)')
+    readme.add_argument('--update', action='store_true', help='rewrite the sections from fresh runs (default: check)')
+    readme.add_argument('--slow', action='store_true', help='with no SECTION: the slow sections too (minutes)')
+    readme.add_argument('--list', action='store_true', help='list the sections, their cost and their command')
+    readme.set_defaults(func=cmd_readme)
     robust = sub.add_parser('robustness', help='every controller under sensor noise, a computation delay and '
                             '+-20%% model error (in-process)')
     robust.add_argument('--cases', nargs='+', default=list(robustness.CASES), choices=robustness.CASES)

@@ -32,8 +32,11 @@ venv_complete() {
     for name in "${ENTRY_POINTS[@]}"; do
         [ -x "$VENV/bin/$name" ] || return 1
     done
-    "$VENV/bin/python" -c 'import rclpy, std_msgs.msg, rosbags, ehra_ros' 2>/dev/null
+    "$VENV/bin/python" -c "$IMPORT_CHECK" 2>/dev/null
 }
+
+# What the nodes and the tests need from the venv; the stamp is written only once this works.
+IMPORT_CHECK='import rclpy, rclpy.executors, std_msgs.msg, sensor_msgs.msg, rosgraph_msgs.msg, diagnostic_msgs.msg, rosbags, mcap, numpy, matplotlib, yaml, ehra_ros'
 
 HASH="$(input_hash)"
 if venv_complete "$HASH"; then
@@ -82,5 +85,9 @@ for name in names:
     print(f'wrote wrapper {target} for {entry_point.value}')
 PY
 
+if ! import_error="$("$VENV/bin/python" -c "$IMPORT_CHECK" 2>&1)"; then
+    echo "setup_venv.sh: error: the venv at $VENV does not import what ehra_ros needs: $(printf '%s' "$import_error" | tail -n 1)" >&2
+    exit 1
+fi
 echo "$HASH" > "$STAMP"
 echo "ehra_ros venv ready: $VENV (activate: source $VENV/bin/activate)"

@@ -7,6 +7,8 @@ runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (no traffic leaves loopback).
 
 import itertools
 import os
+import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -40,29 +42,108 @@ def ros_domain_id(monkeypatch) -> int:
 
 
 GRAPH_RUN_DURATION_S = 5.0
+REPO = Path(__file__).resolve().parents[1]
+
+# --- markers, required dependencies and the skip policy ------------------------------------------
+#: Imports every `ros` / `graph` test needs.  They are required dependencies (setup_venv.sh
+#: installs them): if one fails, the run stops with that error instead of skipping ~90 tests.
+REQUIRED_ROS_IMPORTS = ('rclpy', 'std_msgs.msg', 'sensor_msgs.msg', 'rosgraph_msgs.msg', 'diagnostic_msgs.msg',
+                        'rosbags', 'mcap', 'matplotlib')
+#: A skip whose reason starts with this is one a user's machine may legitimately take (the
+#: vendored ros2cli of our machines is absent).  Any other skip fails the run, and with
+#: EHRA_REQUIRE_ALL_TESTS=1 (CI) this one does too.
+OPTIONAL_SKIP_PREFIX = 'optional:'
+SLOW_ENV = 'EHRA_SLOW_TESTS'
+
+
+def slow_tests_enabled() -> bool:
+    return os.environ.get(SLOW_ENV, '') not in ('', '0')
+
+
+def pytest_collection_modifyitems(config, items):
+    """`graph` implies `ros`; `slow` tests are deselected unless EHRA_SLOW_TESTS=1; the ROS
+    imports are checked once if any selected test needs them."""
+    selected, slow = [], []
+    for item in items:
+        if item.get_closest_marker('graph') is not None:
+            item.add_marker('ros')
+        (slow if item.get_closest_marker('slow') is not None and not slow_tests_enabled() else selected).append(item)
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = selected
+    config._ehra_slow_deselected = len(slow)
+    if any(item.get_closest_marker('ros') is not None for item in items):
+        import importlib
+
+        for name in REQUIRED_ROS_IMPORTS:
+            try:
+                importlib.import_module(name)
+            except Exception as error:  # noqa: BLE001 - any failure of a required import stops the run
+                raise pytest.UsageError(f'required dependency {name!r} does not import ({type(error).__name__}: '
+                                        f'{error}); run scripts/setup_venv.sh') from None
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    skipped = terminalreporter.stats.get('skipped', [])
+    reasons = [report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+               for report in skipped]
+    strict = os.environ.get('EHRA_REQUIRE_ALL_TESTS', '') not in ('', '0')
+    unexpected = [r for r in reasons if strict or not r.removeprefix('Skipped: ').startswith(OPTIONAL_SKIP_PREFIX)]
+    deselected = getattr(config, '_ehra_slow_deselected', 0)
+    if deselected:
+        terminalreporter.write_line(f'{deselected} slow tests deselected ({SLOW_ENV}=1 runs them)')
+    if unexpected:
+        terminalreporter.write_line(f'FAILED: {len(unexpected)} unexpected skip(s) (a required dependency or '
+                                    f'set-up is missing): {sorted(set(unexpected))}', red=True)
+        config._ehra_unexpected_skips = len(unexpected)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    reporter = session.config.pluginmanager.get_plugin('terminalreporter')
+    skipped = reporter.stats.get('skipped', []) if reporter is not None else []
+    strict = os.environ.get('EHRA_REQUIRE_ALL_TESTS', '') not in ('', '0')
+    for report in skipped:
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        if strict or not reason.removeprefix('Skipped: ').startswith(OPTIONAL_SKIP_PREFIX):
+            session.exitstatus = pytest.ExitCode.TESTS_FAILED
+            return
+
+
+# --- shared runs ----------------------------------------------------------------------------------
+
+class GraphRun:
+    """A finished run of scripts/run_rig.sh: its bag and the script's CompletedProcess."""
+
+    def __init__(self, bag: Path, result: subprocess.CompletedProcess):
+        self.bag, self.result = bag, result
 
 
 @pytest.fixture(scope='session')
-def case1_abtsmc_graph_bag(tmp_path_factory):
+def case1_abtsmc_graph(tmp_path_factory) -> GraphRun:
     """One recorded 5 s case-1 ABTSMC lockstep graph run (scripts/run_rig.sh), shared by the
-    analysis and replay tests: covers the 4 s sensor-fault onset and its detection."""
-    import subprocess
-    from pathlib import Path
-
-    pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+    graph, analysis, player and replay tests: covers the 4 s sensor-fault onset and its
+    detection.  A failed script fails every test that uses it."""
     from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
 
     bag = tmp_path_factory.mktemp('shared_graph') / 'case1_abtsmc'
-    script = Path(__file__).resolve().parents[1] / 'scripts' / 'run_rig.sh'
-    result = subprocess.run(['bash', str(script), '--case', '1', '--controller', 'abtsmc', '--duration',
-                             str(GRAPH_RUN_DURATION_S), '--bag', str(bag)], env=localhost_ros_env(pick_free_domain_id()),
-                            capture_output=True, text=True, timeout=300)
-    # The tests that use it check the bag's content (complete, equal to the runner); a failing
-    # script with a finalised bag is reported as a warning, not hidden (test_graph tests the script).
-    assert (bag / 'metadata.yaml').exists(), result.stdout[-2000:] + result.stderr[-3000:]
-    if result.returncode != 0:
-        import warnings
+    result = subprocess.run(['bash', str(REPO / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'abtsmc',
+                             '--duration', str(GRAPH_RUN_DURATION_S), '--bag', str(bag)],
+                            env=localhost_ros_env(pick_free_domain_id()), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0 and (bag / 'metadata.yaml').exists(), \
+        f'run_rig.sh exited {result.returncode}: {result.stdout[-2000:]}{result.stderr[-3000:]}'
+    return GraphRun(bag, result)
 
-        warnings.warn(f'run_rig.sh exited {result.returncode} although the bag was finalised: '
-                      f'{result.stderr[-1500:]}')
-    return bag
+
+@pytest.fixture(scope='session')
+def case1_abtsmc_graph_bag(case1_abtsmc_graph) -> Path:
+    return case1_abtsmc_graph.bag
+
+
+@pytest.fixture(scope='session')
+def paper_runs():
+    """The 1 ms paper table's 15 in-process runs {(case, controller): RunResult}, computed once
+    per session (as `ehra sim --table` computes them) and shared by every test that reads a
+    paper case."""
+    from ehra_ros.readme_sections import paper_table_runs
+
+    return paper_table_runs()

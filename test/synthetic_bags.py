@@ -105,7 +105,12 @@ def float64_array(values, labels):
 PERIOD_S = 0.01
 STEPS = 300
 ONSET_S = 1.0
-ERROR_DEG = 1.0                       # true angle - reference, constant
+# True angle - reference: a repeating 3-sample pattern whose RMS, mean |e| and max |e| all differ,
+# so a metric computed the wrong way (mean, max, abs-mean) cannot pass as the L2.
+ERROR_PATTERN_DEG = (0.5, 1.0, -2.0)
+L2_ERROR_DEG = float(np.sqrt(np.mean(np.square(ERROR_PATTERN_DEG))))        # sqrt(1.75) = 1.3229
+MAX_ABS_ERROR_DEG = float(np.max(np.abs(ERROR_PATTERN_DEG)))
+IAE_DEG_S = float(np.mean(np.abs(ERROR_PATTERN_DEG))) * STEPS * PERIOD_S      # STEPS is a multiple of 3
 ESTIMATE_OFFSET_DEG = 0.5             # f_s_hat - f_s after the onset, constant
 FALSE_ALARM_SAMPLES = (10, 11, 12, 40)  # flag true before the onset: 2 rising edges
 DETECTION_SAMPLE = 150                # flag true from t = 1.5 s on
@@ -120,7 +125,7 @@ def known_signals(step: int) -> dict:
     true_fault = (t - ONSET_S) * 5 * DEG if t >= ONSET_S else 0.0
     flagged = step in FALSE_ALARM_SAMPLES or step >= DETECTION_SAMPLE
     return {
-        't': t, 'reference': reference, 'angle': reference + ERROR_DEG * DEG, 'fault': true_fault,
+        't': t, 'reference': reference, 'angle': reference + ERROR_PATTERN_DEG[step % 3] * DEG, 'fault': true_fault,
         'estimate': true_fault + (ESTIMATE_OFFSET_DEG * DEG if t >= ONSET_S else 0.0), 'flag': flagged,
         'command': MAX_COMMAND_V * np.cos(2 * np.pi * t / 3.0),  # |u| = 3 V exactly at t = 0
         'p1': 5.0e6 + 0.5 * LOAD_PRESSURE_PA, 'p2': 5.0e6 - 0.5 * LOAD_PRESSURE_PA,

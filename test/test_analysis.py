@@ -51,9 +51,9 @@ def test_metrics_of_a_bag_with_known_content(known_bags):
     assert metrics.case == 2 and metrics.controller == 'pidc'
     assert metrics.samples == known.STEPS
     assert metrics.duration_s == pytest.approx(known.STEPS * known.PERIOD_S)
-    assert metrics.l2_error_deg == pytest.approx(known.ERROR_DEG, abs=1e-12)       # constant 1 deg error
-    assert metrics.iae_deg_s == pytest.approx(known.ERROR_DEG * known.STEPS * known.PERIOD_S, abs=1e-9)
-    assert metrics.max_abs_error_deg == pytest.approx(known.ERROR_DEG, abs=1e-12)
+    assert metrics.l2_error_deg == pytest.approx(known.L2_ERROR_DEG, abs=1e-12)    # RMS of the 3-sample pattern
+    assert metrics.iae_deg_s == pytest.approx(known.IAE_DEG_S, abs=1e-9)
+    assert metrics.max_abs_error_deg == pytest.approx(known.MAX_ABS_ERROR_DEG, abs=1e-12)
     assert metrics.paper_l2_error_deg == 0.46                                      # paper, case 2, PIDC
     assert metrics.detection_time_s == pytest.approx(known.DETECTION_SAMPLE * known.PERIOD_S)
     assert metrics.false_alarms_before_onset == 2                                  # samples 10-12 and 40
@@ -110,6 +110,38 @@ def test_figures_are_written_for_each_figure(known_bags, tmp_path, capsys):
     for path in figures.iterdir():
         assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and path.stat().st_size > 20_000, path
     assert 'figure: ' in capsys.readouterr().out
+
+
+def test_figures_plot_the_bags_signals(known_bags, tmp_path, monkeypatch):
+    """Not only a PNG: each curve of Fig. 3 and of the tracking figure holds the recorded signal,
+    in the units on its axis (the known run's angle, fault, estimate and error pattern)."""
+    from pathlib import Path
+
+    from ehra_ros import figures
+
+    curves, original = {}, figures._finish
+
+    def keep(fig, path):
+        curves[Path(path).name] = {line.get_label(): (np.asarray(line.get_xdata()), np.asarray(line.get_ydata()))
+                                   for ax in fig.axes for line in ax.get_lines()}
+        return original(fig, path)
+
+    monkeypatch.setattr(figures, '_finish', keep)
+    recorded = read_bag(known_bags['abtsmc'])
+    figures.figure_3(recorded, tmp_path / 'fig3.png')
+    figures.figure_tracking([recorded], tmp_path / 'tracking.png')
+    signals = [known.known_signals(k) for k in range(known.STEPS)]
+    t = np.array([s['t'] for s in signals])
+    fig3 = curves['fig3.png']
+    for label, name in (('true angle $q$', 'angle'), ('true fault $f_s$', 'fault'),
+                        (r'NUIO estimate $\hat f_s$', 'estimate')):
+        x, y = fig3[label]
+        np.testing.assert_allclose(x, t, atol=1e-12)
+        np.testing.assert_allclose(y, np.array([s[name] for s in signals]) / DEG, atol=1e-9, err_msg=label)
+    errors = [y for label, (x, y) in curves['tracking.png'].items()
+              if len(y) == known.STEPS and np.allclose(y[:3], known.ERROR_PATTERN_DEG, atol=1e-9)]
+    assert errors, 'the tracking figure has no curve with the known error pattern [deg]'
+    np.testing.assert_allclose(errors[0], np.resize(known.ERROR_PATTERN_DEG, known.STEPS), atol=1e-9)
 
 
 def test_every_controller_type_has_its_own_figure_colour():
@@ -200,7 +232,7 @@ def test_runs_are_labelled_by_the_names_their_nodes_announced(known_bags, tmp_pa
     assert theirs.controller_type == 'my_ctl+my_fdi' and theirs.is_external('controller') and theirs.is_external('fdi')
     metrics = run_metrics(theirs)
     assert metrics.controller == 'my_ctl+my_fdi' and metrics.paper_l2_error_deg is None
-    assert metrics.l2_error_deg == pytest.approx(known.ERROR_DEG, abs=1e-12)
+    assert metrics.l2_error_deg == pytest.approx(known.L2_ERROR_DEG, abs=1e-12)
 
 
 def test_analyze_compare_puts_built_in_and_external_runs_side_by_side(known_bags, tmp_path, capsys):

@@ -21,13 +21,13 @@ SATURATION = PlantParameters().valve_saturation_V
 
 
 @pytest.fixture(scope='module')
-def case1():
-    return {c: runner.run_case('case1', c) for c in CONTROLLER_TYPES}
+def case1(paper_runs):
+    return {c: paper_runs[(1, c)] for c in CONTROLLER_TYPES}
 
 
 @pytest.fixture(scope='module')
-def case3_abtsmc():
-    return runner.run_case('case3', 'abtsmc')
+def case3_abtsmc(paper_runs):
+    return paper_runs[(3, 'abtsmc')]
 
 
 def short_config(scenario='case1', controller='abtsmc', duration=5.0):

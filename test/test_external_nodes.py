@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+pytestmark = [pytest.mark.ros, pytest.mark.graph]
 
 from ehra_ros import contract  # noqa: E402
 from ehra_ros.bag_analysis import COMMAND, complete_steps, read_bag, run_metrics  # noqa: E402

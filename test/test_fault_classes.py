@@ -264,6 +264,11 @@ def test_example_scenario_file_loads_and_runs_with_finite_results():
     config = dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=3.0))
     result = run(config)
     assert math.isfinite(result.metrics.l2_error_deg) and np.all(np.isfinite(result.trace['command_V']))
+    # The classes act on the readings: measured differs from true once a window opens, and the
+    # run still tracks the true angle to within the fault classes' documented effect.
+    trace = result.trace
+    assert np.nanmax(np.abs(trace['measured_angle_rad'] - trace['true_angle_rad'])) > 0.01
+    assert result.metrics.max_abs_error_deg < 10.0
 
 
 # --- dropout in the closed loop (in-process) -----------------------------------------------------
@@ -302,6 +307,23 @@ def test_each_class_runs_in_process_with_finite_results(fault_class):
     assert config.scenario.reference == load_rig_config('case1').scenario.reference
     row = fault_study.run_one((fault_class, 'abtsmc', 6.0))
     assert row['finite'] and math.isfinite(row['l2_error_deg']) and row['duration_s'] == pytest.approx(6.0)
+    # What each class does to the NUIO flag within 6 s (README, Fault classes; the study's
+    # numbers are pinned by the faults section, EHRA_SLOW_TESTS=1): reading offsets that reach
+    # chi = 5 deg are flagged at once (bias: its first sample; burst: the first 2.5-sigma
+    # sample; stuck: once the true angle is 5 deg from the frozen reading), a 1 deg/s drift is
+    # still below chi at 6 s, and faults that are not angle offsets are never flagged.
+    first_flag = {'position_stuck': (4.2, 4.5), 'position_bias': (4.0, 4.0005), 'position_noise_burst': (4.0, 4.2)}
+    detection = row['detection_time_s']
+    if fault_class in first_flag:
+        low, high = first_flag[fault_class]
+        assert detection is not None and low <= detection <= high, detection
+    else:
+        assert detection is None, detection
+    assert row['false_alarms_before_onset'] == 0
+    # Bounded tracking of the TRUE angle: the controller follows the faulty reading only up to the
+    # flag (stuck: ~4 deg), the drift's 2 deg at 6 s, and otherwise its fault-free 0.58 deg (the start-up transient).
+    bound_deg = {'position_stuck': 4.5, 'position_drift': 2.2}.get(fault_class, 0.7)
+    assert row['max_abs_error_deg'] < bound_deg, row['max_abs_error_deg']
     assert row['onset_s'] == (0.0 if fault_class == 'sensor_noise' else load_rig_config('case1').scenario
                               .sensor_fault.onset_s)
 
@@ -335,12 +357,8 @@ def test_cli_has_the_faults_command():
 
 # --- ROS: live retuning in the node, and a lockstep graph run ------------------------------------
 
-def _rclpy():
-    return pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
-
-
+@pytest.mark.ros
 def test_new_sections_are_retuned_live_in_the_node(ros_domain_id):
-    _rclpy()
     from helpers import FaultInjectorProbe
 
     with FaultInjectorProbe(ros_domain_id) as probe:
@@ -379,8 +397,8 @@ sensor_dropout: {onset_s: 2.0, duration_s: 0.05}
 """
 
 
+@pytest.mark.graph
 def test_lockstep_graph_with_noise_bias_and_dropout_equals_the_in_process_runner(tmp_path):
-    _rclpy()
     from ehra_ros import bag_analysis, contract
     from ehra_ros.bag_analysis import read_bag
     from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+pytestmark = [pytest.mark.ros]
 
 from helpers import FaultInjectorProbe  # noqa: E402
 

@@ -21,9 +21,9 @@ from ehra_ros.core.plant import SensorSample
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize('case', ['case1', 'case2', 'case3'])
-def test_paper_cases_within_a_hundredth_of_a_degree(case):
-    metrics = runner.run_case(case, 'flow_ftc').metrics
+@pytest.mark.parametrize('case', [1, 2, 3])
+def test_paper_cases_within_a_hundredth_of_a_degree(paper_runs, case):
+    metrics = paper_runs[(case, 'flow_ftc')].metrics
     assert metrics.l2_error_deg <= 0.01
     # ~2e-4 deg measured; without the trapezoidal correction of the NUIO angle it is ~4e-3
     assert metrics.l2_error_deg <= 1e-3
@@ -38,6 +38,27 @@ def test_noise_delay_and_model_error_stay_within_five_hundredths(case, corner):
     assert row.l2_error_deg <= 0.05, row
     assert row.max_abs_command_V <= 10.0
     assert row.false_alarms == 0
+
+
+@pytest.mark.parametrize('controller', ['tsmc', 'abtsmc'])
+def test_backstepping_runs_away_with_the_valve_gain_underestimated_by_20_percent(controller):
+    """The README's robustness finding: with k_t -20 % in the controller's model (noise and a
+    one-period delay as in the study) the TSMC and ABTSMC leave the reference within ~0.2 s
+    and saturate the valve; at the nominal model, under the same conditions, they track."""
+    from ehra_ros.core.parameters import DEG
+
+    def first_second(corner):
+        config = robustness.study_config('case1', controller, corner)
+        config = dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=1.0))
+        result = runner.run(config)
+        error_deg = np.abs(result.trace['true_angle_rad'] - result.trace['reference_rad']) / DEG
+        return result.metrics, error_deg
+
+    nominal, nominal_error = first_second('nominal')
+    assert nominal_error.max() < 2.0 and nominal.max_abs_command_V < 5.0
+    mistuned, mistuned_error = first_second('k_t -20%')
+    assert mistuned_error.max() > 20.0 and mistuned.max_abs_command_V == pytest.approx(10.0)
+    assert np.argmax(mistuned_error > 20.0) < 500            # gone within half a second
 
 
 def test_no_false_alarm_without_a_sensor_fault():
@@ -129,9 +150,9 @@ def test_study_rejects_bad_conditions_instead_of_reporting_divergence():
         robustness.StudyConditions(fraction=1.0)
 
 
+@pytest.mark.graph
 def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
     """A lockstep graph run of flow_ftc with sensor noise and a one-period delay, bit for bit."""
-    pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
     from ehra_ros.bag_analysis import read_bag, run_metrics
     from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
     from ehra_ros import bag_analysis

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+pytestmark = [pytest.mark.ros, pytest.mark.graph]
 
 from ehra_ros import bag_analysis, contract  # noqa: E402
 from ehra_ros.bag_analysis import read_bag, run_metrics  # noqa: E402
@@ -32,15 +32,9 @@ def in_process(case: str, controller: str, duration_s: float):
 
 
 @pytest.fixture(scope='module')
-def case1_graph_run(tmp_path_factory):
-    """One 5 s case-1 ABTSMC graph run in lockstep (covers the 4 s onset and detection)."""
-    from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
-
-    bag = tmp_path_factory.mktemp('graph') / 'case1_abtsmc'
-    env = localhost_ros_env(pick_free_domain_id())
-    result = subprocess.run(['bash', str(RUN_RIG), '--case', '1', '--controller', 'abtsmc', '--duration', '5',
-                             '--bag', str(bag)], env=env, capture_output=True, text=True, timeout=300)
-    return bag, result
+def case1_graph_run(case1_abtsmc_graph):
+    """The session's 5 s case-1 ABTSMC lockstep graph run (conftest; covers the 4 s onset and detection)."""
+    return case1_abtsmc_graph.bag, case1_abtsmc_graph.result
 
 
 def test_graph_run_exits_cleanly_and_prints_the_summary(case1_graph_run):
@@ -57,7 +51,15 @@ def test_every_node_log_reports_its_cpu_after_start_up_for_the_bench(case1_graph
     logs = {p.stem: p.read_text() for p in Path(f'{bag}.logs').glob('*.log')}
     cpu = {m.group(1): float(m.group(2)) for text in logs.values() for m in _CPU.finditer(text)}
     assert set(cpu) == {'plant', 'fault_injector', 'fdi', 'controller', 'recorder'}
-    assert all(0.0 < seconds < 60.0 for seconds in cpu.values())
+    # Plausible, not just positive: every node handled >= 5000 messages at tens of us each, and
+    # together they cannot have used more than the two cores over the run's wall time (+ the
+    # recorder's finalisation and each node's exit after the run, a few seconds).
+    from ehra_ros.bench.suite import _STEP
+
+    (steps, wall_s, _), = _STEP.findall(logs['plant'])
+    assert int(steps) == 5000
+    assert all(seconds > 0.05 for seconds in cpu.values()), cpu
+    assert sum(cpu.values()) < 2.0 * (float(wall_s) + 5.0), (cpu, wall_s)
 
 
 def test_graph_bag_counts_equal_the_steps(case1_graph_run):

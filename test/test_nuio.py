@@ -14,7 +14,7 @@ from ehra_ros.core.nuio_design import (C_MATRIX, F_MATRIX, PAPER_L, PAPER_Q, Nui
 from ehra_ros.core.observer import FdiParameters, Nuio
 from ehra_ros.core.parameters import DEG, ConfigError, PlantParameters
 from ehra_ros.core.plant import SensorSample
-from ehra_ros.core.runner import run, run_case
+from ehra_ros.core.runner import run
 from ehra_ros.core.scenario import scenario_from_dict
 from helpers import closed_form_sensor_fault  # noqa: E402
 
@@ -28,8 +28,8 @@ def design():
 
 
 @pytest.fixture(scope='module')
-def case1():
-    return {c: run_case('case1', c) for c in ('pid',) + NUIO_CONTROLLERS}
+def case1(paper_runs):
+    return {c: paper_runs[(1, c)] for c in ('pid',) + NUIO_CONTROLLERS}
 
 
 @pytest.fixture(scope='module')

@@ -17,7 +17,7 @@ from ehra_ros.core.metrics import PAPER_L2_DEG
 from ehra_ros.core.nuio_design import NuioDesignParameters
 from ehra_ros.core.observer import FdiParameters
 from ehra_ros.core.parameters import DEG, PlantParameters
-from ehra_ros.core.runner import run, run_case
+from ehra_ros.core.runner import run
 from ehra_ros.core.scenario import scenario_from_dict
 from helpers import closed_form_sensor_fault  # noqa: E402
 
@@ -26,8 +26,8 @@ NUIO_CONTROLLERS = ('pidc', 'tsmc', 'abtsmc')
 
 
 @pytest.fixture(scope='module')
-def case1():
-    return {c: run_case('case1', c) for c in ('pid',) + NUIO_CONTROLLERS}
+def case1(paper_runs):
+    return {c: paper_runs[(1, c)] for c in ('pid',) + NUIO_CONTROLLERS}
 
 
 def test_pid_case_1_matches_the_paper(case1):
@@ -200,13 +200,9 @@ def test_the_0_1_ms_control_period_runs_and_agrees_with_1_ms():
 # --- issue 13: the paper's controllers as their authors would tune them --------------------------
 
 @pytest.fixture(scope='module')
-def table_rows():
-    """`ehra sim --table --json` at 1 ms, as a user runs it."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get('PYTHONPATH', '')]))
-    done = subprocess.run([sys.executable, '-m', 'ehra_ros.cli', 'sim', '--table', '--json'], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr
-    return {(row['case'], row['controller']): row for row in json.loads(done.stdout)}
+def table_rows(paper_runs):
+    """The rows of `ehra sim --table --json` at 1 ms (the same runs; the CLI's JSON is tested above)."""
+    return {key: result.metrics.to_dict() for key, result in paper_runs.items()}
 
 
 @pytest.mark.parametrize('case', (1, 2, 3))
@@ -233,8 +229,8 @@ def _disturbance_gain(result):
     return float(np.dot(d_hat, d) / np.dot(d, d))
 
 
-def test_fig_7a_the_grid_rbf_tracks_the_disturbance_the_paper_layout_does_not():
-    ours = run_case('case2', 'abtsmc')
+def test_fig_7a_the_grid_rbf_tracks_the_disturbance_the_paper_layout_does_not(paper_runs):
+    ours = paper_runs[(2, 'abtsmc')]
     assert 0.8 <= _disturbance_gain(ours) <= 1.2
     config = load_rig_config('case2', 'abtsmc')
     paper = dataclasses.replace(config.controller.backstepping, rbf_centre_layout='diagonal', rbf_weight_decay=0.1,

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+pytestmark = [pytest.mark.ros]
 
 from ehra_ros import bag_analysis, contract  # noqa: E402
 from ehra_ros.bag_analysis import read_bag  # noqa: E402

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import pytest
 
-rclpy = pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+import rclpy  # noqa: E402 (a required dependency: conftest fails the run if it is missing)
+
+pytestmark = pytest.mark.ros
 
 from rclpy.qos import QoSProfile  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402

@@ -215,9 +215,9 @@ def test_analyze_of_a_missing_bag_is_a_clear_error(tmp_path, capsys):
     assert len(err) == 1 and 'does not exist' in err[0] and 'nothing_here' in err[0]
 
 
+@pytest.mark.graph
 def test_startup_failure_removes_the_empty_bag_and_keeps_the_logs(tmp_path):
     """A node that dies during start-up (before stepping): exit non-zero, no bag left, logs kept."""
-    pytest.importorskip('rclpy')
     domain_id = pick_free_domain_id()
     bag = tmp_path / 'bag'
     rig = Rig(bag, domain_id, '--case', '1', '--duration', '1')
@@ -247,8 +247,8 @@ def _diagnostics(bag: Path) -> list:
                 if c.topic == contract.DIAGNOSTICS]
 
 
+@pytest.mark.graph
 def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp_path):
-    pytest.importorskip('rclpy')
     domain_id = pick_free_domain_id()
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
     rig.wait_stepping(after_s=0.3)
@@ -277,8 +277,8 @@ def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp
     assert_no_orphans(domain_id)
 
 
+@pytest.mark.graph
 def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
-    pytest.importorskip('rclpy')
     domain_id = pick_free_domain_id()
     # 2 ms period: at 1 kHz with the recorder the graph needs more CPU than two cores give, so in
     # realtime the nodes fall behind and commands still queued for the plant can mask a 0.3 s
@@ -305,9 +305,9 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     assert 'command latency over' in plant_log
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('node', ['controller', 'fdi', 'fault_injector'])
 def test_sigkill_of_a_node_is_noticed_named_and_the_bag_closed(tmp_path, node):
-    pytest.importorskip('rclpy')
     domain_id = pick_free_domain_id()
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
     rig.wait_stepping()
@@ -325,9 +325,9 @@ def test_sigkill_of_a_node_is_noticed_named_and_the_bag_closed(tmp_path, node):
     assert_no_orphans(domain_id)
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('node, sig', [('controller', signal.SIGTERM), ('plant', signal.SIGINT)])
 def test_signal_to_a_node_stops_the_run_cleanly(tmp_path, node, sig):
-    pytest.importorskip('rclpy')
     domain_id = pick_free_domain_id()
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
     rig.wait_stepping()
@@ -343,8 +343,8 @@ def test_signal_to_a_node_stops_the_run_cleanly(tmp_path, node, sig):
     assert_no_orphans(domain_id)
 
 
+@pytest.mark.graph
 def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
-    pytest.importorskip('rclpy')
     from ehra_ros.bag_tools import reindex_bag
 
     domain_id = pick_free_domain_id()
@@ -378,8 +378,8 @@ def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------------------ bad data
+@pytest.mark.graph
 def test_sensor_nan_never_reaches_the_valve(tmp_path):
-    pytest.importorskip('rclpy')
     scenario = tmp_path / 'nan_case.yaml'
     scenario.write_text((CONFIG / 'scenarios' / 'case1.yaml').read_text().replace('name: case1', 'name: nan_case')
                         + 'sensor_nan:\n  onset_s: 0.5\n  duration_s: 0.05\n  channel: angle\n')
@@ -491,6 +491,7 @@ def _node_sockets(pids: list[int]) -> set[tuple[str, str, int]]:
 LOOPBACK_OR_ANY = {'0100007F', '00000000', '00000000000000000000000001000000', '00000000000000000000000000000000'}
 
 
+@pytest.mark.graph
 def test_two_graphs_on_two_domains_match_the_runner_and_stay_on_loopback(tmp_path):
     """No cross-talk: both concurrent runs equal the in-process runner bit for bit.
 
@@ -501,7 +502,6 @@ def test_two_graphs_on_two_domains_match_the_runner_and_stay_on_loopback(tmp_pat
     to a remote host); it is reported, not asserted, which sockets are bound to a
     non-loopback address.
     """
-    pytest.importorskip('rclpy')
     first = pick_free_domain_id()
     second = pick_free_domain_id(exclude=[first])
     capture, interface = None, _capture_interface()
@@ -557,9 +557,9 @@ def _shm_files() -> set[str]:
         return set()
 
 
-@pytest.mark.skipif(not os.environ.get('EHRA_SLOW_TESTS'), reason='long soak (2-4 min): set EHRA_SLOW_TESTS=1')
+@pytest.mark.graph
+@pytest.mark.slow  # long soak (2-4 min): EHRA_SLOW_TESTS=1
 def test_soak_ten_runs_no_orphans_no_leaked_shm_identical_results(tmp_path):
-    pytest.importorskip('rclpy')
     before = _shm_files()
     trajectories = []
     for index in range(10):

@@ -37,7 +37,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 VENDOR = REPO.parent / 'shared' / 'vendor'
 if not VENDOR.is_dir():
-    pytest.skip(f'{VENDOR} does not exist (the vendored ros2cli of developer machines and CI): '
+    pytest.skip(f'optional: {VENDOR} does not exist (the vendored ros2cli of developer machines and CI): '
                 'no test against the real ros2 command line here', allow_module_level=True)
 
 import yaml  # noqa: E402

@@ -10,7 +10,9 @@ import time
 
 import pytest
 
-rclpy = pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+import rclpy  # noqa: E402 (a required dependency: conftest fails the run if it is missing)
+
+pytestmark = pytest.mark.ros
 
 from rclpy.parameter import Parameter  # noqa: E402
 

@@ -12,7 +12,7 @@ import pytest
 from ehra_ros.core.config import load_rig_config
 from ehra_ros.core.controllers import CONTROLLER_TYPES
 from ehra_ros.core.nuio_design import cached_design
-from ehra_ros.core.runner import TRACE_FIELDS, run
+from ehra_ros.core.runner import TRACE_FIELDS, map_runs, run
 from ehra_ros.core.metrics import compute_metrics
 from ehra_ros.sweep.scenarios import (MISMATCHED_MODEL_FIELDS, NO_SENSOR_FAULT, POSITION_FAULT_CLASSES,
                                      SENSOR_FAULT_CLASSES, SweepRanges,
@@ -20,7 +20,13 @@ from ehra_ros.sweep.scenarios import (MISMATCHED_MODEL_FIELDS, NO_SENSOR_FAULT, 
 from ehra_ros.sweep.study import lane_rows, run_shard, run_sweep, summary_table, ShardTask
 from ehra_ros.sweep.vectorised import LANE_CONTROLLERS, run_lanes
 
-TOLERANCE = 1e-9          # relative to max(1, |scalar value|), per sample
+#: Per trace field: |scalar - lane| <= TOLERANCE * (the field's largest |scalar| value over the run),
+#: sample by sample (the README's claim is 1.2e-11 over a 20 s sweep; these 3 s runs measure ~1e-16).
+#: Normalising by the field's own scale, not by max(1, |value|), keeps small fields (angles in rad,
+#: f_s_hat, leakage effects of ~1e-10 rad) checked at the same relative level as the pressures.
+TOLERANCE = 1e-11
+#: Metrics: relative, with an absolute floor far below any printed digit.
+METRIC_RELATIVE, METRIC_ABSOLUTE = 1e-11, 1e-14
 EQUALITY_DURATION_S = 3.0
 SEED = 7
 
@@ -50,21 +56,33 @@ def _pick_varied(base, seed, duration_s, count=None):
 
 
 def _max_relative_difference(scalar, vector):
-    """max |a - b| / max(1, |a|) over the samples; NaN (dropout read-outs) must sit at the same samples."""
+    """max |a - b| over the samples / max |a| (the field's scale; a field that is 0 throughout must
+    be 0 in the lanes too); NaN (dropout read-outs) must sit at the same samples."""
     scalar = np.asarray(scalar, dtype=float)
     missing = np.isnan(scalar)
     if not np.array_equal(missing, np.isnan(vector)):
         return math.inf
     a, b = scalar[~missing], vector[~missing]
-    return float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(a)), initial=0.0))
+    largest = float(np.max(np.abs(a), initial=0.0))
+    worst = float(np.max(np.abs(a - b), initial=0.0))
+    if largest == 0.0:
+        return 0.0 if worst == 0.0 else math.inf
+    return worst / largest
+
+
+def _scalar_run(job):
+    scenario, controller, base = job
+    return run(scenario.rig_config(controller, base))
 
 
 def _check_equal(scenarios, base, design, controllers):
     lanes = run_lanes(scenarios, controllers, base, design, record=True)
+    jobs = [(sc, controller, base) for sc in scenarios for controller in controllers]
+    scalars = iter(map_runs(_scalar_run, jobs, start_method='spawn'))   # the scalar runner, over the cores
     worst = 0.0
     for s, sc in enumerate(scenarios):
         for c, controller in enumerate(controllers):
-            scalar = run(sc.rig_config(controller, base))
+            scalar = next(scalars)
             assert len(scalar.trace['time_s']) == lanes.samples
             for name in TRACE_FIELDS:
                 difference = _max_relative_difference(scalar.trace[name], lanes.trace[name][:, s, c])
@@ -81,7 +99,8 @@ def _check_equal(scenarios, base, design, controllers):
             if sc.scenario.sensor_fault is not None and sc.sensor_fault_onset_s == sc.scenario.sensor_fault.onset_s:
                 assert m == scalar.metrics
             for name in ('l2_error_deg', 'iae_deg_s', 'max_abs_error_deg', 'max_abs_command_V'):
-                assert lanes.metrics[name][s, c] == pytest.approx(getattr(m, name), rel=TOLERANCE, abs=TOLERANCE)
+                assert lanes.metrics[name][s, c] == pytest.approx(getattr(m, name), rel=METRIC_RELATIVE,
+                                                                   abs=METRIC_ABSOLUTE), (sc.index, controller, name)
             detection = lanes.metrics['detection_time_s'][s, c]
             assert (m.detection_time_s is None) == math.isnan(detection)
             if m.detection_time_s is not None:
@@ -91,7 +110,7 @@ def _check_equal(scenarios, base, design, controllers):
             if m.fault_estimate_rmse_deg is None:
                 assert math.isnan(rmse)
             else:
-                assert rmse == pytest.approx(m.fault_estimate_rmse_deg, rel=TOLERANCE, abs=TOLERANCE)
+                assert rmse == pytest.approx(m.fault_estimate_rmse_deg, rel=METRIC_RELATIVE, abs=METRIC_ABSOLUTE)
     return lanes, worst
 
 
@@ -285,7 +304,6 @@ def test_summary_files_and_cli(base, tmp_path, capsys):
     assert {r['controller'] for r in rows} == {'pid', 'tsmc'}
     assert all(float(r['l2_error_deg']) > 0.0 for r in rows)
     assert (out / 'sweep_summary.txt').read_text().startswith('Monte Carlo sweep')
-    pytest.importorskip('matplotlib')
     for name in ('sweep_error_cdf.png', 'sweep_detection_delay.png'):
         assert (out / name).stat().st_size > 1000
 

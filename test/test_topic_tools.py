@@ -9,7 +9,7 @@ import time
 import pytest
 import yaml
 
-pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
+pytestmark = [pytest.mark.ros]
 
 from ehra_ros.topic_tools import RateWindow, message_to_dict, to_yaml_text  # noqa: E402
 from helpers import wait_for_output_line  # noqa: E402

@@ -242,12 +242,9 @@ def update_readme(result: dict, readme: Path = ROOT / 'README.md') -> None:
 
 def replace_readme_section(body: str, start: str, end: str, readme: Path = ROOT / 'README.md') -> None:
     """Rewrite the part of ``readme`` between the marker lines ``start`` and ``end`` with ``body``."""
-    text = readme.read_text()
-    if start not in text or end not in text:
-        raise RuntimeError(f'{readme} has no {start} ... {end} section')
-    head, rest = text.split(start, 1)
-    _, tail = rest.split(end, 1)
-    readme.write_text(f'{head}{start}\n{body}\n{end}{tail}')
+    from ..readme_sections import replace_between
+
+    replace_between(body, start, end, readme)
 
 
 def add_arguments(parser) -> None:

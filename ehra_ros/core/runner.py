@@ -6,6 +6,7 @@ so a graph run in lockstep mode reproduces these numbers to the last bit.
 """
 from __future__ import annotations
 
+import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -91,11 +92,12 @@ def run_case(scenario: str, controller_type: str, control_period_s: float | None
     return run(load_rig_config(scenario, controller_type, control_period_s))
 
 
-def map_runs(function, jobs, workers: int | None = None, progress=None) -> list:
+def map_runs(function, jobs, workers: int | None = None, progress=None, start_method: str | None = None) -> list:
     """``[function(job) for job in jobs]``, in order, over worker processes (default: one per
     core; in this process for one worker or one job).  ``function`` must be a top-level
     function (picklable); ``progress(done, total)`` is called after each result.  The NUIO
-    design is solved here first, so the workers only read it from the cache."""
+    design is solved here first, so the workers only read it from the cache.  ``start_method``
+    'spawn' keeps a caller that runs other threads (rclpy, a test runner) from forking them."""
     jobs = list(jobs)
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     results = []
@@ -110,6 +112,7 @@ def map_runs(function, jobs, workers: int | None = None, progress=None) -> list:
         collect(map(function, jobs))
     else:
         cached_design(load_rig_config().nuio_design)
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        context = multiprocessing.get_context(start_method) if start_method else None
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             collect(pool.map(function, jobs))
     return results

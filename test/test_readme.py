@@ -1,0 +1,75 @@
+"""The README's numbers are the output of the commands that produce them (ehra_ros.readme_sections).
+
+Every generated section is regenerated and compared with README.md character for character: a
+change of a gain, a law or a metric that moves a printed digit fails here, and the README and
+the code then change together in one commit (`ehra readme --update SECTION`).  The cheap
+sections run in the default suite (the paper table from the session's shared runs); the studies
+(minutes) with EHRA_SLOW_TESTS=1.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ehra_ros import readme_sections
+from ehra_ros.readme_sections import SECTIONS, difference
+
+REPO = Path(__file__).resolve().parents[1]
+CHEAP = [s.name for s in SECTIONS.values() if s.cost == 'cheap']
+SLOW = [s.name for s in SECTIONS.values() if s.cost == 'slow']
+
+
+def _assert_fresh(name: str, fresh: str):
+    diff = difference(name, fresh)
+    assert not diff, (f'README.md section {name!r} differs from fresh output (if meant: '
+                      f'`{SECTIONS[name].command}` and commit the README with the change):\n{diff}')
+
+
+def test_every_section_has_its_markers_in_the_readme():
+    for name in SECTIONS:
+        readme_sections.read_section(name)      # raises if a marker is missing
+    assert set(CHEAP) >= {'contract', 'paper-table', 'stability-margins'}
+
+
+def test_the_paper_table_at_1_ms_is_the_printed_one(paper_runs):
+    """All 15 rows at their printed digits (L2, rec, first flag, flag rises, max |u|), the
+    detection range, the switching window's share of the L2 and flow_ftc's figures."""
+    _assert_fresh('paper-table', readme_sections.render_paper_table(paper_runs))
+
+
+@pytest.mark.parametrize('name', [n for n in CHEAP if n != 'paper-table'])
+def test_cheap_section_is_fresh(name):
+    _assert_fresh(name, SECTIONS[name].render())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('name', SLOW)
+def test_slow_section_is_fresh(name):
+    _assert_fresh(name, SECTIONS[name].render())
+
+
+def test_a_stale_section_is_reported_with_a_diff_and_update_rewrites_it(tmp_path):
+    readme = tmp_path / 'README.md'
+    start, end = readme_sections.markers('stability-margins')
+    readme.write_text(f'intro\n{start}\nold text 3.05\n{end}\ntail\n')
+    fresh = readme_sections.render_stability_margins()
+    diff = difference('stability-margins', fresh, readme)
+    assert '-old text 3.05' in diff and f'+{fresh}' in diff
+    readme_sections.replace_section('stability-margins', fresh, readme)
+    assert difference('stability-margins', fresh, readme) == ''
+    assert readme.read_text() == f'intro\n{start}\n{fresh}\n{end}\ntail\n'
+
+
+def test_cli_check_exits_0_when_fresh_and_names_unknown_sections():
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get('PYTHONPATH', '')]))
+    done = subprocess.run([sys.executable, '-m', 'ehra_ros.cli', 'readme', 'stability-margins', 'contract'],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert 'up to date: stability-margins, contract' in done.stdout
+    done = subprocess.run([sys.executable, '-m', 'ehra_ros.cli', 'readme', 'no-such-section'], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and done.stderr.count('\n') == 1 and 'no-such-section' in done.stderr
