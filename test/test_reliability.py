@@ -492,30 +492,37 @@ LOOPBACK_OR_ANY = {'0100007F', '00000000', '00000000000000000000000001000000', '
 
 
 @pytest.mark.graph
-def test_two_graphs_on_two_domains_match_the_runner_and_stay_on_loopback(tmp_path):
-    """No cross-talk: both concurrent runs equal the in-process runner bit for bit.
+def test_three_graphs_on_three_domains_match_the_runner_and_stay_on_loopback(tmp_path):
+    """No cross-talk: three concurrent runs (the README's "three graphs at once on two cores")
+    each equal the in-process runner bit for bit.
 
     Loopback: a raw capture on the machine's non-loopback interface (where permitted)
     must see none of the nodes' UDP traffic; a multicast datagram sent on that interface
     by the test itself proves the capture works.  Without a capture only the socket
     inventory is checked (the nodes hold no TCP socket and no UDP socket connected
     to a remote host); it is reported, not asserted, which sockets are bound to a
-    non-loopback address.
+    non-loopback address.  Where the capture cannot be opened (no CAP_NET_RAW) the smaller
+    check is said in a warning; in CI (EHRA_REQUIRE_ALL_TESTS=1) the capture is required.
     """
-    first = pick_free_domain_id()
-    second = pick_free_domain_id(exclude=[first])
+    domains = []
+    for _ in range(3):
+        domains.append(pick_free_domain_id(exclude=domains))
     capture, interface = None, _capture_interface()
     if interface is not None:
         try:
             capture = UdpCapture(interface[0])
-        except OSError:  # no CAP_NET_RAW
-            capture = None
+        except OSError as error:  # no CAP_NET_RAW
+            if os.environ.get('EHRA_REQUIRE_ALL_TESTS', '') not in ('', '0'):
+                raise AssertionError(f'raw capture on {interface[0]} unavailable in CI: {error}') from None
+            import warnings
+
+            warnings.warn(f'loopback check without a raw capture on {interface[0]} ({error}): sockets only')
     try:
         rigs = [Rig(tmp_path / f'bag{i}', domain, '--case', '1', '--controller', 'pid', '--duration', '2')
-                for i, domain in enumerate((first, second))]
+                for i, domain in enumerate(domains)]
         for rig in rigs:
             rig.wait_stepping(after_s=0.3)
-        sockets = _node_sockets(processes_on_domain(first) + processes_on_domain(second))
+        sockets = _node_sockets([pid for domain in domains for pid in processes_on_domain(domain)])
         codes = [rig.finish() for rig in rigs]
         if capture is not None:  # positive control: a datagram that does leave on the interface
             control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -529,7 +536,7 @@ def test_two_graphs_on_two_domains_match_the_runner_and_stay_on_loopback(tmp_pat
     finally:
         if capture is not None:
             capture.close()
-    assert codes == [0, 0], [rig.stderr[-2000:] for rig in rigs]
+    assert codes == [0, 0, 0], [rig.stderr[-2000:] for rig in rigs]
     reference = in_process('case1', 'pid', 2.0)
     for rig in rigs:
         recorded = read_bag(rig.bag)
@@ -538,7 +545,7 @@ def test_two_graphs_on_two_domains_match_the_runner_and_stay_on_loopback(tmp_pat
         assert np.array_equal(recorded.series[bag_analysis.COMMAND], reference.trace['command_V'])
         assert len(recorded.run_info) == 4  # no run info from the other graph
     assert sockets and not any(table.startswith('tcp') for table, _, _ in sockets), sockets
-    node_ports = {port for _, _, port in sockets} | set(domain_port_range(first)) | set(domain_port_range(second))
+    node_ports = {port for _, _, port in sockets}.union(*(domain_port_range(domain) for domain in domains))
     non_loopback = sorted((address, port) for _, address, port in sockets if address not in LOOPBACK_OR_ANY)
     if capture is not None:
         assert ('239.255.0.1', 9) in {(dst, dport) for _, _, dst, dport in capture.packets}, 'capture saw nothing'
