@@ -38,3 +38,22 @@ position_drift:                 # offset rate_deg_s * (t - onset) in the window,
   onset_s: 14.0
   duration_s: 4.0
   rate_deg_s: 1.0
+velocity_stuck:                 # the velocity repeats the reading of the window's first sample
+  onset_s: 1.0
+  duration_s: 0.3
+velocity_bias:                  # the velocity reads bias_deg_s too high over the window
+  onset_s: 3.0
+  duration_s: 0.8
+  bias_deg_s: 0.2
+velocity_scale:                 # the velocity reads (1 + scale_error_percent / 100) times the true one
+  onset_s: 6.2
+  duration_s: 0.7
+  scale_error_percent: -5.0
+velocity_noise_burst:           # extra white noise on the velocity over the window (own generator)
+  onset_s: 8.2
+  duration_s: 0.6
+  std_deg_s: 5.0
+  seed: 7
+velocity_dropout:               # only the velocity reads NaN over the window
+  onset_s: 10.0
+  duration_s: 0.3

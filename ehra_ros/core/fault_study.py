@@ -21,13 +21,13 @@ from .controllers import CONTROLLER_TYPES
 from .metrics import controller_rank
 from .parameters import DEG
 from .runner import map_runs, metrics_of, run
-from .scenario import FAULT_SECTIONS, Scenario
+from .scenario import FAULT_SECTIONS, VELOCITY_FAULT_SECTIONS, Scenario
 
 BASE_SCENARIO = 'case1'
 BASELINE = 'none'
 #: The classes studied, in table order (all sensor-side sections the paper does not use).
 STUDY_CLASSES = ('position_stuck', 'position_drift', 'position_bias', 'position_noise_burst', 'sensor_dropout',
-                 'pressure_bias', 'sensor_noise')
+                 'pressure_bias', *VELOCITY_FAULT_SECTIONS, 'sensor_noise')
 README_START, README_END = '<!-- faults:start -->', '<!-- faults:end -->'
 
 

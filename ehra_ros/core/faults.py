@@ -9,14 +9,17 @@ Per sample, in this order (windows are [onset_s, onset_s + duration_s)):
   1. angle offset: eq-7 fault f_s + drift (rate * time since onset, held after the
      window) + bias step + noise burst (std * one standard normal of its own generator);
   2. pressure bias on one chamber [MPa in the file, Pa here];
-  3. run-wide white noise (``sensor_noise``) on all four channels;
-  4. stuck: over its window the angle repeats the reading of the window's first sample;
-  5. NaN read-out of one channel (``sensor_nan``);
-  6. dropout: the whole sample is replaced by the 'no new sample' marker (see below).
+  3. velocity: gain error (the true velocity times VelocityScaleSpec.gain()), then + bias
+     step + noise burst (std * one standard normal of its own generator);
+  4. run-wide white noise (``sensor_noise``) on all four channels;
+  5. stuck: over its window the angle (``position_stuck``) or the velocity
+     (``velocity_stuck``) repeats the reading of the window's first sample;
+  6. NaN read-out of one channel (``sensor_nan``), NaN velocity (``velocity_dropout``);
+  7. dropout: the whole sample is replaced by the 'no new sample' marker (see below).
 Random numbers: each noise source owns a numpy Generator seeded from its section's
-``seed`` (stream 0 = sensor_noise, 1 = the burst, via SeedSequence(seed, spawn_key)) and
-draws a fixed count on EVERY step, whether or not its window or any other fault is
-active (sensor_noise 4, burst 1).  So the measured samples depend only on the scenario
+``seed`` (stream 0 = sensor_noise, 1 = the position burst, 2 = the velocity burst, via
+SeedSequence(seed, spawn_key)) and draws a fixed count on EVERY step, whether or not its
+window or any other fault is active (sensor_noise 4, each burst 1).  So the measured samples depend only on the scenario
 and the step index: the node graph (one injector per run, one step per sample) and the
 in-process runner give bit-identical samples.  Retuning live keeps a generator's stream
 unless its seed changes (or the section is switched off and on again: restarts it).
@@ -45,16 +48,17 @@ from .parameters import DEG, MPA
 from .plant import ActuatorFaults, SensorSample
 from .scenario import (FAULT_SECTIONS, DisturbanceSpec, LeakageSpec, PositionBiasSpec, PositionDriftSpec,
                        PositionNoiseBurstSpec, PositionStuckSpec, PressureBiasSpec, Scenario, SensorDropoutSpec,
-                       SensorFaultSpec, SensorNanSpec, SensorNoiseSpec)
+                       SensorFaultSpec, SensorNanSpec, SensorNoiseSpec, VelocityBiasSpec, VelocityDropoutSpec,
+                       VelocityNoiseBurstSpec, VelocityScaleSpec, VelocityStuckSpec)
 
 #: Generator stream of each noise source (spawn key of its SeedSequence).
-NOISE_STREAMS = {'sensor_noise': 0, 'position_noise_burst': 1}
-#: Standard normals each noise source draws per step: (angle, velocity, chamber 1, chamber 2) and the burst.
-NOISE_DRAWS_PER_STEP = {'sensor_noise': 4, 'position_noise_burst': 1}
+NOISE_STREAMS = {'sensor_noise': 0, 'position_noise_burst': 1, 'velocity_noise_burst': 2}
+#: Standard normals each noise source draws per step: (angle, velocity, chamber 1, chamber 2) and each burst.
+NOISE_DRAWS_PER_STEP = {'sensor_noise': 4, 'position_noise_burst': 1, 'velocity_noise_burst': 1}
 
 
 def noise_generator(source: str, seed: int) -> np.random.Generator:
-    """The numpy Generator of noise source ``source`` ('sensor_noise', 'position_noise_burst')."""
+    """The numpy Generator of noise source ``source`` (a key of NOISE_STREAMS)."""
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(NOISE_STREAMS[source],))))
 
 
@@ -176,7 +180,10 @@ class FaultInjector:
                   position_bias: PositionBiasSpec | None = None,
                   position_noise_burst: PositionNoiseBurstSpec | None = None,
                   sensor_dropout: SensorDropoutSpec | None = None, pressure_bias: PressureBiasSpec | None = None,
-                  sensor_noise: SensorNoiseSpec | None = None) -> None:
+                  sensor_noise: SensorNoiseSpec | None = None, velocity_bias: VelocityBiasSpec | None = None,
+                  velocity_scale: VelocityScaleSpec | None = None, velocity_stuck: VelocityStuckSpec | None = None,
+                  velocity_noise_burst: VelocityNoiseBurstSpec | None = None,
+                  velocity_dropout: VelocityDropoutSpec | None = None) -> None:
         """Switch or retune faults (None = off).  The eq-7 state restarts only if its spec
         changed, a noise stream only if its seed changed or it was off; a stuck sensor in
         its window keeps its held reading while the window's onset is unchanged."""
@@ -192,13 +199,22 @@ class FaultInjector:
         if position_stuck is None or old_stuck is None or old_stuck.onset_s != position_stuck.onset_s:
             self._stuck_reading_rad = None
         self.position_stuck = position_stuck
+        old_velocity_stuck = getattr(self, 'velocity_stuck', None)
+        if velocity_stuck is None or old_velocity_stuck is None or old_velocity_stuck.onset_s != velocity_stuck.onset_s:
+            self._stuck_velocity_rad_s = None
+        self.velocity_stuck = velocity_stuck
+        self.velocity_bias = velocity_bias
+        self.velocity_scale = velocity_scale
+        self.velocity_noise_burst = velocity_noise_burst
+        self.velocity_dropout = velocity_dropout
         self.position_drift = position_drift
         self.position_bias = position_bias
         self.position_noise_burst = position_noise_burst
         self.sensor_dropout = sensor_dropout
         self.pressure_bias = pressure_bias
         self.sensor_noise = sensor_noise
-        for source, spec in (('sensor_noise', sensor_noise), ('position_noise_burst', position_noise_burst)):
+        for source, spec in (('sensor_noise', sensor_noise), ('position_noise_burst', position_noise_burst),
+                             ('velocity_noise_burst', velocity_noise_burst)):
             current = self._noise.get(source)
             if spec is None:
                 self._noise.pop(source, None)
@@ -212,6 +228,8 @@ class FaultInjector:
         white = noise.draw() if noise is not None else None
         burst_source = self._noise.get('position_noise_burst')
         burst = burst_source.draw()[0] if burst_source is not None else None
+        velocity_burst_source = self._noise.get('velocity_noise_burst')
+        velocity_burst = velocity_burst_source.draw()[0] if velocity_burst_source is not None else None
 
         fs = self._sensor_fault.value_at(t) if self._sensor_fault is not None else 0.0
         offset = fs
@@ -229,6 +247,12 @@ class FaultInjector:
                 p1 += bias.bias_MPa * MPA
             else:
                 p2 += bias.bias_MPa * MPA
+        if in_window(self.velocity_scale, t):
+            velocity = velocity * self.velocity_scale.gain()
+        if in_window(self.velocity_bias, t):
+            velocity += self.velocity_bias.bias_deg_s * DEG
+        if in_window(self.velocity_noise_burst, t):
+            velocity += self.velocity_noise_burst.std_deg_s * DEG * velocity_burst
         if white is not None:
             spec = self.sensor_noise
             angle += spec.position_std_deg * DEG * white[0]
@@ -242,10 +266,18 @@ class FaultInjector:
             offset = angle - raw.angle_rad
         else:
             self._stuck_reading_rad = None
+        if in_window(self.velocity_stuck, t):
+            if self._stuck_velocity_rad_s is None:
+                self._stuck_velocity_rad_s = velocity
+            velocity = self._stuck_velocity_rad_s
+        else:
+            self._stuck_velocity_rad_s = None
         measured = SensorSample(t, angle, velocity, p1, p2)
         nan = self.sensor_nan
         if in_window(nan, t):
             measured = measured._replace(**{f'{nan.channel}_{_UNITS[nan.channel]}': math.nan})
+        if in_window(self.velocity_dropout, t):
+            measured = measured._replace(velocity_rad_s=math.nan)
         if in_window(self.sensor_dropout, t):
             measured = missing_sample(t)
         ct = leakage_coefficient(self.leakage, t)

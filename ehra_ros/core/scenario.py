@@ -8,8 +8,10 @@ the file are in degrees (as in the paper), pressures of the sensor-fault classes
 Fault sections (each optional; absent = fault not injected): the paper's sensor_fault
 (eq 7), disturbance (eq 45) and leakage (eq 46); the read-out failure sensor_nan; the
 sensor-fault classes position_stuck, position_drift, position_bias,
-position_noise_burst, sensor_dropout, pressure_bias, each active over the window
-[onset_s, onset_s + duration_s); and the run-wide white noise sensor_noise.  How the
+position_noise_burst, sensor_dropout, pressure_bias and the velocity-sensor classes
+velocity_bias, velocity_scale, velocity_stuck, velocity_noise_burst, velocity_dropout, each
+active over the window [onset_s, onset_s + duration_s); and the run-wide white noise
+sensor_noise.  How the
 injector applies them: ehra_ros.core.faults.
 """
 from __future__ import annotations
@@ -154,6 +156,60 @@ class PressureBiasSpec:
 
 
 @dataclass(frozen=True)
+class VelocityBiasSpec:
+    """Velocity sensor bias step: the velocity reads bias_deg_s too high over the window."""
+
+    onset_s: float = info(5.0, 'start of the bias [s]', 0.0)
+    duration_s: float = info(15.0, 'how long the bias lasts [s]', 0.0, 3600.0)
+    bias_deg_s: float = info(0.2, 'offset added to the velocity reading [deg/s]', -1000.0, 1000.0)
+
+
+@dataclass(frozen=True)
+class VelocityScaleSpec:
+    """Velocity sensor gain error: over the window it reads (1 + scale_error_percent / 100) times
+    the true velocity (the noise and the other velocity faults are added after the gain)."""
+
+    onset_s: float = info(5.0, 'start of the gain error [s]', 0.0)
+    duration_s: float = info(15.0, 'how long the gain error lasts [s]', 0.0, 3600.0)
+    scale_error_percent: float = info(-5.0, 'relative gain error of the velocity reading [%]', -100.0, 100.0)
+
+    def gain(self) -> float:
+        """The sensor's gain over the window, 1 + scale_error_percent / 100 (one home for the formula)."""
+        return 1.0 + self.scale_error_percent / 100.0
+
+
+@dataclass(frozen=True)
+class VelocityStuckSpec:
+    """Velocity sensor stuck: over the window it repeats the velocity read at the window's first
+    sample (with every other fault and the noise of that sample)."""
+
+    onset_s: float = info(5.0, 'start of the stuck window [s]', 0.0)
+    duration_s: float = info(2.0, 'how long the sensor stays stuck [s]', 0.0, 3600.0)
+
+
+@dataclass(frozen=True)
+class VelocityNoiseBurstSpec:
+    """Velocity sensor noise burst: white Gaussian noise of std_deg_s on the velocity over the window.
+
+    Own generator (seed, stream 2): one standard normal per sample, in and out of the window.
+    """
+
+    onset_s: float = info(5.0, 'start of the burst [s]', 0.0)
+    duration_s: float = info(1.0, 'how long the burst lasts [s]', 0.0, 3600.0)
+    std_deg_s: float = info(5.0, 'standard deviation of the burst noise on the velocity [deg/s]', 0.0, 1000.0)
+    seed: int = info(0, 'seed of the burst noise generator', 0, SEED_MAX)
+
+
+@dataclass(frozen=True)
+class VelocityDropoutSpec:
+    """Velocity sensor dropout: only the velocity reads NaN over the window (the angle and the
+    pressures keep arriving; sensor_dropout is the whole sample missing)."""
+
+    onset_s: float = info(5.0, 'start of the dropout [s]', 0.0)
+    duration_s: float = info(0.5, 'how long the velocity is missing [s]', 0.0, 3600.0)
+
+
+@dataclass(frozen=True)
 class SensorNoiseSpec:
     """Run-wide white Gaussian sensor noise, per channel, on every sample of the run.
 
@@ -189,6 +245,11 @@ class Scenario:
     position_noise_burst: PositionNoiseBurstSpec | None = None
     sensor_dropout: SensorDropoutSpec | None = None
     pressure_bias: PressureBiasSpec | None = None
+    velocity_bias: VelocityBiasSpec | None = None
+    velocity_scale: VelocityScaleSpec | None = None
+    velocity_stuck: VelocityStuckSpec | None = None
+    velocity_noise_burst: VelocityNoiseBurstSpec | None = None
+    velocity_dropout: VelocityDropoutSpec | None = None
     sensor_noise: SensorNoiseSpec | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -201,7 +262,13 @@ FAULT_SECTIONS = {'sensor_fault': SensorFaultSpec, 'disturbance': DisturbanceSpe
                   'sensor_nan': SensorNanSpec, 'position_stuck': PositionStuckSpec,
                   'position_drift': PositionDriftSpec, 'position_bias': PositionBiasSpec,
                   'position_noise_burst': PositionNoiseBurstSpec, 'sensor_dropout': SensorDropoutSpec,
-                  'pressure_bias': PressureBiasSpec, 'sensor_noise': SensorNoiseSpec}
+                  'pressure_bias': PressureBiasSpec, 'velocity_bias': VelocityBiasSpec,
+                  'velocity_scale': VelocityScaleSpec, 'velocity_stuck': VelocityStuckSpec,
+                  'velocity_noise_burst': VelocityNoiseBurstSpec, 'velocity_dropout': VelocityDropoutSpec,
+                  'sensor_noise': SensorNoiseSpec}
+#: The velocity-sensor fault classes (issue 15), in FAULT_SECTIONS order.
+VELOCITY_FAULT_SECTIONS = ('velocity_bias', 'velocity_scale', 'velocity_stuck', 'velocity_noise_burst',
+                           'velocity_dropout')
 #: Allowed values of the string fields of fault sections.
 CHANNEL_CHOICES = {('sensor_nan', 'channel'): SENSOR_CHANNELS, ('pressure_bias', 'channel'): PRESSURE_CHANNELS}
 _SECTIONS = {'reference': SineReference, **FAULT_SECTIONS}

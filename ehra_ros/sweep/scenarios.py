@@ -24,14 +24,16 @@ from ..core.plant import check_step
 from ..core.scenario import (FAULT_SECTIONS, PRESSURE_CHANNELS, SEED_MAX, DisturbanceSpec, LeakageSpec,
                              PositionBiasSpec, PositionDriftSpec, PositionNoiseBurstSpec, PositionStuckSpec,
                              PressureBiasSpec, Scenario, SensorDropoutSpec, SensorFaultSpec, SensorNoiseSpec,
-                             SineReference)
+                             SineReference, VELOCITY_FAULT_SECTIONS, VelocityBiasSpec, VelocityDropoutSpec,
+                             VelocityNoiseBurstSpec, VelocityScaleSpec, VelocityStuckSpec)
 
 #: The fault class of a scenario without any sensor fault.
 NO_SENSOR_FAULT = 'none'
 
 #: Scenario sections that are sensor-side faults (their onset starts the FDI bookkeeping).
 SENSOR_FAULT_SECTIONS = ('sensor_fault', 'position_stuck', 'position_drift', 'position_bias',
-                         'position_noise_burst', 'sensor_dropout', 'pressure_bias', 'sensor_nan')
+                         'position_noise_burst', 'sensor_dropout', 'pressure_bias', 'sensor_nan',
+                         *VELOCITY_FAULT_SECTIONS)
 #: Classes that offset the position reading: the NUIO's f_s_hat is meant to flag these.
 POSITION_FAULT_CLASSES = ('sensor_fault', 'position_stuck', 'position_drift', 'position_bias',
                           'position_noise_burst')
@@ -73,6 +75,10 @@ class SweepRanges:
     burst_std_deg: tuple = (0.5, 5.0)
     dropout_fraction: tuple = (0.0005, 0.01)    # dropout length / run duration
     pressure_bias_MPa: tuple = (0.05, 1.0)      # |bias|, sign and chamber drawn
+    velocity_bias_deg_s: tuple = (0.1, 2.0)     # |bias|, sign drawn
+    velocity_scale_error_percent: tuple = (2.0, 10.0)   # |gain error|, sign drawn
+    velocity_burst_std_deg_s: tuple = (1.0, 10.0)
+    velocity_dropout_fraction: tuple = (0.0005, 0.05)   # velocity-only dropout length / run duration
     #: run-wide sensor noise (core.scenario.SensorNoiseSpec defaults) on or off, any scenario
     sensor_noise_probability: float = 0.5
 
@@ -170,13 +176,41 @@ def _draw_pressure_bias(rng, duration_s, ranges) -> dict:
                                               bias_MPa=_sign(rng) * _uniform(rng, ranges.pressure_bias_MPa))}
 
 
+def _draw_velocity_bias(rng, duration_s, ranges) -> dict:
+    window = _onset_and_window(rng, duration_s, ranges)
+    return {'velocity_bias': VelocityBiasSpec(**window, bias_deg_s=_sign(rng) * _uniform(rng, ranges.velocity_bias_deg_s))}
+
+
+def _draw_velocity_scale(rng, duration_s, ranges) -> dict:
+    window = _onset_and_window(rng, duration_s, ranges)
+    return {'velocity_scale': VelocityScaleSpec(
+        **window, scale_error_percent=_sign(rng) * _uniform(rng, ranges.velocity_scale_error_percent))}
+
+
+def _draw_velocity_stuck(rng, duration_s, ranges) -> dict:
+    return {'velocity_stuck': VelocityStuckSpec(**_onset_and_window(rng, duration_s, ranges))}
+
+
+def _draw_velocity_burst(rng, duration_s, ranges) -> dict:
+    window = _onset_and_window(rng, duration_s, ranges)
+    return {'velocity_noise_burst': VelocityNoiseBurstSpec(
+        **window, std_deg_s=_uniform(rng, ranges.velocity_burst_std_deg_s), seed=int(rng.integers(SEED_MAX)))}
+
+
+def _draw_velocity_dropout(rng, duration_s, ranges) -> dict:
+    return {'velocity_dropout': VelocityDropoutSpec(
+        **_onset_and_window(rng, duration_s, ranges, ranges.velocity_dropout_fraction))}
+
+
 #: Sensor fault classes the generator draws from (name -> draw(rng, duration_s, ranges) giving
 #: Scenario fields; the name is the Scenario section it fills); the vectorised injector
 #: supports each of them.  One class (or none) per scenario, uniformly.
 SENSOR_FAULT_CLASSES = {'sensor_fault': _draw_sensor_fault, 'position_stuck': _draw_stuck,
                         'position_drift': _draw_drift, 'position_bias': _draw_bias,
                         'position_noise_burst': _draw_burst, 'sensor_dropout': _draw_dropout,
-                        'pressure_bias': _draw_pressure_bias}
+                        'pressure_bias': _draw_pressure_bias, 'velocity_bias': _draw_velocity_bias,
+                        'velocity_scale': _draw_velocity_scale, 'velocity_stuck': _draw_velocity_stuck,
+                        'velocity_noise_burst': _draw_velocity_burst, 'velocity_dropout': _draw_velocity_dropout}
 
 #: Child streams of a scenario's SeedSequence, one per part (fixed order; append only).
 _STREAMS = ('class', 'sensor', 'leakage', 'disturbance', 'model', 'noise')

@@ -344,6 +344,15 @@ class LaneInjector:
             if c.pressure_bias is not None:
                 self.pbias_Pa[PRESSURE_CHANNELS.index(c.pressure_bias.channel), i] = c.pressure_bias.bias_MPa * MPA
         self.stuck_onset, self.stuck_end, self.has_stuck = _window(scenarios, 'position_stuck')
+        # Velocity-sensor classes: gain, bias and burst per scenario, stuck and dropout per lane.
+        self.vscale_onset, self.vscale_end, self.has_vscale = _window(scenarios, 'velocity_scale')
+        self.vscale_gain = _per_scenario(scenarios, 'velocity_scale', lambda x: x.gain(), 1.0)
+        self.vbias_onset, self.vbias_end, self.has_vbias = _window(scenarios, 'velocity_bias')
+        self.vbias_rad_s = _per_scenario(scenarios, 'velocity_bias', lambda x: x.bias_deg_s * DEG)
+        self.vburst_onset, self.vburst_end, self.has_vburst = _window(scenarios, 'velocity_noise_burst')
+        self.vburst_std_rad_s = _per_scenario(scenarios, 'velocity_noise_burst', lambda x: x.std_deg_s * DEG)
+        self.vstuck_onset, self.vstuck_end, self.has_vstuck = _window(scenarios, 'velocity_stuck')
+        self.vdropout_onset, self.vdropout_end, self.has_vdropout = _window(scenarios, 'velocity_dropout')
         self.nan_onset, self.nan_end, self.has_nan = _window(scenarios, 'sensor_nan')
         self.nan_channel = np.array([0 if c.sensor_nan is None else SENSOR_CHANNELS.index(c.sensor_nan.channel)
                                      for c in sc_of])
@@ -361,13 +370,19 @@ class LaneInjector:
         self.burst_index = np.flatnonzero(self.has_burst)
         self._burst_generators = [noise_generator('position_noise_burst', sc_of[i].position_noise_burst.seed)
                                   for i in self.burst_index]
-        self._noise_chunk = self._burst_chunk = None
+        self.vburst_index = np.flatnonzero(self.has_vburst)
+        self._vburst_generators = [noise_generator('velocity_noise_burst', sc_of[i].velocity_noise_burst.seed)
+                                   for i in self.vburst_index]
+        self._noise_chunk = self._burst_chunk = self._vburst_chunk = None
         self._white = np.zeros((self.scenarios, 4))
         self._burst = np.zeros(self.scenarios)
+        self._vburst = np.zeros(self.scenarios)
         n_lanes = self.scenarios * controllers
         self.offset_lanes = np.zeros(n_lanes)        # true position-sensor fault per lane [rad]
         self._stuck_reading = np.zeros(n_lanes)
         self._stuck_before = np.zeros(n_lanes, dtype=bool)
+        self._stuck_velocity = np.zeros(n_lanes)
+        self._vstuck_before = np.zeros(n_lanes, dtype=bool)
 
     def _lanes(self, values: np.ndarray) -> np.ndarray:
         """A per-scenario array repeated on each scenario's controller lanes (N,)."""
@@ -385,6 +400,10 @@ class LaneInjector:
             if row == 0 or self._burst_chunk is None:
                 self._burst_chunk = np.stack([g.standard_normal(chunk) for g in self._burst_generators])
             self._burst[self.burst_index] = self._burst_chunk[:, row]
+        if self._vburst_generators:
+            if row == 0 or self._vburst_chunk is None:
+                self._vburst_chunk = np.stack([g.standard_normal(chunk) for g in self._vburst_generators])
+            self._vburst[self.vburst_index] = self._vburst_chunk[:, row]
 
     def step(self, k: int, t: float, true_state: np.ndarray, measured: np.ndarray) -> np.ndarray:
         """Write the measured samples at t = k T into ``measured``; return the true sensor fault per lane."""
@@ -407,6 +426,15 @@ class LaneInjector:
         if self.has_pbias.any():
             on = (self.pbias_onset <= t) & (t < self.pbias_end)
             by_scenario[2:4] += np.where(on, self.pbias_Pa, 0.0)[:, :, None]
+        if self.has_vscale.any():
+            on = (self.vscale_onset <= t) & (t < self.vscale_end)
+            by_scenario[1] *= np.where(on, self.vscale_gain, 1.0)[:, None]
+        if self.has_vbias.any():
+            on = (self.vbias_onset <= t) & (t < self.vbias_end)
+            by_scenario[1] += np.where(on, self.vbias_rad_s, 0.0)[:, None]
+        if self.has_vburst.any():
+            on = (self.vburst_onset <= t) & (t < self.vburst_end)
+            by_scenario[1] += np.where(on, self.vburst_std_rad_s * self._vburst, 0.0)[:, None]
         if self._noise_generators:
             by_scenario += (self.noise_scale * self._white).T[:, :, None]
         if self.has_stuck.any():
@@ -416,11 +444,20 @@ class LaneInjector:
             np.copyto(measured[0], self._stuck_reading, where=stuck)
             np.copyto(lanes, measured[0] - true_state[0], where=stuck)
             self._stuck_before = stuck
+        if self.has_vstuck.any():
+            stuck = self._lanes((self.vstuck_onset <= t) & (t < self.vstuck_end))
+            entering = stuck & ~self._vstuck_before
+            self._stuck_velocity[entering] = measured[1][entering]
+            np.copyto(measured[1], self._stuck_velocity, where=stuck)
+            self._vstuck_before = stuck
         if self.has_nan.any():
             on = self._lanes((self.nan_onset <= t) & (t < self.nan_end))
             if on.any():
                 lane_index = np.flatnonzero(on)
                 measured[self._lanes(self.nan_channel)[lane_index], lane_index] = np.nan
+        if self.has_vdropout.any():
+            on = self._lanes((self.vdropout_onset <= t) & (t < self.vdropout_end))
+            measured[1][on] = np.nan
         if self.has_dropout.any():
             on = self._lanes((self.dropout_onset <= t) & (t < self.dropout_end))
             if on.any():
