@@ -1,4 +1,4 @@
-# Controllers: the paper's abtsmc (default), tsmc, pidc, pid (eqs 24-44), and flow_ftc (ours).
+# Controllers: the paper's abtsmc (default), tsmc, pidc, pid (eqs 24-44), and flow_ftc, isolating_ftc (ours).
 /**:
   ros__parameters:
     controller_type: abtsmc
@@ -25,6 +25,20 @@
     flow_ftc:                               # ours, not in the paper (core.controllers.FlowFtc)
       position_error_gain_per_s: 50.0       # k_p: velocity demand per rad of position error
       position_integral_gain_per_s2: 400.0  # k_i
+    isolation:                              # isolating_ftc's estimator (ours, core.isolation; the law is flow_ftc's)
+      position_noise_std_deg: 0.01          # sigma_p the tests assume (the sensor_noise default)
+      velocity_noise_std_deg_s: 0.1         # sigma_v
+      cusum_reference_sigmas: 1.0           # kappa
+      cusum_threshold_sigmas: 12.0          # h
+      flow_gain: 0.02                       # K_f: encoder gain of the flow-law filter
+      flow_uncertainty_fraction: 0.005      # isolation referee: relative flow-law uncertainty
+      flow_uncertainty_rate_deg_s: 0.03     # ... and its absolute rate
+      isolation_margin_sigmas: 3.0
+      isolation_timeout_s: 2.0
+      return_hold_s: 1.0
+      return_band_sigmas: 5.0
+      switch_time_constant_s: 0.05          # bumpless switching
+      calibration_time_s: 2.0               # flow-law calibration memory
     pid:
       proportional_gain_V_rad: 50.0         # kp
       integral_gain_V_rad_s: 10.0           # ki

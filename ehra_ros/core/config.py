@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from .controllers import BacksteppingParameters, ControllerConfig, FlowFtcParameters, PidParameters
+from .isolation import IsolationParameters
 from .nuio_design import NuioDesignParameters
 from .observer import FdiParameters
 from .parameters import ConfigError, PlantParameters, dataclass_subset, read_ros_parameter_file, reject_unknown
@@ -72,6 +73,7 @@ def controller_config_from(flat: Mapping[str, Any], source: str = '') -> Control
         backstepping=dataclass_subset(BacksteppingParameters, section(flat, 'backstepping'), source),
         pid=dataclass_subset(PidParameters, section(flat, 'pid'), source),
         flow_ftc=dataclass_subset(FlowFtcParameters, section(flat, 'flow_ftc'), source),
+        isolation=dataclass_subset(IsolationParameters, section(flat, 'isolation'), source),
         model=dataclass_subset(PlantParameters, section(flat, 'model'), source))
 
 

@@ -17,11 +17,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .numerics import ordered_sum, power
+from .isolation import HEALTHY, IsolatingEstimator, IsolationParameters
 from .observer import FdiOutput
 from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
 
-CONTROLLER_TYPES = ('abtsmc', 'tsmc', 'pidc', 'pid', 'flow_ftc')
+CONTROLLER_TYPES = ('abtsmc', 'tsmc', 'pidc', 'pid', 'flow_ftc', 'isolating_ftc')
 RBF_CENTRE_LAYOUTS = ('diagonal', 'grid')
 
 
@@ -326,13 +327,18 @@ class FlowFtc:
         self.leakage_estimate = 0.0
 
     def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
-        g, m, period = self.gains, self.model, self.period_s
-        r, r_d, r_dd, r_ddd = reference
         velocity = sample.velocity_rad_s
         if self._first_velocity_rad_s is None:
             self._first_velocity_rad_s = velocity
-        angle = (fdi.estimated_angle_rad + 0.5 * period * (velocity - self._first_velocity_rad_s)
+        angle = (fdi.estimated_angle_rad + 0.5 * self.period_s * (velocity - self._first_velocity_rad_s)
                  + self.missed_motion_rad)
+        return self.command_for(angle, sample, reference)
+
+    def command_for(self, angle: float, sample: SensorSample, reference, flow_scale: float = 1.0) -> float:
+        """The flow law: u [V] that makes the vane follow the reference from ``angle`` [rad]; the model's
+        valve flow times ``flow_scale`` (a calibration; dividing by 1.0 leaves flow_ftc's bits)."""
+        g, m, period = self.gains, self.model, self.period_s
+        r, r_d, r_dd, r_ddd = reference
         error = r - angle
         area = m.displacement_m3_rad
         v1 = m.chamber_1_initial_volume_m3 + area * angle
@@ -344,7 +350,7 @@ class FlowFtc:
         p1, p2 = sample.chamber_1_pressure_Pa, sample.chamber_2_pressure_Pa
         self._last_chambers = (p1, p2, v1, v2)
         flow = area * (velocity_demand + compression) + m.nominal_leakage_m5_N_s * (p1 - p2)
-        u = flow / (m.valve_gain_m3_s_V_sqrtPa * self.root_drop(flow >= 0.0, p1, p2, v1, v2))
+        u = flow / (m.valve_gain_m3_s_V_sqrtPa * self.root_drop(flow >= 0.0, p1, p2, v1, v2)) / flow_scale
         limit = m.valve_saturation_V
         if -limit < u < limit:
             self.position_error_integral += period * error
@@ -365,11 +371,68 @@ class FlowFtc:
         """A period without a valid sample, with this command applied [V]: add its motion."""
         if self._last_chambers is None:
             return
+        self.missed_motion_rad += self.flow_motion_rad(applied_command_V)
+
+    def flow_motion_rad(self, applied_command_V: float) -> float:
+        """The vane's motion over one period with this command [rad], by the flow law at the last
+        sample's pressures: the inverse of command_for's law (the valve's flow less the nominal
+        leakage moves the vane)."""
         p1, p2, v1, v2 = self._last_chambers
         m = self.model
         flow = m.valve_gain_m3_s_V_sqrtPa * applied_command_V * self.root_drop(applied_command_V >= 0.0, p1, p2, v1, v2)
-        # The inverse of compute's flow law: the valve's flow less the nominal leakage moves the vane.
-        self.missed_motion_rad += self.period_s * (flow - m.nominal_leakage_m5_N_s * (p1 - p2)) / m.displacement_m3_rad
+        return self.period_s * (flow - m.nominal_leakage_m5_N_s * (p1 - p2)) / m.displacement_m3_rad
+
+
+class IsolatingFtc(FlowFtc):
+    """flow_ftc's law on an angle from the encoder, the velocity sensor and the flow law, with
+    detection and isolation of a fault on either sensor (core.isolation; beyond the paper).
+
+    Reads neither the FDI nor, necessarily, the angle and velocity channels (a NaN there is a
+    missing reading the estimator bridges); a NaN pressure or a dropout is SafeController's
+    hold-then-0 V, during which the estimator moves by the flow law.  The estimator needs the
+    command applied over each period (after the computation delay): SafeController passes it
+    to ``applied``.
+    """
+
+    reads_velocity_channel = False
+    reads_fdi_estimate = False
+
+    def __init__(self, gains: FlowFtcParameters, isolation: IsolationParameters, model: PlantParameters,
+                 period_s: float):
+        super().__init__(gains, model, period_s)
+        self.isolator = IsolatingEstimator(isolation, period_s)
+        self._beta_area = model.bulk_modulus_Pa * model.displacement_m3_rad
+        self._previous_load = None      # (P1 - P2 [Pa], 1/V1 + 1/V2 [1/m^3]) of the last valid sample
+        self._valve_motion_rad = math.nan
+
+    def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
+        load = sample.chamber_1_pressure_Pa - sample.chamber_2_pressure_Pa
+        if self._previous_load is None:
+            compression = math.nan
+        else:
+            previous, inverse_volumes = self._previous_load
+            compression = (previous - load) / (self._beta_area * inverse_volumes)
+        angle = self.isolator.update(sample.time_s, sample.angle_rad, sample.velocity_rad_s, self._valve_motion_rad,
+                                     compression)
+        u = self.command_for(angle, sample, reference, self.isolator.flow_scale)
+        _, _, v1, v2 = self._last_chambers
+        self._previous_load = (load, 1.0 / v1 + 1.0 / v2)
+        return u
+
+    def missed_sample(self, applied_command_V: float) -> None:
+        if self._last_chambers is not None:
+            self.isolator.missed(self.flow_motion_rad(applied_command_V), True)
+
+    def applied(self, applied_command_V: float, input_valid: bool) -> None:
+        """The command applied over the coming period [V]; its motion enters the next sample's estimate
+        (a period after an invalid sample was already moved by ``missed_sample``)."""
+        if self._last_chambers is None:
+            return
+        self._valve_motion_rad = self.flow_motion_rad(applied_command_V) if input_valid else 0.0
+
+    def isolation(self) -> tuple[int, float]:
+        """(isolation code, onset estimate [s] or NaN) of the last sample (core.isolation)."""
+        return int(self.isolator.isolation), float(self.isolator.since_s)
 
 
 class SafeController:
@@ -392,6 +455,9 @@ class SafeController:
         # Computation delay: the command computed from sample k leaves at sample k + delay.
         self._pending_V = collections.deque([0.0] * delay_steps)
         self._reads_angle = getattr(inner, 'reads_angle_channel', True)
+        self._reads_velocity = getattr(inner, 'reads_velocity_channel', True)
+        self._reads_fdi_estimate = getattr(inner, 'reads_fdi_estimate', True)
+        self._applied = getattr(inner, 'applied', None)
 
     def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
         command = self._guarded(sample, fdi, reference)
@@ -404,12 +470,15 @@ class SafeController:
             missed = getattr(self.inner, 'missed_sample', None)
             if missed is not None:
                 missed(command)
+        if self._applied is not None:
+            self._applied(command, self.input_valid)
         return command
 
     def _guarded(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
         finite = math.isfinite
         if ((not self._reads_angle or (finite(fdi.selected_angle_rad) and finite(sample.angle_rad)))
-                and finite(fdi.estimated_angle_rad) and finite(sample.velocity_rad_s)
+                and (not self._reads_fdi_estimate or finite(fdi.estimated_angle_rad))
+                and (not self._reads_velocity or finite(sample.velocity_rad_s))
                 and finite(sample.chamber_1_pressure_Pa) and finite(sample.chamber_2_pressure_Pa)):
             self.input_valid = True
             self.invalid_steps = 0
@@ -422,6 +491,12 @@ class SafeController:
     def estimates(self) -> tuple[float, float]:
         """(d_hat [rad/s^2], f_a_hat [rad/s^3]) of the ABTSMC; zeros for the others."""
         return (getattr(self.inner, 'last_disturbance_estimate', 0.0), getattr(self.inner, 'leakage_estimate', 0.0))
+
+    def isolation(self) -> tuple[int, float]:
+        """(sensor isolation code of core.isolation, its onset estimate [s] or NaN); (0, NaN) for a
+        controller without an isolating estimator."""
+        isolation = getattr(self.inner, 'isolation', None)
+        return isolation() if isolation is not None else (HEALTHY, math.nan)
 
 
 @dataclass(frozen=True)
@@ -436,6 +511,7 @@ class ControllerConfig:
     backstepping: BacksteppingParameters = field(default_factory=BacksteppingParameters)
     pid: PidParameters = field(default_factory=PidParameters)
     flow_ftc: FlowFtcParameters = field(default_factory=FlowFtcParameters)
+    isolation: IsolationParameters = field(default_factory=IsolationParameters)
     model: PlantParameters = field(default_factory=PlantParameters)
 
     def __post_init__(self):
@@ -453,6 +529,8 @@ def make_controller(config: ControllerConfig, period_s: float) -> SafeController
         inner = Pid(config.pid, config.model, period_s, use_observer=(kind == 'pidc'))
     elif kind == 'flow_ftc':
         inner = FlowFtc(config.flow_ftc, config.model, period_s)
+    elif kind == 'isolating_ftc':
+        inner = IsolatingFtc(config.flow_ftc, config.isolation, config.model, period_s)
     else:
         raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')
     return SafeController(inner, period_s, config.invalid_input_hold_s, config.computation_delay_steps)
