@@ -34,8 +34,9 @@ FAULT_ESTIMATE = 'fault_estimate_rad'
 TRUTH_FAULTS = 'truth_faults'      # (k, 4) contract.TRUTH_FAULT_FIELDS
 CONTROLLER_STATE = 'controller_state'  # (k, 7) contract.CONTROLLER_STATE_FIELDS
 ACTUATOR_FAULTS = 'actuator_faults'    # (k, 4) contract.ACTUATOR_FAULT_FIELDS
+SENSOR_ISOLATION = 'sensor_isolation'  # (k, 3) contract.ISOLATION_FIELDS (bags since issue 15)
 STEP_SIGNALS = (TRUTH, MEASURED, COMMAND, ESTIMATED_ANGLE, FAULT_FLAG, FAULT_ESTIMATE, TRUTH_FAULTS,
-                CONTROLLER_STATE, ACTUATOR_FAULTS)
+                CONTROLLER_STATE, ACTUATOR_FAULTS, SENSOR_ISOLATION)
 
 CONTRACT_VERSION_KEY = 'ehra.contract_version'
 
@@ -286,7 +287,7 @@ def _step_signals(data: dict[str, _TopicData], period_s: float | None) -> tuple[
             series[name] = gather(topic, 1)[:, 0]
             mark(name, topic)
     for name, topic in ((TRUTH_FAULTS, contract.TRUTH_FAULTS), (CONTROLLER_STATE, contract.CONTROLLER_STATE),
-                        (ACTUATOR_FAULTS, contract.ACTUATOR_FAULTS)):
+                        (ACTUATOR_FAULTS, contract.ACTUATOR_FAULTS), (SENSOR_ISOLATION, contract.SENSOR_ISOLATION)):
         if topic in columns:
             series[name] = gather(topic, len(contract.LAYOUTS[topic]))
     return series, present
@@ -465,3 +466,17 @@ def compare_table(runs: list[tuple[RecordedRun, RunMetrics]]) -> str:
         lines.append(f'paper, case {case} (L2 [deg]): ' + ', '.join(
             f'{name.upper()} {value:g}' for name, value in PAPER_L2_DEG[case].items()))
     return '\n'.join(lines)
+
+
+def sensor_isolation_report(run: RecordedRun) -> dict | None:
+    """core.isolation.isolation_report of a bag with /ehra/fdi/isolation (None for older bags):
+    per sensor fault of the run's scenario the detection latency and the isolated sensor, and the
+    false alarms."""
+    from .core.isolation import isolation_report
+
+    if SENSOR_ISOLATION not in run.series or TRUTH not in run.series:
+        return None
+    n = complete_steps(run, (TRUTH,))
+    values = run.series[SENSOR_ISOLATION][:n]
+    codes = np.where(np.isnan(values[:, 1]), 0, values[:, 1])
+    return isolation_report(run.series[TRUTH][:n, 0], codes, run.scenario)

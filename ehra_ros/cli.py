@@ -33,10 +33,13 @@ not in the paper) uses the NUIO angle all the time.  See README, 'Paper vs ours'
 
 
 def _run_one(job):
-    from .core.runner import run_case
+    from .core.runner import run
 
-    scenario, controller, period = job
-    return run_case(scenario, controller, period).metrics
+    from .rig_check import check_rig
+
+    scenario, controller, period, duration_s = job
+    config = check_rig(scenario, controller, period, duration_s)
+    return run(config).metrics
 
 
 def simulate(jobs, workers: int | None = None):
@@ -52,17 +55,19 @@ def cmd_sim(args) -> int:
     if args.table:
         from .core.metrics import CONTROLLER_ORDER
 
-        jobs = [(f'case{case}', controller, args.control_period) for case in CASES for controller in CONTROLLER_ORDER]
+        jobs = [(f'case{case}', controller, args.control_period, args.duration) for case in CASES
+                for controller in CONTROLLER_ORDER]
     else:
-        from .rig_check import check_rig
-
         scenario = args.scenario or f'case{args.case}'
-        try:  # the checks run_rig.sh makes, one error line
-            check_rig(scenario, args.controller, args.control_period)
-        except (ConfigError, ValueError, TypeError, OSError) as exc:
-            print(f'ehra sim: error: {" ".join(str(exc).split())}', file=sys.stderr)
-            return 2
-        jobs = [(scenario, args.controller, args.control_period)]
+        jobs = [(scenario, args.controller, args.control_period, args.duration)]
+    from .rig_check import check_rig
+
+    try:  # the checks run_rig.sh makes, one error line
+        for scenario, controller, period, duration in jobs[:1]:
+            check_rig(scenario, controller, period, duration)
+    except (ConfigError, ValueError, TypeError, OSError) as exc:
+        print(f'ehra sim: error: {" ".join(str(exc).split())}', file=sys.stderr)
+        return 2
     rows = simulate(jobs, args.workers)
     if args.json:
         print(json.dumps([r.to_dict() for r in rows], indent=1))
@@ -142,9 +147,15 @@ def cmd_analyze(args) -> int:
         runs.append((str(path), run, metrics))
     runs.sort(key=lambda entry: table_order(entry[2]))
     rows = [m for _, _, m in runs]
+    from .bag_analysis import sensor_isolation_report
+    from .core.isolation import ISOLATING_CONTROLLERS, format_isolation_report
+
+    isolation = {p: sensor_isolation_report(r) if r.controller_type in ISOLATING_CONTROLLERS else None
+                 for p, r, _ in runs}
     if args.json:
         print(json.dumps([dict(m.to_dict(), bag=p, controller_name=r.controller_name, fdi_name=r.fdi_name,
-                               external=[role for role in ('controller', 'fdi') if r.is_external(role)])
+                               external=[role for role in ('controller', 'fdi') if r.is_external(role)],
+                               sensor_isolation=isolation[p])
                           for p, r, m in runs], indent=1))
     elif rows and args.compare:
         from .bag_analysis import compare_table
@@ -160,6 +171,9 @@ def cmd_analyze(args) -> int:
         print()
         for path, _, m in runs:
             print(f'bag: {path}  (case {m.case}, {m.controller})')
+            if isolation[path] is not None:
+                print('sensor isolation (/ehra/fdi/isolation):')
+                print(format_isolation_report(isolation[path]))
     if args.figures and runs:
         try:
             from .figures import write_figures
@@ -261,10 +275,31 @@ def cmd_sweep(args) -> int:
     if not 0.0 <= args.model_mismatch < 1.0:
         print('ehra sweep: error: --model-mismatch must be in [0, 1)', file=sys.stderr)
         return 2
+    defaults = SweepRanges()
+    for name in ('fault_free_probability', 'sensor_noise_probability'):
+        if getattr(args, name) is None:
+            setattr(args, name, getattr(defaults, name))
+    if not (0.0 <= args.fault_free_probability <= 1.0 and 0.0 <= args.sensor_noise_probability <= 1.0):
+        print('ehra sweep: error: --fault-free-probability and --sensor-noise-probability must be in [0, 1]',
+              file=sys.stderr)
+        return 2
+    if not 0 <= args.delay_steps <= 100:
+        print('ehra sweep: error: --delay-steps must be in [0, 100]', file=sys.stderr)
+        return 2
+    import dataclasses
+
+    from .core.config import load_rig_config
+
+    base = load_rig_config()
+    base = dataclasses.replace(base, controller=dataclasses.replace(
+        base.controller, computation_delay_steps=args.delay_steps))
     try:
         result = run_sweep(args.scenarios, args.seed, duration_s=args.duration, controllers=tuple(args.controllers),
                            workers=args.workers, shard_scenarios=args.shard_scenarios,
-                           ranges=SweepRanges(model_mismatch_fraction=args.model_mismatch),
+                           ranges=SweepRanges(model_mismatch_fraction=args.model_mismatch,
+                                              fault_free_probability=args.fault_free_probability,
+                                              sensor_noise_probability=args.sensor_noise_probability),
+                           base=base,
                            progress=not args.no_progress)
     except KeyboardInterrupt:
         print('\nehra sweep: interrupted (workers stopped)', file=sys.stderr)
@@ -294,7 +329,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--controller', choices=CONTROLLER_TYPES, default='abtsmc')
     sim.add_argument('--control-period', type=float, default=None, metavar='S',
                      help='control period [s] (default: config/rig.yaml, 0.001)')
-    sim.add_argument('--table', action='store_true', help='all 3 cases x 5 controllers (the paper\'s 4 and flow_ftc) beside the paper')
+    sim.add_argument('--duration', type=float, default=None, metavar='S',
+                     help='simulated time [s] (default: the scenario\'s; e.g. 600 for a long run)')
+    sim.add_argument('--table', action='store_true', help='all 3 cases x 6 controllers (the paper\'s 4, flow_ftc and '
+                     'isolating_ftc) beside the paper')
     sim.add_argument('--json', action='store_true', help='JSON list of per-run metrics')
     sim.add_argument('--workers', type=int, default=None, help='processes for --table (default: cores)')
     sim.set_defaults(func=cmd_sim)
@@ -311,6 +349,12 @@ def build_parser() -> argparse.ArgumentParser:
                                             f'{" ".join(CONTROLLER_TYPES)})')
     sweep.add_argument('--model-mismatch', type=float, default=0.2, metavar='FRACTION',
                        help='controller-model J, B, beta_e, k_t, C0 scaled by U(1-F, 1+F) (default 0.2)')
+    sweep.add_argument('--fault-free-probability', type=float, default=None, metavar='P',
+                       help='share of scenarios drawn with no fault of any kind (default: SweepRanges\')')
+    sweep.add_argument('--sensor-noise-probability', type=float, default=None, metavar='P',
+                       help='share of scenarios with run-wide sensor noise (default: SweepRanges\'; 1: realistic)')
+    sweep.add_argument('--delay-steps', type=int, default=0, metavar='N',
+                       help='computation delay of every controller [control periods] (default 0; 1: realistic)')
     sweep.add_argument('--shard-scenarios', type=int, default=None, metavar='K',
                        help='scenarios per shard (default: N / workers, at most 500)')
     sweep.add_argument('--no-plots', action='store_true', help='with --out: CSV and summary only')

@@ -102,6 +102,7 @@ def _pressure_fields(chamber: int):
 ACTUATOR_FAULT_FIELDS = ('sample_time_s', 'leakage_coefficient_m4_sqrtN_s', 'disturbance_viscous_gain_per_s',
                          'disturbance_coulomb_rad_s2')
 TRUTH_FAULT_FIELDS = ('sample_time_s', 'sensor_fault_rad', 'leakage_coefficient_m4_sqrtN_s', 'disturbance_rad_s2')
+ISOLATION_FIELDS = ('sample_time_s', 'faulty_sensor', 'fault_onset_s')
 CONTROLLER_STATE_FIELDS = ('sample_time_s', 'selected_angle_rad', 'reference_rad', 'disturbance_estimate_rad_s2',
                            'leakage_estimate_rad_s3', 'sensor_fault_flagged', 'input_valid')
 
@@ -144,6 +145,7 @@ FAULT_ESTIMATE = f'{NAMESPACE}/fdi/fault_estimate'
 VALVE_COMMAND = f'{NAMESPACE}/valve_command'
 CONTROLLER_STATE = f'{NAMESPACE}/controller/state'
 RUN_INFO = f'{NAMESPACE}/run_info'
+SENSOR_ISOLATION = f'{NAMESPACE}/fdi/isolation'
 
 TOPICS: tuple[Topic, ...] = (
     Topic(CLOCK, 'rosgraph_msgs/msg/Clock', 'plant', SIMULATION_NODES, QOS_STEP, 'clock', STAMP_CLOCK,
@@ -179,6 +181,12 @@ TOPICS: tuple[Topic, ...] = (
     Topic(CONTROLLER_STATE, 'std_msgs/msg/Float64MultiArray', 'controller', (), QOS_STEP, 'step',
           STAMP_FIRST_FIELD, _array_fields(CONTROLLER_STATE_FIELDS),
           "the controller's internal signals (x_bar_1, q_d, d_hat, f_a_hat, flag, input valid)"),
+    Topic(SENSOR_ISOLATION, 'std_msgs/msg/Float64MultiArray', 'controller', (), QOS_STEP, 'step',
+          STAMP_FIRST_FIELD, _array_fields(ISOLATION_FIELDS),
+          "which sensor is faulty and since when, by the controller's own FDI (isolating_ftc, core.isolation: "
+          'it needs the applied valve command); faulty_sensor 0 none, 1 detected but not isolated, 2 position '
+          'sensor, 3 velocity sensor (also while that channel reads NaN); fault_onset_s the onset estimate [s] '
+          '(NaN: none); other controllers publish 0, NaN'),
     Topic(RUN_INFO, 'std_msgs/msg/String', '*', ('plant',), QOS_LATCHED, 'latched', STAMP_NONE,
           (('data', 'JSON announcement: required `node` (role), `name` (label), `contract_version`; '
                     'ours add their parameters, scenario, design report'),),

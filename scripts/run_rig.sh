@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run the EHRA rig as a ROS 2 node graph, record it to an MCAP bag, print its summary.
 #
-#   scripts/run_rig.sh [--case 1|2|3 | --scenario NAME|FILE] [--controller abtsmc|tsmc|pidc|pid|flow_ftc]
+#   scripts/run_rig.sh [--case 1|2|3 | --scenario NAME|FILE] [--controller abtsmc|tsmc|pidc|pid|flow_ftc|isolating_ftc]
 #                      [--duration S] [--mode lockstep|realtime] [--control-period S]
 #                      [--config DIR] [--bag DIR] [--no-record]
 #                      [--external controller|fdi]... [--startup-timeout S]
@@ -50,7 +50,7 @@ while [ $# -gt 0 ]; do
     esac
 done
 case "$CASE" in 1|2|3) ;; *) die "--case must be 1, 2 or 3, got '$CASE'" ;; esac
-case "$CONTROLLER" in abtsmc|tsmc|pidc|pid|flow_ftc) ;; *) die "--controller must be abtsmc, tsmc, pidc, pid or flow_ftc, got '$CONTROLLER'" ;; esac
+case "$CONTROLLER" in abtsmc|tsmc|pidc|pid|flow_ftc|isolating_ftc) ;; *) die "--controller must be abtsmc, tsmc, pidc, pid, flow_ftc or isolating_ftc, got '$CONTROLLER'" ;; esac
 case "$MODE" in lockstep|realtime) ;; *) die "--mode must be lockstep or realtime, got '$MODE'" ;; esac
 is_positive() { [[ "$1" =~ ^[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?$ ]] && awk "BEGIN{exit !($1 > 0)}"; }
 [ -z "$DURATION" ] || is_positive "$DURATION" || die "--duration must be a positive number of seconds, got '$DURATION'"

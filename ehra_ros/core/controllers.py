@@ -414,7 +414,11 @@ class IsolatingFtc(FlowFtc):
             compression = (previous - load) / (self._beta_area * inverse_volumes)
         angle = self.isolator.update(sample.time_s, sample.angle_rad, sample.velocity_rad_s, self._valve_motion_rad,
                                      compression)
-        u = self.command_for(angle, sample, reference, self.isolator.flow_scale)
+        # Before the first encoder reading there is no angle at all: the valve stays centred (the
+        # law runs on the reference itself, so its integral does not move).
+        known = math.isfinite(angle)
+        u = self.command_for(angle if known else reference[0], sample, reference, self.isolator.flow_scale)
+        u = u if known else 0.0
         _, _, v1, v2 = self._last_chambers
         self._previous_load = (load, 1.0 / v1 + 1.0 / v2)
         return u

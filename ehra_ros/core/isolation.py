@@ -65,6 +65,8 @@ from .parameters import DEG, info, validate
 
 #: Isolation codes (published on /ehra/fdi/isolation, see ehra_ros.contract).
 HEALTHY, DETECTED, POSITION_FAULTY, VELOCITY_FAULTY = 0, 1, 2, 3
+#: Controller types with this estimator.
+ISOLATING_CONTROLLERS = ('isolating_ftc',)
 ISOLATION_NAMES = {HEALTHY: 'none', DETECTED: 'detected, not isolated', POSITION_FAULTY: 'position sensor',
                    VELOCITY_FAULTY: 'velocity sensor'}
 
@@ -363,3 +365,67 @@ class IsolatingEstimator:
         self.suspect_flow = self.suspect_flow + where(suspect, motion, 0.0)
         self.suspect_velocity = self.suspect_velocity + where(suspect, motion, 0.0)
         self.previous_velocity = where(lanes, math.nan, self.previous_velocity)
+
+
+# --------------------------------------------------------------------------- analysis
+
+POSITION_SECTIONS = ('sensor_fault', 'position_stuck', 'position_drift', 'position_bias', 'position_noise_burst')
+VELOCITY_SECTIONS = ('velocity_bias', 'velocity_scale', 'velocity_stuck', 'velocity_noise_burst', 'velocity_dropout')
+#: After a fault's window the isolation may stay this long (the return test's hold and a margin) [s].
+CLEARING_ALLOWANCE_S = 3.0
+
+
+def expected_sensor(section: str, spec: dict) -> int | None:
+    """The isolation a scenario fault section should get (None: not a fault of either sensor)."""
+    if section in POSITION_SECTIONS:
+        return POSITION_FAULTY
+    if section in VELOCITY_SECTIONS:
+        return VELOCITY_FAULTY
+    if section == 'sensor_nan':
+        return {'angle': POSITION_FAULTY, 'velocity': VELOCITY_FAULTY}.get(spec.get('channel'))
+    return None
+
+
+def isolation_report(time_s: np.ndarray, codes: np.ndarray, scenario: dict, duration_s: float | None = None) -> dict:
+    """Per sensor fault of ``scenario`` (a scenario mapping, Scenario.to_dict()): its onset, the first
+    alarm at or after it (detection latency), the first isolation in its window and whether it names
+    the faulty sensor; and the false alarms: rises of the isolation output outside every sensor fault's
+    window [onset, end + CLEARING_ALLOWANCE_S) (a fault without a duration lasts to the end)."""
+    time_s = np.asarray(time_s, dtype=float)
+    codes = np.asarray(codes).astype(int)
+    end_of_run = float(time_s[-1]) if duration_s is None and len(time_s) else (duration_s or 0.0)
+    faults, covered = [], np.zeros(len(time_s), dtype=bool)
+    for section, spec in scenario.items():
+        if not isinstance(spec, dict) or 'onset_s' not in spec:
+            continue
+        expected = expected_sensor(section, spec)
+        if expected is None:
+            continue
+        onset = float(spec['onset_s'])
+        end = onset + float(spec['duration_s']) if 'duration_s' in spec else end_of_run
+        window = (time_s >= onset) & (time_s < end + CLEARING_ALLOWANCE_S)
+        covered |= window
+        alarmed = np.flatnonzero(window & (codes != HEALTHY))
+        isolated = np.flatnonzero(window & ((codes == POSITION_FAULTY) | (codes == VELOCITY_FAULTY)))
+        detected_s = float(time_s[alarmed[0]]) if len(alarmed) else None
+        isolated_as = int(codes[isolated[0]]) if len(isolated) else None
+        faults.append({'fault': section, 'expected': ISOLATION_NAMES[expected], 'onset_s': onset,
+                       'detected_s': detected_s, 'latency_s': None if detected_s is None else detected_s - onset,
+                       'isolated': None if isolated_as is None else ISOLATION_NAMES[isolated_as],
+                       'isolated_s': float(time_s[isolated[0]]) if len(isolated) else None,
+                       'correct': isolated_as == expected})
+    raised = codes != HEALTHY
+    rises = raised & ~np.concatenate(([False], raised[:-1]))
+    return {'faults': faults, 'false_alarms': int(np.count_nonzero(rises & ~covered))}
+
+
+def format_isolation_report(report: dict) -> str:
+    """Lines of text: one per fault, then the false alarms."""
+    lines = []
+    for f in report['faults']:
+        latency = 'never' if f['latency_s'] is None else f'{1e3 * f["latency_s"]:.1f} ms'
+        lines.append(f'  {f["fault"]} (onset {f["onset_s"]:g} s, {f["expected"]}): detected after {latency}, '
+                     f'isolated: {f["isolated"] or "no"}{"" if f["isolated_s"] is None else " at %.3f s" % f["isolated_s"]}'
+                     f' -> {"right" if f["correct"] else "WRONG"}')
+    lines.append(f'  false alarms (outside every sensor fault): {report["false_alarms"]}')
+    return '\n'.join(lines)

@@ -49,7 +49,7 @@ class RunMetrics:
 
 
 # Row order of every table: the paper's (baselines first, its proposed controller last), then ours.
-CONTROLLER_ORDER = ('pid', 'pidc', 'tsmc', 'abtsmc', 'flow_ftc')  # flow_ftc: ours, beyond the paper
+CONTROLLER_ORDER = ('pid', 'pidc', 'tsmc', 'abtsmc', 'flow_ftc', 'isolating_ftc')  # the last two: ours, beyond the paper
 
 
 def controller_rank(controller: str) -> int:

@@ -23,7 +23,7 @@ from .plant import EhraPlant, check_step
 TRACE_FIELDS = ('time_s', 'true_angle_rad', 'true_velocity_rad_s', 'chamber_1_pressure_Pa',
                 'chamber_2_pressure_Pa', 'reference_rad', 'measured_angle_rad', 'command_V', 'fault_flag',
                 'estimated_angle_rad', 'fault_estimate_rad', 'true_sensor_fault_rad', 'leakage_coefficient',
-                'true_disturbance_rad_s2', 'disturbance_estimate_rad_s2', 'leakage_estimate_rad_s3')
+                'true_disturbance_rad_s2', 'disturbance_estimate_rad_s2', 'leakage_estimate_rad_s3', 'sensor_isolation')
 
 
 @dataclass
@@ -62,7 +62,7 @@ def run(config: RigConfig) -> RunResult:
         append((raw.time_s, raw.angle_rad, raw.velocity_rad_s, raw.chamber_1_pressure_Pa, raw.chamber_2_pressure_Pa,
                 ref[0], measured.angle_rad, u, fdi.fault_detected, fdi.estimated_angle_rad, fdi.fault_estimate_rad,
                 truth.sensor_fault_rad, truth.leakage_coefficient, truth.disturbance_rad_s2,
-                *controller.estimates()))
+                *controller.estimates(), controller.isolation()[0]))
         plant.advance(u, actuator)
     columns = np.array(rows, dtype=float).T if rows else np.zeros((len(TRACE_FIELDS), 0))
     trace = dict(zip(TRACE_FIELDS, columns))

@@ -1,10 +1,11 @@
-"""controller node: ABTSMC (default), TSMC, PIDC, PID or flow_ftc from ehra_ros.core.controllers.
+"""controller node: ABTSMC (default), TSMC, PIDC, PID, flow_ftc or isolating_ftc from ehra_ros.core.controllers.
 
 Pairs each measured sample (its three reading messages) with the reference of the same
 stamp, the FDI's estimated angle of the same stamp and the fault flag published right after
 that estimate (ehra_ros.contract, ehra_ros.messages), forms x_bar_1 of eq 23 and publishes
 the valve command [V] stamped with the sample's time (sensor_msgs/JointState, effort) and
-its internal estimates.  q_d and dq_d come from the reference message; the higher
+its internal estimates, and the sensor isolation of its own FDI (isolating_ftc; 0 and NaN for
+the others) on /ehra/fdi/isolation.  q_d and dq_d come from the reference message; the higher
 derivatives the backstepping needs from the same scenario's analytic reference.
 
 Bad data: a NaN/inf input the controller reads (sensor read-out, FDI estimate; flow_ftc reads no
@@ -23,6 +24,7 @@ from rclpy.node import Node
 from .. import cdr, contract, messages
 from ..core.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, FlowFtcParameters, \
     PidParameters, make_controller
+from ..core.isolation import IsolationParameters
 from ..core.observer import FdiOutput
 from ..core.parameters import PlantParameters
 from ..core.plant import SensorSample
@@ -43,6 +45,7 @@ class Controller(Node):
             backstepping=declare_dataclass(self, BacksteppingParameters, 'backstepping.'),
             pid=declare_dataclass(self, PidParameters, 'pid.'),
             flow_ftc=declare_dataclass(self, FlowFtcParameters, 'flow_ftc.'),
+            isolation=declare_dataclass(self, IsolationParameters, 'isolation.'),
             model=declare_dataclass(self, PlantParameters, 'model.'))
         self.controller = make_controller(config, self.rig.control_period_s)
         self.reference = self.rig.scenario.reference
@@ -50,6 +53,8 @@ class Controller(Node):
         self.command_pub = self.io.publishers[contract.VALVE_COMMAND]
         self.state_pub = self.io.publishers[contract.CONTROLLER_STATE]
         self.state_encode = messages.LayoutCodec(contract.CONTROLLER_STATE).encode
+        self.isolation_pub = self.io.publishers[contract.SENSOR_ISOLATION]
+        self.isolation_encode = messages.LayoutCodec(contract.SENSOR_ISOLATION).encode
         self.diagnostics_pub = self.io.publisher(contract.DIAGNOSTICS)
         # The flag (headerless) belongs to the estimated angle published just before it.
         self.fdi_pairing = messages.OrderedPairing()
@@ -83,6 +88,7 @@ class Controller(Node):
         self.state_pub.publish(self.state_encode([sample.time_s, fdi.selected_angle_rad, reference[0],
                                                   *self.controller.estimates(), float(detected),
                                                   float(self.controller.input_valid)]))
+        self.isolation_pub.publish(self.isolation_encode([sample.time_s, *self.controller.isolation()]))
         if self.controller.input_valid != self.input_valid:
             self.report_input(sample, estimate, u)
 

@@ -34,6 +34,7 @@ from ..core.config import RigConfig, load_rig_config
 from ..core.metrics import controller_rank
 from ..core.nuio_design import NuioDesign, cached_design
 from ..core.plant import MIN_VOLUME_FRACTION
+from ..core.isolation import ISOLATING_CONTROLLERS, expected_sensor
 from .scenarios import NO_SENSOR_FAULT, POSITION_FAULT_CLASSES, SENSOR_FAULT_CLASSES, SweepRanges, generate_scenarios
 from .vectorised import LANE_CONTROLLERS, LaneResults, run_lanes
 
@@ -321,12 +322,39 @@ def summary_table(result: SweepResult) -> str:
         lines.append(f'{label:<22} {len(of_class):6d} {flagged:8d} {f"{missed}/{len(reached)}":>9} '
                      f'{_quantiles(delays)}')
     lines.append('(*) not a position-reading fault: the NUIO is not meant to flag it (not counted as missed)')
+    lines += isolation_summary(result)
     delays = result.column('delay_after_crossing_s', None, detectable)
     lines += ['', f'Delay after the true |f_s| first reaches chi [s] (all controllers): {_quantiles(delays)} '
               '(min median p90 p99 max)',
               f'Simulated {len(result.rows)} runs x {result.duration_s:g} s in {result.wall_s:.1f} s wall '
               f'({result.cpu_s:.1f} s CPU in {result.shards} shard(s), {result.workers} worker(s))']
     return '\n'.join(lines)
+
+
+def isolation_summary(result: SweepResult) -> list[str]:
+    """Per fault class, for the controllers with an isolating estimator: runs, alarmed, isolated right /
+    wrong, detection delay after the onset [s]; runs with no sensor fault count the false alarms."""
+    isolating = [c for c in result.controllers if c in ISOLATING_CONTROLLERS]
+    if not isolating:
+        return []
+    lines = ['', f'Sensor isolation ({", ".join(isolating)}, core.isolation): runs with an alarm, first isolation '
+             'right / wrong, detection delay after the onset [s]',
+             f'{"fault class":<22} {"runs":>6} {"alarmed":>8} {"right":>6} {"wrong":>6} {"min":>8} {"median":>8} '
+             f'{"p90":>8} {"p99":>8} {"max":>8}']
+    for name in [NO_SENSOR_FAULT] + sorted(SENSOR_FAULT_CLASSES):
+        of_class = [r for r in result.rows if r['fault_class'] == name and r['controller'] in isolating]
+        if not of_class:
+            continue
+        expected = expected_sensor(name, {})
+        alarmed = [r for r in of_class if r['isolation_alarms']]
+        right = sum(expected is not None and r['isolation_first'] == expected for r in of_class)
+        wrong = sum(r['isolation_first'] not in (0, expected) for r in of_class)
+        delays = np.array([r['isolation_first_alarm_s'] - r['sensor_fault_onset_s'] for r in alarmed
+                           if r['sensor_fault_onset_s'] is not None], dtype=float)
+        label = 'none (false alarms)' if name == NO_SENSOR_FAULT else name if expected is not None else f'{name} (*)'
+        lines.append(f'{label:<22} {len(of_class):6d} {len(alarmed):8d} {right:6d} {wrong:6d} {_quantiles(delays)}')
+    lines.append('(*) neither the encoder nor the velocity sensor is at fault: an isolation there is wrong')
+    return lines
 
 
 def _rate(flags: np.ndarray) -> str:

@@ -34,6 +34,7 @@ from ..core.controllers import BacksteppingParameters, ControllerConfig, PidPara
 from ..core.nuio_design import NuioDesign
 from ..core.observer import FdiParameters, NuioTerms, next_flag, z_update_channels
 from ..core.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
+from ..core.isolation import IsolatingEstimator
 from ..core.numerics import ordered_sum
 from ..core.parameters import DEG, MPA, PlantParameters
 from ..core.plant import MIN_VOLUME_FRACTION, check_step
@@ -730,19 +731,27 @@ class FlowFtcLanes:
 
     def missed_samples(self, applied_command_V, missed) -> None:
         """FlowFtc.missed_sample on the lanes in ``missed`` (those with a last valid sample)."""
+        lanes = missed & np.isfinite(self.last_chambers[0])
+        self.missed_motion_rad[lanes] += self.flow_motion_rad(applied_command_V)[lanes]
+
+    def flow_motion_rad(self, applied_command_V) -> np.ndarray:
+        """FlowFtc.flow_motion_rad: the motion over one period by the flow law at the last sample."""
         p1, p2, v1, v2 = self.last_chambers
         flow = self.kt * applied_command_V * self.root_drop(applied_command_V >= 0.0, p1, p2, v1, v2)
-        lanes = missed & np.isfinite(p1)
-        self.missed_motion_rad[lanes] += (self.period_s * (flow - self.c0 * (p1 - p2)) / self.area)[lanes]
+        return self.period_s * (flow - self.c0 * (p1 - p2)) / self.area
 
     def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
-        g, period = self.gains, self.period_s
-        r, r_d, r_dd, r_ddd = reference
         if self._first_pending:
             first = self.first_velocity_rad_s
             np.copyto(first, velocity, where=np.isnan(first))
             self._first_pending = bool(np.isnan(first).any())
-        angle = estimated + 0.5 * period * (velocity - self.first_velocity_rad_s) + self.missed_motion_rad
+        angle = estimated + 0.5 * self.period_s * (velocity - self.first_velocity_rad_s) + self.missed_motion_rad
+        self.command_for(angle, p1, p2, reference, out)
+
+    def command_for(self, angle, p1, p2, reference, out, flow_scale=1.0) -> None:
+        """FlowFtc.command_for on the lanes: u [V] into ``out``."""
+        g, period = self.gains, self.period_s
+        r, r_d, r_dd, r_ddd = reference
         error = r - angle
         v1 = self.v01 + self.area * angle
         v2 = self.v02 - self.area * angle
@@ -752,10 +761,57 @@ class FlowFtcLanes:
         compression = (r_ddd + self.b_over_j * r_dd) / (self.oil_stiffness * inverse_volumes)
         flow = self.area * (velocity_demand + compression) + self.c0 * (p1 - p2)
         self.last_chambers[...] = (p1, p2, v1, v2)
-        u = flow / (self.kt * self.root_drop(flow >= 0.0, p1, p2, v1, v2))
+        u = flow / (self.kt * self.root_drop(flow >= 0.0, p1, p2, v1, v2)) / flow_scale
         inside = (-self.limit < u) & (u < self.limit)
         self.position_error_integral += np.where(inside, period * error, 0.0)
         out[...] = np.where(inside, u, np.minimum(np.maximum(u, -self.limit), self.limit))
+
+
+class IsolatingFtcLanes(FlowFtcLanes):
+    """core.controllers.IsolatingFtc on one controller's lanes: the same IsolatingEstimator on arrays."""
+
+    reads_velocity_channel = False   # as IsolatingFtc
+    reads_fdi_estimate = False
+
+    def __init__(self, gains, isolation, models: list[PlantParameters], period_s: float):
+        super().__init__(gains, models, period_s)
+        s = len(models)
+        self.isolator = IsolatingEstimator(isolation, period_s, s)
+        self.beta_area = model_array(models, 'bulk_modulus_Pa') * self.area
+        self.previous_load = np.full((2, s), np.nan)     # P1 - P2 [Pa], 1/V1 + 1/V2 [1/m^3] of the last valid sample
+        self.valve_motion_rad = np.full(s, np.nan)
+        self._step = 0                                    # the sample index: t = k T, as the plant's clock
+
+    def state_arrays(self) -> list[np.ndarray]:
+        return [self.position_error_integral, self.last_chambers, self.previous_load, self.valve_motion_rad,
+                *self.isolator.state_arrays()]
+
+    def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
+        t = self._step * self.period_s
+        self._step += 1
+        load = p1 - p2
+        previous, inverse_volumes = self.previous_load
+        compression = (previous - load) / (self.beta_area * inverse_volumes)
+        angle = self.isolator.update(t, measured_angle, velocity, self.valve_motion_rad, compression)
+        known = np.isfinite(angle)
+        self.command_for(np.where(known, angle, reference[0]), p1, p2, reference, out, self.isolator.flow_scale)
+        np.copyto(out, 0.0, where=~known)
+        _, _, v1, v2 = self.last_chambers
+        self.previous_load[0] = load
+        self.previous_load[1] = 1.0 / v1 + 1.0 / v2
+
+    def missed_samples(self, applied_command_V, missed) -> None:
+        lanes = missed & np.isfinite(self.last_chambers[0])
+        self.isolator.missed(self.flow_motion_rad(applied_command_V), lanes)
+
+    def applied(self, applied_command_V, input_valid) -> None:
+        """IsolatingFtc.applied on the lanes (lanes without a valid sample yet keep NaN)."""
+        motion = np.where(input_valid, self.flow_motion_rad(applied_command_V), 0.0)
+        self.valve_motion_rad = np.where(np.isfinite(self.last_chambers[0]), motion, self.valve_motion_rad)
+
+    @property
+    def sensor_isolation(self) -> np.ndarray:
+        return self.isolator.isolation
 
 
 def _backstepping(adaptive: bool):
@@ -774,6 +830,8 @@ LANE_CONTROLLERS: dict[str, Callable[[ControllerConfig, list, float], object]] =
     'pidc': _pid(True),
     'pid': _pid(False),
     'flow_ftc': lambda config, models, period: FlowFtcLanes(config.flow_ftc, models, period),
+    'isolating_ftc': lambda config, models, period: IsolatingFtcLanes(config.flow_ftc, config.isolation, models,
+                                                                      period),
 }
 
 
@@ -781,7 +839,11 @@ LANE_CONTROLLERS: dict[str, Callable[[ControllerConfig, list, float], object]] =
 
 #: Per-lane results of a run (arrays (S, C) in the caller's scenario order), units in names.
 RESULT_FIELDS = ('l2_error_deg', 'iae_deg_s', 'max_abs_error_deg', 'max_abs_command_V', 'detection_time_s',
-                 'false_alarms_before_onset', 'fault_estimate_rmse_deg', 'max_angle_rad', 'min_angle_rad', 'finite')
+                 'false_alarms_before_onset', 'fault_estimate_rmse_deg', 'max_angle_rad', 'min_angle_rad', 'finite',
+                 'isolation_alarms', 'isolation_first_alarm_s', 'isolation_first', 'isolation_first_s')
+#: Those of the isolating estimator (core.isolation): 0 / NaN on a controller without one.
+ISOLATION_RESULTS = {'isolation_alarms': ('alarms', 0), 'isolation_first_alarm_s': ('first_alarm_s', math.nan),
+                     'isolation_first': ('first_isolation', 0), 'isolation_first_s': ('first_isolation_s', math.nan)}
 
 
 @dataclass
@@ -906,6 +968,10 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
                     missed = getattr(controller, 'missed_samples', None)
                     if missed is not None:
                         missed(u_sc[:, c], ~good_sc[:, c])
+            for c, controller in enumerate(lane_controllers):   # the command applied over the period
+                applied = getattr(controller, 'applied', None)
+                if applied is not None:
+                    applied(u_sc[:, c], True if valid else good_sc[:, c])
             # Metrics of the true angle error at t_k (core.metrics.compute_metrics, online).
             np.subtract(x[0], ref[0], out=error_deg)
             error_deg /= DEG
@@ -961,6 +1027,13 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
         'min_angle_rad': min_angle,
         'finite': finite,
     }
+    for name, (attribute, none) in ISOLATION_RESULTS.items():
+        values = np.full((s_count, c_count), none, dtype=float)
+        for c, controller in enumerate(lane_controllers):
+            isolator = getattr(controller, 'isolator', None)
+            if isolator is not None:
+                values[:, c] = getattr(isolator, attribute)
+        metrics[name] = values.reshape(-1)
     inverse = np.argsort(order)
     metrics = {name: value.reshape(s_count, c_count)[inverse] for name, value in metrics.items()}
     if trace is not None:
@@ -974,13 +1047,19 @@ def _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, 
                      last_command, hold_steps) -> np.ndarray:
     """core.controllers.SafeController on lanes with a NaN/inf input: inner states kept, the
     last good command held for ``hold_steps`` periods, then 0 V."""
-    # The inputs each controller reads (SafeController): flow_ftc reads neither angle reading.
-    without_angle = np.isfinite(measured[1:]).all(axis=0) & np.isfinite(nuio.x_hat[0])
-    every_input = without_angle & np.isfinite(measured[0]) & np.isfinite(nuio.selected)
-    good_sc = every_input.reshape(u_sc.shape).copy()
+    # The inputs each controller reads (SafeController): flow_ftc reads neither angle reading,
+    # isolating_ftc only the pressures.
+    pressures = np.isfinite(measured[2:4]).all(axis=0)
+    angle = np.isfinite(measured[0]) & np.isfinite(nuio.selected)
+    velocity, estimate = np.isfinite(measured[1]), np.isfinite(nuio.x_hat[0])
+    good_sc = np.empty(u_sc.shape, dtype=bool)
     for c, controller in enumerate(lane_controllers):
-        if not getattr(controller, 'reads_angle_channel', True):
-            good_sc[:, c] = without_angle.reshape(u_sc.shape)[:, c]
+        good = pressures.copy()
+        for flag, channel in (('reads_angle_channel', angle), ('reads_velocity_channel', velocity),
+                              ('reads_fdi_estimate', estimate)):
+            if getattr(controller, flag, True):
+                good &= channel
+        good_sc[:, c] = good.reshape(u_sc.shape)[:, c]
     good = good_sc.reshape(-1)
     for c, controller in enumerate(lane_controllers):
         saved = [a.copy() for a in controller.state_arrays()]
@@ -1024,6 +1103,8 @@ def _record(trace, k, t, x, ref, measured, u, nuio, fs, plant, leak_scen, dist_s
     row['true_disturbance_rad_s2'][...] = dist
     d_hat = row['disturbance_estimate_rad_s2'].reshape(s_count, c_count)
     f_a = row['leakage_estimate_rad_s3'].reshape(s_count, c_count)
+    isolation = row['sensor_isolation'].reshape(s_count, c_count)
     for c, controller in enumerate(lane_controllers):
         d_hat[:, c] = controller.disturbance_estimate
         f_a[:, c] = controller.leakage_estimate
+        isolation[:, c] = getattr(controller, 'sensor_isolation', 0)
