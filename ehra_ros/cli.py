@@ -264,6 +264,30 @@ def cmd_robustness(args) -> int:
     return 0
 
 
+def cmd_isolation(args) -> int:
+    """isolating_ftc against the targets of issue 15 (in-process runs)."""
+    from .bench.suite import replace_readme_section
+    from .core import isolation_study
+
+    progress = None if args.json else (
+        lambda done, total: print(f'\risolation: {done}/{total} runs', end='' if done < total else '\n',
+                                  file=sys.stderr, flush=True))
+    rows = isolation_study.run_study(long_runs=not args.no_long_runs, workers=args.workers, progress=progress)
+    table = isolation_study.markdown(rows)
+    if args.json:
+        print(json.dumps([{k: v for k, v in r.items() if not k.startswith('trace_')} for r in rows], indent=1))
+    else:
+        print(table)
+    if args.reports:
+        print(isolation_study.text_reports(rows), file=sys.stderr)
+    if args.figure and not args.no_long_runs:
+        isolation_study.long_run_figure(rows, args.figure)
+        print(f'written: {args.figure}', file=sys.stderr)
+    if args.update_readme:
+        replace_readme_section(table, isolation_study.README_START, isolation_study.README_END)
+    return 0
+
+
 def cmd_sweep(args) -> int:
     """Monte Carlo sweep: random scenarios x controllers, vectorised, sharded over processes."""
     from .sweep.scenarios import SweepRanges
@@ -360,6 +384,15 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument('--no-plots', action='store_true', help='with --out: CSV and summary only')
     sweep.add_argument('--no-progress', action='store_true', help='no progress bar on stderr')
     sweep.set_defaults(func=cmd_sweep)
+    isolation = sub.add_parser('isolation', help='isolating_ftc against the targets of issue 15 (in-process)')
+    isolation.add_argument('--json', action='store_true')
+    isolation.add_argument('--workers', type=int, default=None, help='processes (default: cores)')
+    isolation.add_argument('--no-long-runs', action='store_true', help='skip the 600 s runs (about 5 of the minutes)')
+    isolation.add_argument('--figure', default=None, metavar='PNG',
+                           help='write the 600 s angle-error figure of flow_ftc and isolating_ftc here')
+    isolation.add_argument('--reports', action='store_true', help='every run\'s isolation report on stderr')
+    isolation.add_argument('--update-readme', action='store_true', help="rewrite the README's isolation section")
+    isolation.set_defaults(func=cmd_isolation)
     contract_parser = sub.add_parser('contract', help="the graph's topics: type, producer, consumers, stamp, fields")
     contract_parser.add_argument('--update-readme', action='store_true', help="rewrite the README's topic table")
     contract_parser.add_argument('--schema', action='store_true',

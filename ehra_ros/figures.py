@@ -24,7 +24,7 @@ from .core.parameters import DEG
 
 CONTROLLER_LABELS = {'pid': 'PID', 'pidc': 'PIDC', 'tsmc': 'TSMC', 'abtsmc': 'ABTSMC (proposed)'}
 CONTROLLER_COLOURS = {'pid': 'tab:orange', 'pidc': 'tab:green', 'tsmc': 'tab:purple', 'abtsmc': 'tab:blue',
-                      'flow_ftc': 'tab:red'}
+                      'flow_ftc': 'tab:red', 'isolating_ftc': 'tab:blue'}
 #: Colours of the runs labelled by a user's node (``run_rig.sh --external``), in turn.
 EXTERNAL_COLOURS = ('tab:cyan', 'tab:olive', 'tab:brown', 'tab:pink', 'tab:gray', 'gold')
 ONSET_STYLES = {'sensor_fault': dict(color='0.25', linestyle='--', linewidth=1.1),
@@ -263,3 +263,22 @@ def _has_controller_estimates(run: RecordedRun) -> bool:
     if state is None or TRUTH_FAULTS not in run.series:
         return False
     return run.controller_type == 'abtsmc' or bool(np.any(state[:, 3:5] != 0.0))
+
+
+def long_run_error_figure(runs: dict, path) -> Path:
+    """Angle error over a long run per controller: ``runs`` = {controller: (time [s], true-angle
+    error [deg], L2 [deg])} (`ehra isolation --figure`)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4.2), layout='constrained')
+    for controller, (time_s, error_deg, l2_deg) in sorted(runs.items(), key=lambda item: controller_rank(item[0])):
+        ax.plot(time_s, error_deg, color=CONTROLLER_COLOURS.get(controller), linewidth=0.8,
+                label=f'{controller} (L2 {l2_deg:.4f} deg)')
+    ax.axhline(0.0, color='0.3', linewidth=0.6)
+    ax.set_xlabel('time [s]')
+    ax.set_ylabel('true angle error q - q_d [deg]')
+    duration = max((float(t[-1]) for t, _, _ in runs.values()), default=0.0)
+    ax.set_xlim(0.0, duration)
+    ax.set_title(f'{duration:g} s fault-free, realistic (sensor noise, one-period delay, nominal model)')
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc='upper left', fontsize=9)
+    return _finish(fig, Path(path))

@@ -162,7 +162,7 @@ _STATE = {'started': False, 'fused': 0.0, 'flow_filter': 0.0, 'dead_reckoned': 0
           'velocity_upper': 0.0, 'velocity_lower': 0.0, 'flow_upper': 0.0, 'flow_lower': 0.0,
           'start_upper_s': 0.0, 'start_lower_s': 0.0, 'suspect_anchor': 0.0, 'suspect_velocity': 0.0,
           'suspect_flow': 0.0, 'since_s': math.nan, 'alarm_s': math.nan, 'return_start_s': 0.0,
-          'return_anchor': 0.0, 'velocity_track': 0.0, 'flow_scale': 1.0, 'flow_scale_variance': 1.0,
+          'return_anchor': 0.0, 'velocity_track': 0.0, 'settle_steps': 0, 'flow_scale': 1.0, 'flow_scale_variance': 1.0,
           'offset': 0.0, 'estimate': math.nan, 'isolation': HEALTHY, 'alarms': 0, 'first_alarm_s': math.nan,
           'first_isolation': HEALTHY, 'first_isolation_s': math.nan}
 
@@ -185,6 +185,8 @@ class IsolatingEstimator:
         # Band of the velocity return test: the flow filter's encoder noise and flow-error lag,
         # and the velocity random walk over the hold.
         hold_steps = p.return_hold_s / T
+        # Samples until the encoder gain settles at K (1 / (n + 1) = K): the CUSUM waits for them.
+        self.settle_length = int(math.ceil(1.0 / self.encoder_gain))
         self.velocity_band_rad = p.return_band_sigmas * math.sqrt(
             self.sigma_p ** 2 * p.flow_gain + self.sigma_v_step ** 2 * hold_steps
             + (self.flow_rate_rad_s * T / p.flow_gain) ** 2)
@@ -233,14 +235,20 @@ class IsolatingEstimator:
             self.flow_scale_variance = where(calibrate, (self.flow_scale_variance - gain * px) / self.forgetting,
                                              self.flow_scale_variance)
 
-        # Filters.
+        # Filters.  After a (re)start the encoder gains follow a Kalman filter's from a diffuse prior,
+        # 1 / (n + 1) (the mean of the readings so far), until they reach their steady values.
+        settling = 1.0 / (self.settle_steps + 1.0)
+        encoder_gain = where(settling > self.encoder_gain, settling, self.encoder_gain)
+        flow_gain = where(settling > p.flow_gain, settling, p.flow_gain)
         fused_prior = self.fused + motion_v
         innovation = angle - fused_prior
-        self.fused = where(started, where(has_angle, fused_prior + self.encoder_gain * innovation, fused_prior),
+        self.fused = where(started, where(has_angle, fused_prior + encoder_gain * innovation, fused_prior),
                            self.fused)
         flow_prior = self.flow_filter + motion_f
-        self.flow_filter = where(started, where(has_angle, flow_prior + p.flow_gain * (angle - flow_prior),
+        self.flow_filter = where(started, where(has_angle, flow_prior + flow_gain * (angle - flow_prior),
                                                 flow_prior), self.flow_filter)
+        settled = self.settle_steps >= self.settle_length
+        self.settle_steps = self.settle_steps + where(started & has_angle, 1, 0)
         self.dead_reckoned = self.dead_reckoned + where(started, motion_v, 0.0)
         self.flow_track = self.flow_track + where(started, motion_f, 0.0)
         self.velocity_track = self.velocity_track + where(has_velocity, velocity_motion, 0.0)
@@ -250,7 +258,7 @@ class IsolatingEstimator:
         estimate_before = self._selected()    # the estimate before this sample's mode changes
 
         # Detection: two-sided CUSUM on the innovation (healthy lanes with an encoder reading).
-        test = healthy & has_angle & started
+        test = healthy & has_angle & started & settled
         z = innovation / self.sigma_p
         upper = self.cusum_upper + z - self.kappa
         lower = self.cusum_lower - z - self.kappa
@@ -274,7 +282,6 @@ class IsolatingEstimator:
             self.since_s = where(alarm, where(up, self.start_upper_s, self.start_lower_s), self.since_s)
             self.alarm_s = where(alarm, t, self.alarm_s)
             self.alarms = self.alarms + where(alarm, 1, 0)
-            self.first_alarm_s = where(alarm & ops.logical_not(isfinite(self.first_alarm_s)), t, self.first_alarm_s)
             mode = where(alarm, DETECTED, mode)
 
         # Isolation of the suspected lanes.
@@ -295,9 +302,6 @@ class IsolatingEstimator:
             isolated = encoder_faulty | velocity_faulty
             self.return_start_s = where(isolated, t, self.return_start_s)
             self.return_anchor = where(velocity_faulty, self.velocity_track - self.flow_filter, self.return_anchor)
-            first = isolated & (self.first_isolation == HEALTHY)
-            self.first_isolation = where(first, mode, self.first_isolation)
-            self.first_isolation_s = where(first, t, self.first_isolation_s)
             timeout = suspect & ops.logical_not(isolated) & (t - self.alarm_s > p.isolation_timeout_s)
             mode = self._recover(timeout, referee, mode)
 
@@ -328,6 +332,12 @@ class IsolatingEstimator:
         self.estimate = where(started, self._selected() + self.offset, math.nan)
         self.isolation = where(mode != HEALTHY, mode, where(has_angle, where(isfinite(velocity), HEALTHY,
                                                                             VELOCITY_FAULTY), POSITION_FAULTY))
+        # Bookkeeping of the published output: its first alarm and first isolation.
+        self.first_alarm_s = where((self.isolation != HEALTHY) & ops.logical_not(isfinite(self.first_alarm_s)), t,
+                                   self.first_alarm_s)
+        first = (self.first_isolation == HEALTHY) & (self.isolation >= POSITION_FAULTY)
+        self.first_isolation = where(first, self.isolation, self.first_isolation)
+        self.first_isolation_s = where(first, t, self.first_isolation_s)
         self.previous_velocity = ops.copy(velocity)   # the lanes' input is a reused buffer
         return self.estimate
 
@@ -350,6 +360,7 @@ class IsolatingEstimator:
             setattr(self, name, where(lanes, 0.0, getattr(self, name)))
         self.since_s = where(lanes, math.nan, self.since_s)
         self.alarm_s = where(lanes, math.nan, self.alarm_s)
+        self.settle_steps = where(lanes, 0, self.settle_steps)
         # _selected() reads self.mode: set it now so the estimate after recovery is the restarted one.
         self.mode = where(lanes, HEALTHY, mode)
         return self.mode
@@ -365,6 +376,8 @@ class IsolatingEstimator:
         self.suspect_flow = self.suspect_flow + where(suspect, motion, 0.0)
         self.suspect_velocity = self.suspect_velocity + where(suspect, motion, 0.0)
         self.previous_velocity = where(lanes, math.nan, self.previous_velocity)
+        # The flow law bridged the gap: the filters re-settle on the encoder (and the CUSUM waits).
+        self.settle_steps = where(lanes, 0, self.settle_steps)
 
 
 # --------------------------------------------------------------------------- analysis

@@ -869,10 +869,11 @@ def _group_order(scenarios: list[SweepScenario]) -> tuple[np.ndarray, int, int, 
 
 def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfig, design: NuioDesign,
               record: bool = False, progress: Callable[[int, int], None] | None = None,
-              progress_every: int = 0) -> LaneResults:
+              progress_every: int = 0, record_every: int = 1) -> LaneResults:
     """Run every scenario with every controller, vectorised; metrics as core.metrics defines them.
 
     ``progress(done_steps, total_steps)`` is called every ``progress_every`` steps (0: never).
+    ``record``: the trace of every ``record_every``-th step (a 600 s run needs no 600 000 rows).
     """
     unknown = [c for c in controllers if c not in LANE_CONTROLLERS]
     if unknown:
@@ -932,7 +933,8 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
     threshold = nuio.threshold_rad
     invalid_steps = np.zeros(n, dtype=np.int64)
     last_command = np.zeros(n)
-    trace = {name: np.empty((steps, n)) for name in TRACE_FIELDS} if record else None
+    rows = -(-steps // record_every)
+    trace = {name: np.empty((rows, n)) for name in TRACE_FIELDS} if record else None
 
     with np.errstate(over='ignore', invalid='ignore'):
         for k in range(steps):
@@ -1005,8 +1007,8 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
                 after_count += after
                 crossed = np.isnan(crossing) & (np.abs(fs_lanes) >= threshold)
                 crossing[crossed] = t
-            if record:
-                _record(trace, k, t, x, ref, measured, u, nuio, fs_lanes, plant, leak_scen,
+            if record and k % record_every == 0:
+                _record(trace, k // record_every, t, x, ref, measured, u, nuio, fs_lanes, plant, leak_scen,
                         dist_scen, c_count, lane_controllers, s_count)
             plant.advance(u)
             if progress is not None and progress_every and (k + 1) % progress_every == 0:
@@ -1037,7 +1039,7 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
     inverse = np.argsort(order)
     metrics = {name: value.reshape(s_count, c_count)[inverse] for name, value in metrics.items()}
     if trace is not None:
-        trace = {name: value.reshape(steps, s_count, c_count)[:, inverse] for name, value in trace.items()}
+        trace = {name: value.reshape(rows, s_count, c_count)[:, inverse] for name, value in trace.items()}
     return LaneResults(controllers=tuple(controllers), scenario_indices=np.array([sc.index for sc in scenarios]),
                        samples=steps, sample_period_s=period, metrics=metrics,
                        true_fault_crossing_s=crossing.reshape(s_count, c_count)[inverse], trace=trace)
