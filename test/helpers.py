@@ -177,3 +177,23 @@ class FaultInjectorProbe:
             publisher.publish(raw)
         assert spin_until(self.executor, lambda: len(self.measured) > count)
         return self.measured[-1]
+
+
+def delayed_config_with_scenario(tmp_path: Path, root: Path, base_case: str, name: str, **updates) -> tuple:
+    """A copy of ``root``/config with a one-period computation delay and the scenario ``base_case``
+    with ``updates`` (None removes a section) as ``name``; returns (config dir, scenario file)."""
+    import shutil
+
+    import yaml
+
+    config_dir = tmp_path / 'config'
+    shutil.copytree(root / 'config', config_dir)
+    controller_file = config_dir / 'controller.yaml'
+    controller_file.write_text(controller_file.read_text().replace('computation_delay_steps: 0',
+                                                                   'computation_delay_steps: 1'))
+    scenario = yaml.safe_load((config_dir / 'scenarios' / f'{base_case}.yaml').read_text())
+    scenario.update(name=name, **updates)
+    scenario = {k: v for k, v in scenario.items() if v is not None}
+    scenario_file = config_dir / 'scenarios' / f'{name}.yaml'
+    scenario_file.write_text(yaml.safe_dump(scenario))
+    return config_dir, scenario_file

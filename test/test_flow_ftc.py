@@ -3,13 +3,11 @@ error, the computation delay itself, the linear stability margins, and the graph
 from __future__ import annotations
 
 import dataclasses
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from ehra_ros.core import robustness, runner, stability
 from ehra_ros.core.config import load_rig_config
@@ -17,6 +15,7 @@ from ehra_ros.core.controllers import ControllerConfig, FlowFtcParameters, make_
 from ehra_ros.core.observer import FdiOutput
 from ehra_ros.core.parameters import ConfigError
 from ehra_ros.core.plant import SensorSample
+from helpers import delayed_config_with_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -136,15 +135,8 @@ def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
     from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
     from ehra_ros import bag_analysis
 
-    config_dir = tmp_path / 'config'
-    shutil.copytree(ROOT / 'config', config_dir)
-    controller_file = config_dir / 'controller.yaml'
-    text = controller_file.read_text().replace('computation_delay_steps: 0', 'computation_delay_steps: 1')
-    controller_file.write_text(text)
-    scenario = yaml.safe_load((config_dir / 'scenarios' / 'case3.yaml').read_text())
-    scenario.update(name='case3_noisy', duration_s=5.0, sensor_noise={'seed': 7})
-    scenario_file = config_dir / 'scenarios' / 'case3_noisy.yaml'
-    scenario_file.write_text(yaml.safe_dump(scenario))
+    config_dir, scenario_file = delayed_config_with_scenario(tmp_path, ROOT, 'case3', 'case3_noisy', duration_s=5.0,
+                                                             sensor_noise={'seed': 7})
     bag = tmp_path / 'bag'
     result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--scenario', str(scenario_file),
                              '--controller', 'flow_ftc', '--config', str(config_dir), '--bag', str(bag)],

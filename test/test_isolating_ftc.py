@@ -5,19 +5,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
-
 from ehra_ros.core import isolation_study, runner
 from ehra_ros.core.config import load_rig_config
 from ehra_ros.core.isolation import (DETECTED, HEALTHY, POSITION_FAULTY, VELOCITY_FAULTY, IsolatingEstimator,
                                      IsolationParameters, isolation_report)
 from ehra_ros.core.parameters import DEG
+from helpers import delayed_config_with_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -181,18 +179,10 @@ def test_graph_equals_the_in_process_runner_and_analyze_reports_the_isolation(tm
     from ehra_ros.bag_analysis import read_bag, run_metrics, sensor_isolation_report
     from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
 
-    config_dir = tmp_path / 'config'
-    shutil.copytree(ROOT / 'config', config_dir)
-    controller_file = config_dir / 'controller.yaml'
-    controller_file.write_text(controller_file.read_text().replace('computation_delay_steps: 0',
-                                                                   'computation_delay_steps: 1'))
-    scenario = yaml.safe_load((config_dir / 'scenarios' / 'case1.yaml').read_text())
-    scenario.pop('sensor_fault')
-    scenario.update(name='case1_two_faults', duration_s=4.0, sensor_noise={'seed': 7},
-                    velocity_bias={'onset_s': 1.0, 'duration_s': 1.0, 'bias_deg_s': 1.0},
-                    position_bias={'onset_s': 3.0, 'duration_s': 0.5, 'bias_deg': 2.0})
-    scenario_file = config_dir / 'scenarios' / 'case1_two_faults.yaml'
-    scenario_file.write_text(yaml.safe_dump(scenario))
+    config_dir, scenario_file = delayed_config_with_scenario(
+        tmp_path, ROOT, 'case1', 'case1_two_faults', duration_s=4.0, sensor_fault=None, sensor_noise={'seed': 7},
+        velocity_bias={'onset_s': 1.0, 'duration_s': 1.0, 'bias_deg_s': 1.0},
+        position_bias={'onset_s': 3.0, 'duration_s': 0.5, 'bias_deg': 2.0})
     bag = tmp_path / 'bag'
     result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--scenario', str(scenario_file),
                              '--controller', 'isolating_ftc', '--config', str(config_dir), '--bag', str(bag)],

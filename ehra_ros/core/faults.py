@@ -195,12 +195,10 @@ class FaultInjector:
         self.disturbance = disturbance
         self.leakage = leakage
         self.sensor_nan = sensor_nan
-        old_stuck = getattr(self, 'position_stuck', None)
-        if position_stuck is None or old_stuck is None or old_stuck.onset_s != position_stuck.onset_s:
+        if not _same_window(getattr(self, 'position_stuck', None), position_stuck):
             self._stuck_reading_rad = None
         self.position_stuck = position_stuck
-        old_velocity_stuck = getattr(self, 'velocity_stuck', None)
-        if velocity_stuck is None or old_velocity_stuck is None or old_velocity_stuck.onset_s != velocity_stuck.onset_s:
+        if not _same_window(getattr(self, 'velocity_stuck', None), velocity_stuck):
             self._stuck_velocity_rad_s = None
         self.velocity_stuck = velocity_stuck
         self.velocity_bias = velocity_bias
@@ -285,6 +283,11 @@ class FaultInjector:
         actuator = ActuatorFaults(ct, a, b)
         truth = TrueFaults(t, offset, ct, actuator.disturbance(raw.velocity_rad_s))
         return InjectorOutput(measured, actuator, truth)
+
+
+def _same_window(old, new) -> bool:
+    """A retuned stuck fault keeps its held reading while both are on with the same onset."""
+    return old is not None and new is not None and old.onset_s == new.onset_s
 
 
 _UNITS = {'angle': 'rad', 'velocity': 'rad_s', 'chamber_1_pressure': 'Pa', 'chamber_2_pressure': 'Pa'}
