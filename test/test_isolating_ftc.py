@@ -197,8 +197,8 @@ def test_graph_equals_the_in_process_runner_and_analyze_reports_the_isolation(tm
     isolation = recorded.series[bag_analysis.SENSOR_ISOLATION]
     assert np.array_equal(isolation[:, 1], reference.trace['sensor_isolation'])
     report = sensor_isolation_report(recorded)
-    assert [(f['fault'], f['isolated'], f['correct']) for f in report['faults']] == [
-        ('velocity_bias', 'velocity sensor', True), ('position_bias', 'position sensor', True)]
+    assert sorted((f['fault'], f['isolated'], f['correct']) for f in report['faults']) == [
+        ('position_bias', 'position sensor', True), ('velocity_bias', 'velocity sensor', True)]
     assert report['false_alarms'] == 0
     assert run_metrics(recorded).l2_error_deg <= 0.02
     analyzed = subprocess.run([str(ROOT / '.venv' / 'bin' / 'ehra'), 'analyze', str(bag)], capture_output=True,

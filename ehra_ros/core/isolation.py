@@ -185,7 +185,7 @@ class IsolatingEstimator:
         # Band of the velocity return test: the flow filter's encoder noise and flow-error lag,
         # and the velocity random walk over the hold.
         hold_steps = p.return_hold_s / T
-        # Samples until the encoder gain settles at K (1 / (n + 1) = K): the CUSUM waits for them.
+        # Samples until the encoder gain settles at K (1 / (n + 1) = K).
         self.settle_length = int(math.ceil(1.0 / self.encoder_gain))
         self.velocity_band_rad = p.return_band_sigmas * math.sqrt(
             self.sigma_p ** 2 * p.flow_gain + self.sigma_v_step ** 2 * hold_steps
@@ -247,7 +247,10 @@ class IsolatingEstimator:
         flow_prior = self.flow_filter + motion_f
         self.flow_filter = where(started, where(has_angle, flow_prior + flow_gain * (angle - flow_prior),
                                                 flow_prior), self.flow_filter)
-        settled = self.settle_steps >= self.settle_length
+        # The innovation's variance from a diffuse prior after n readings: sigma_p^2 (1 + 1/n); the
+        # test uses it while the gains settle (n = 0: no test), so a fault right after a restart is seen.
+        n = self.settle_steps
+        innovation_scale = where(n >= self.settle_length, 1.0, ops.sqrt(n / (n + 1.0)))
         self.settle_steps = self.settle_steps + where(started & has_angle, 1, 0)
         self.dead_reckoned = self.dead_reckoned + where(started, motion_v, 0.0)
         self.flow_track = self.flow_track + where(started, motion_f, 0.0)
@@ -258,8 +261,8 @@ class IsolatingEstimator:
         estimate_before = self._selected()    # the estimate before this sample's mode changes
 
         # Detection: two-sided CUSUM on the innovation (healthy lanes with an encoder reading).
-        test = healthy & has_angle & started & settled
-        z = innovation / self.sigma_p
+        test = healthy & has_angle & started
+        z = innovation / self.sigma_p * innovation_scale
         upper = self.cusum_upper + z - self.kappa
         lower = self.cusum_lower - z - self.kappa
         self.cusum_upper = where(test, where(upper > 0.0, upper, 0.0), self.cusum_upper)
@@ -283,6 +286,8 @@ class IsolatingEstimator:
             self.alarm_s = where(alarm, t, self.alarm_s)
             self.alarms = self.alarms + where(alarm, 1, 0)
             mode = where(alarm, DETECTED, mode)
+            # The sample that raised the alarm is suspect: the switch continues from the prediction.
+            estimate_before = where(alarm, fused_prior, estimate_before)
 
         # Isolation of the suspected lanes.
         suspect = mode == DETECTED
@@ -376,7 +381,7 @@ class IsolatingEstimator:
         self.suspect_flow = self.suspect_flow + where(suspect, motion, 0.0)
         self.suspect_velocity = self.suspect_velocity + where(suspect, motion, 0.0)
         self.previous_velocity = where(lanes, math.nan, self.previous_velocity)
-        # The flow law bridged the gap: the filters re-settle on the encoder (and the CUSUM waits).
+        # The flow law bridged the gap: the filters re-settle on the encoder.
         self.settle_steps = where(lanes, 0, self.settle_steps)
 
 
