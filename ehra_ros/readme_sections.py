@@ -236,6 +236,13 @@ def render_sweep_summary() -> str:
     return '```\n' + '\n'.join(lines[:-1]).rstrip('\n') + '\n```'
 
 
+def render_isolation() -> str:
+    """`ehra isolation`: isolating_ftc against the targets of issue 15 (20 s and 600 s runs)."""
+    from .core import isolation_study
+
+    return isolation_study.markdown(isolation_study.run_study())
+
+
 def render_contract() -> str:
     from . import contract
 
@@ -266,6 +273,7 @@ SECTIONS = {s.name: s for s in (
     Section('faults', 'slow', render_faults, 'ehra faults --update-readme'),
     Section('robustness', 'slow', render_robustness, 'ehra robustness --update-readme'),
     Section('sweep-summary', 'slow', render_sweep_summary, 'ehra readme --update sweep-summary'),
+    Section('isolation', 'slow', render_isolation, 'ehra isolation --update-readme'),
 )}
 
 
