@@ -38,6 +38,8 @@ STEP_SIGNALS = (TRUTH, MEASURED, COMMAND, ESTIMATED_ANGLE, FAULT_FLAG, FAULT_EST
                 CONTROLLER_STATE, ACTUATOR_FAULTS)
 
 CONTRACT_VERSION_KEY = 'ehra.contract_version'
+#: A sample stamp more than this fraction of the control period off k T is no sample time.
+GRID_TOLERANCE = 0.01
 
 
 class BagError(RuntimeError):
@@ -141,18 +143,24 @@ def _decoder(topic: str, msgtype: str, version: int):
 def read_bag(path: str | Path) -> RecordedRun:
     from rosbags.rosbag2 import Reader
 
-    path = Path(path)
-    if not path.exists():
-        raise BagError(f'bag {path} does not exist')
+    from .bag_tools import RECOVERED_KEY, BagToolError, check_bag_directory, custom_data, one_line, read_metadata
+
+    try:
+        path = check_bag_directory(path)
+    except BagToolError as exc:
+        raise BagError(str(exc)) from None
     closed = (path / 'metadata.yaml').exists()
     if not closed:
-        if not path.is_dir() or not any(path.glob('*.mcap')):
+        if not any(path.glob('*.mcap')):
             raise BagError(f'{path} is not a bag (no metadata.yaml and no .mcap file)')
         raise BagError(f'bag {path} was not closed (no metadata.yaml): the recorder did not finish; '
                        f'run `ehra bag reindex {path}` to recover what was written')
-    from .bag_tools import recovery_note
-
-    recovered = recovery_note(path)
+    try:
+        custom = custom_data(read_metadata(path))
+    except BagToolError as exc:
+        raise BagError(str(exc)) from None
+    recovered = custom.get(RECOVERED_KEY)
+    version = _contract_version(custom)
     run_info: dict[str, dict] = {}
     data: dict[str, _TopicData] = {}
     counts: dict[str, int] = {}
@@ -160,7 +168,6 @@ def read_bag(path: str | Path) -> RecordedRun:
     offsets: dict[str, int] = {}
     try:
         with Reader(path) as reader:
-            version = _contract_version(path)
             decoders = {c.id: _decoder(c.topic, c.msgtype, version) for c in reader.connections}
             for connection, timestamp, raw in reader.messages():
                 topic = connection.topic
@@ -168,9 +175,9 @@ def read_bag(path: str | Path) -> RecordedRun:
                 try:
                     if topic == contract.RUN_INFO:
                         info = contract.parse_run_info(cdr.decode_string(raw))
-                        if info is None:
+                        if info is None or run_info_problem(info):
                             raise ValueError('not a run info announcement')
-                        run_info[info['node']] = info
+                        run_info.setdefault(info['node'], info)
                         continue
                     decode = decoders[connection.id]
                     if decode is None:
@@ -189,41 +196,86 @@ def read_bag(path: str | Path) -> RecordedRun:
     except BagError:
         raise
     except Exception as exc:  # noqa: BLE001 - rosbags raises several types for damaged bags
-        raise BagError(f'bag {path} cannot be read: {exc}') from exc
+        raise BagError(f'bag {path} cannot be read: {one_line(exc)}') from exc
     run = RecordedRun(path, run_info, {}, counts, closed=recovered is None, contract_version=version,
                       log_time_offsets_ns=offsets)
-    if skipped:
-        run.notes.append('malformed messages skipped: ' + ', '.join(f'{t}: {n}' for t, n in sorted(skipped.items())))
     if recovered is not None:
         run.notes.append(f'bag was NOT closed cleanly: recovered by `ehra bag reindex` ({recovered})')
     if data:
-        run.series, run.present = _step_signals(data, _control_period_s(run_info, path) if run_info else None)
+        period_s = _control_period_s(run_info, path) if run_info else None
+        run.series, run.present, out_of_run = _step_signals(data, period_s, _step_limit(run_info, data))
+        for topic, count in out_of_run.items():
+            skipped[topic] = skipped.get(topic, 0) + count
+    if skipped:
+        run.notes.insert(0, 'malformed messages skipped: ' + ', '.join(
+            f'{t}: {n}' for t, n in sorted(skipped.items())))
     return run
 
 
-def _contract_version(path: Path) -> int:
-    """The contract a bag was recorded with (the recorder's custom data; 1 before it said)."""
-    import yaml
+def run_info_problem(info: dict) -> str | None:
+    """What makes a recorded announcement unusable for the analysis (its rig and the fields
+    the analysis reads have the wrong shape), or None."""
+    rig = info.get('rig')
+    if rig is not None:
+        if not isinstance(rig, dict):
+            return 'rig is not a mapping'
+        for key in ('control_period_s', 'duration_s'):
+            value = rig.get(key)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                      or not math.isfinite(value) or value <= 0):
+                return f'rig.{key} is {value!r}'
+    for key in ('scenario', 'controller', 'fdi', 'plant'):
+        if key in info and not isinstance(info[key], dict):
+            return f'{key} is not a mapping'
+    scenario = info.get('scenario') or {}
+    for name, spec in scenario.items():
+        if isinstance(spec, dict) and 'onset_s' in spec and (
+                isinstance(spec['onset_s'], bool) or not isinstance(spec['onset_s'], (int, float))):
+            return f'scenario.{name}.onset_s is {spec["onset_s"]!r}'
+    return None
 
+
+#: Recorded run info sets the steps a bag can hold; without it no step index beyond this
+#: many times the largest per-topic message count is believed (a garbage stamp must not
+#: make the analysis allocate terabytes).
+STEPS_PER_MESSAGE_BOUND = 4
+
+
+def _step_limit(run_info: dict, data: dict) -> int:
+    """One past the largest believable step index of the bag."""
+    expected = _expected_steps_of(run_info)
+    if expected is not None:
+        return expected + 1   # + the sample at the run's end
+    return STEPS_PER_MESSAGE_BOUND * max((len(entry.keys) for entry in data.values()), default=0) + 1
+
+
+def _contract_version(custom: dict) -> int:
+    """The contract a bag was recorded with (the recorder's custom data; 1 before it said)."""
     try:
-        info = yaml.safe_load((path / 'metadata.yaml').read_text()) or {}
-        custom = (info.get('rosbag2_bagfile_information') or {}).get('custom_data') or {}
         return int(custom.get(CONTRACT_VERSION_KEY, 1))
-    except (OSError, ValueError, TypeError, AttributeError, yaml.YAMLError):
+    except (ValueError, TypeError):
         return 1
 
 
-def _step_signals(data: dict[str, _TopicData], period_s: float | None) -> tuple[dict, dict]:
-    """Every step signal the bag has, as arrays indexed by the control step, and for the
-    scalar ones the steps that had a message."""
+def _step_signals(data: dict[str, _TopicData], period_s: float | None, limit: int) -> tuple[dict, dict, dict]:
+    """Every step signal the bag has, as arrays indexed by the control step, for the scalar
+    ones the steps that had a message, and per topic the messages skipped: a step outside
+    [0, ``limit``), a stamp off the control grid, a second message for a step (the first
+    one is kept)."""
     if period_s is None:
         period_s = 1.0
     period_ns = period_s * 1e9
     columns: dict[str, dict[int, tuple]] = {}
+    skipped: dict[str, int] = {}
     for topic, entry in data.items():
         by_step = {}
         for index, (key, values) in enumerate(zip(entry.keys, entry.values)):
-            by_step[index if key is None else round(key / period_ns)] = values
+            step = index if key is None else round(key / period_ns)
+            if (not 0 <= step < limit or step in by_step
+                    or (key is not None and abs(key - step * period_ns) > GRID_TOLERANCE * period_ns)):
+                skipped[topic] = skipped.get(topic, 0) + 1
+                continue
+            by_step[step] = values
         columns[topic] = by_step
     steps = 1 + max((max(c) for c in columns.values() if c), default=-1)
 
@@ -289,7 +341,7 @@ def _step_signals(data: dict[str, _TopicData], period_s: float | None) -> tuple[
                         (ACTUATOR_FAULTS, contract.ACTUATOR_FAULTS)):
         if topic in columns:
             series[name] = gather(topic, len(contract.LAYOUTS[topic]))
-    return series, present
+    return series, present, skipped
 
 
 def complete_steps(run: RecordedRun, signals: tuple[str, ...]) -> int:
@@ -362,8 +414,12 @@ def _first_column(values: np.ndarray) -> np.ndarray:
 
 def _expected_steps(run: RecordedRun) -> int | None:
     """Steps the run was configured for (rig duration / control period), if the run info says."""
-    for info in run.run_info.values():
-        rig = info.get('rig', {})
+    return _expected_steps_of(run.run_info)
+
+
+def _expected_steps_of(run_info: dict) -> int | None:
+    for info in run_info.values():
+        rig = info.get('rig') or {}
         if rig.get('duration_s') and rig.get('control_period_s'):
             return round(float(rig['duration_s']) / float(rig['control_period_s']))
     return None

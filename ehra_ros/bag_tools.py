@@ -34,7 +34,48 @@ UNCLOSED_SUFFIX = '.unclosed'
 
 
 class BagToolError(RuntimeError):
-    """The bag cannot be reindexed (missing, already closed, no MCAP data)."""
+    """The bag cannot be read or reindexed (missing, not a bag, garbage metadata, already
+    closed, no MCAP data, disk full); the message is one line naming the bag."""
+
+
+def one_line(error) -> str:
+    """An exception's text on one line (YAML and MCAP errors span several)."""
+    return ' '.join(str(error).split()) or type(error).__name__
+
+
+def os_error_text(error: OSError) -> str:
+    """'No space left on device' rather than '[Errno 28] ...: path' (the caller names the path)."""
+    return error.strerror or one_line(error)
+
+
+def check_bag_directory(path: str | Path) -> Path:
+    """``path`` as a bag directory, or BagToolError saying what it is instead."""
+    path = Path(path)
+    if not path.exists():
+        raise BagToolError(f'bag {path} does not exist')
+    if not path.is_dir():
+        hint = f' (its bag is the directory {path.parent})' if path.suffix == '.mcap' else ''
+        raise BagToolError(f'{path} is a file, not a bag: a bag is a directory holding metadata.yaml and '
+                           f'.mcap files{hint}')
+    return path
+
+
+def read_metadata(path: str | Path) -> dict:
+    """The ``rosbag2_bagfile_information`` mapping of a bag's metadata.yaml, read by the
+    project's one YAML loader (size bound, no aliases, duplicate keys refused)."""
+    from .core.parameters import ConfigError
+    from .core.yaml_files import load_yaml_file
+
+    metadata = Path(path) / 'metadata.yaml'
+    try:
+        info = load_yaml_file(metadata, 'bag metadata')
+    except ConfigError as exc:
+        raise BagToolError(one_line(exc)) from None
+    section = info.get('rosbag2_bagfile_information') if isinstance(info, dict) else None
+    if not isinstance(section, dict):
+        raise BagToolError(f'bag metadata {metadata} is no rosbag2 metadata (no rosbag2_bagfile_information '
+                           'mapping)')
+    return section
 
 
 @dataclass
@@ -124,22 +165,21 @@ def reindex_bag(path: str | Path) -> ReindexSummary:
     from .bag_writer import BagWriter
     from rosbags.typesys import Stores, get_typestore
 
-    path = Path(path)
-    if not path.is_dir():
-        raise BagToolError(f'bag {path} does not exist')
+    path = check_bag_directory(path)
     if (path / 'metadata.yaml').exists():
         raise BagToolError(f'bag {path} is already closed (metadata.yaml present): nothing to reindex')
     source = _source_mcap(path)
     schemas, channels, messages, truncated = read_unclosed_mcap(source)
 
     staging_root = path.parent / f'.{path.name}.reindex-{os.getpid()}'
-    if staging_root.exists():
-        shutil.rmtree(staging_root)
-    staging_root.mkdir()
     staged = staging_root / path.name
     typestore = get_typestore(Stores.ROS2_JAZZY)
     counts: dict[str, int] = {}
+    writer = None
     try:
+        if staging_root.exists():
+            shutil.rmtree(staging_root)
+        staging_root.mkdir()
         writer = BagWriter(staged)
         writer.set_custom_data(RECOVERED_KEY, 'reindexed from an unclosed recording (the recorder did not '
                                               'finish); messages after the last flushed chunk are lost')
@@ -173,8 +213,12 @@ def reindex_bag(path: str | Path) -> ReindexSummary:
             counts[connection[1]] += 1
         writer.set_custom_data('ehra.message_counts', json.dumps(counts))
         writer.close()
+    except OSError as exc:  # disk full, read-only, quota: nothing changed, say what and where
+        _abandon(writer, staging_root)
+        raise BagToolError(f'cannot write the recovered bag of {path} (staged in {staging_root.parent}): '
+                           f'{os_error_text(exc)}; nothing was changed') from None
     except Exception:
-        shutil.rmtree(staging_root, ignore_errors=True)
+        _abandon(writer, staging_root)
         raise
 
     # Swap in: keep the killed file, move the recovered MCAP, metadata.yaml last.
@@ -190,17 +234,31 @@ def reindex_bag(path: str | Path) -> ReindexSummary:
                           min(times, default=0), max(times, default=0), truncated)
 
 
-def recovery_note(path: str | Path) -> str | None:
-    """The recovery marker of a reindexed bag's metadata.yaml, or None for a cleanly closed bag."""
-    import yaml
+def _abandon(writer, staging_root: Path) -> None:
+    """Drop a half-written staging copy (its file handle first: a full disk fails the close)."""
+    stream = getattr(writer, '_stream', None)
+    if stream is not None:
+        try:
+            stream.close()
+        except OSError:
+            pass
+    shutil.rmtree(staging_root, ignore_errors=True)
 
-    metadata = Path(path) / 'metadata.yaml'
+
+def custom_data(metadata: dict) -> dict:
+    """The custom_data mapping of :func:`read_metadata`'s result ({} if it has none)."""
+    custom = metadata.get('custom_data')
+    return custom if isinstance(custom, dict) else {}
+
+
+def recovery_note(path: str | Path) -> str | None:
+    """The recovery marker of a reindexed bag's metadata.yaml, or None for a cleanly closed bag
+    (or one whose metadata cannot be read: :func:`read_metadata` says why)."""
     try:
-        info = yaml.safe_load(metadata.read_text()) or {}
-    except (OSError, yaml.YAMLError):
+        note = custom_data(read_metadata(path)).get(RECOVERED_KEY)
+    except BagToolError:
         return None
-    custom = (info.get('rosbag2_bagfile_information') or {}).get('custom_data') or {}
-    return custom.get(RECOVERED_KEY)
+    return None if note is None else str(note)
 
 
 def bag_has_step_data(path: str | Path) -> bool:
@@ -247,10 +305,22 @@ def main(argv=None) -> int:
         removed = remove_if_empty(bag)
         print(f'removed {bag} (no step data)' if removed else f'kept {bag}')
         return 0
+    return reindex_command(bag)
+
+
+def reindex_command(bag: str) -> int:
+    """``ehra bag reindex BAG``: the summary, or one error line and status 1 (never a traceback)."""
     try:
         print(reindex_bag(bag).format())
     except BagToolError as exc:
         print(f'ehra bag reindex: error: {exc}', file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f'ehra bag reindex: error: {bag}: {os_error_text(exc)}', file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - a damaged file the MCAP reader did not expect
+        print(f'ehra bag reindex: error: {bag} cannot be reindexed: {type(exc).__name__}: {one_line(exc)}',
+              file=sys.stderr)
         return 1
     return 0
 

@@ -126,7 +126,7 @@ def cmd_analyze(args) -> int:
 
     runs, failed = [], 0
     for path in args.bags:
-        if os.path.isfile(path) or (os.path.isdir(path) and path.rstrip('/').endswith('.logs')):
+        if (os.path.isfile(path) and path.endswith('.log')) or (os.path.isdir(path) and path.rstrip('/').endswith('.logs')):
             # A glob such as bags/paper_table_*/case3_* also matches node logs: skip them.
             print(f'ehra analyze: skipping {path}: node logs, not a bag', file=sys.stderr)
             continue
@@ -134,7 +134,12 @@ def cmd_analyze(args) -> int:
             run = read_bag(path)
             metrics = run_metrics(run)
         except BagError as exc:
-            print(f'ehra analyze: error: {exc}', file=sys.stderr)
+            print(f'ehra analyze: error: {" ".join(str(exc).split())}', file=sys.stderr)
+            failed += 1
+            continue
+        except Exception as exc:  # noqa: BLE001 - never a traceback: a bag no rule above foresaw
+            print(f'ehra analyze: error: bag {path} cannot be analysed: {type(exc).__name__}: '
+                  f'{" ".join(str(exc).split())}', file=sys.stderr)
             failed += 1
             continue
         for note in run.notes:
@@ -171,6 +176,10 @@ def cmd_analyze(args) -> int:
         except BagError as exc:
             print(f'ehra analyze: error: {exc}', file=sys.stderr)
             return 1
+        except OSError as exc:
+            print(f'ehra analyze: error: cannot write the figures into {args.figures}: {exc.strerror or exc}',
+                  file=sys.stderr)
+            return 1
         for figure in written:
             print(f'figure: {figure}', file=sys.stderr if args.json else sys.stdout)
     return 1 if failed else 0
@@ -205,19 +214,17 @@ def cmd_replay_fdi(args) -> int:
     except FdiReplayError as exc:
         print(f'ehra replay-fdi: error: {exc}', file=sys.stderr)
         return 1
+    except OSError as exc:  # the logs or the new bag's directory cannot be written (disk full)
+        print(f'ehra replay-fdi: error: {exc.filename or args.out}: {exc.strerror or exc}', file=sys.stderr)
+        return 1
     print(f'bag: {args.out}')
     return cmd_analyze(argparse.Namespace(bags=[args.out], json=False, figures=None, compare=False))
 
 
 def cmd_bag_reindex(args) -> int:
-    from .bag_tools import BagToolError, reindex_bag
+    from .bag_tools import reindex_command
 
-    try:
-        print(reindex_bag(args.bag).format())
-    except BagToolError as exc:
-        print(f'ehra bag reindex: error: {exc}', file=sys.stderr)
-        return 1
-    return 0
+    return reindex_command(args.bag)
 
 
 def cmd_faults(args) -> int:

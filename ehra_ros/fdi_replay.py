@@ -59,7 +59,10 @@ def recorded_fdi_parameters(run) -> dict:
         for f in fields(cls):
             if f.name in values:
                 parameters[prefix + f.name] = values[f.name]
-    rig = info.get('rig', {})
+    rig = info.get('rig') or {}
+    missing = [key for key in ('control_period_s', 'scenario_file', 'duration_s') if key not in rig]
+    if missing:
+        raise FdiReplayError(f'bag {run.path}: the run info of node fdi lacks rig.{", rig.".join(missing)}')
     parameters.update(use_sim_time=True, recording=False, control_period_s=float(rig['control_period_s']),
                       scenario=str(rig['scenario_file']), duration_s=float(rig['duration_s']))
     return parameters
@@ -68,17 +71,23 @@ def recorded_fdi_parameters(run) -> dict:
 def last_clock_s(bag: Path) -> float:
     """The recorded run's final /clock [s] (sim time)."""
     from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
 
-    typestore = get_typestore(Stores.ROS2_JAZZY)
+    from .bag_tools import one_line
+    from .cdr import CdrError, read_stamp_ns
+
     latest = None
-    with Reader(bag) as reader:
-        clock = [c for c in reader.connections if c.topic == contract.CLOCK]
-        if not clock:
-            raise FdiReplayError(f'bag {bag} has no /clock: the fdi replay needs the recorded sim time')
-        for connection, _, raw in reader.messages(connections=clock):
-            stamp = typestore.deserialize_cdr(raw, connection.msgtype).clock
-            latest = stamp.sec + stamp.nanosec * 1e-9
+    try:
+        with Reader(bag) as reader:
+            clock = [c for c in reader.connections if c.topic == contract.CLOCK]
+            for _, _, raw in reader.messages(connections=clock):
+                try:
+                    latest = read_stamp_ns(raw) * 1e-9
+                except CdrError:
+                    continue  # counted by the analysis and the player; not a sim time
+    except Exception as exc:  # noqa: BLE001 - rosbags raises several types for damaged bags
+        raise FdiReplayError(f'bag {bag} cannot be read: {one_line(exc)}') from None
+    if latest is None:
+        raise FdiReplayError(f'bag {bag} has no /clock: the fdi replay needs the recorded sim time')
     return latest
 
 

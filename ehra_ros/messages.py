@@ -105,6 +105,49 @@ def decode_reference(raw: bytes) -> tuple[int, tuple[float, float]]:
     return msg.stamp_ns, (msg.value(contract.VANE_JOINT, 'position'), msg.value(contract.VANE_JOINT, 'velocity'))
 
 
+def joint_state_shape(topic: str) -> tuple[str, tuple[int, int, int]]:
+    """(joint name, lengths of position / velocity / effort) a JointState topic of the
+    contract carries: one entry where its fields say so, none where they say '[] (empty)'."""
+    fields = dict(contract.topic(topic).fields)
+    joint = fields['name'].strip("[]'")
+    return joint, tuple(0 if fields[f].startswith('[]') else 1 for f in ('position', 'velocity', 'effort'))
+
+
+_JOINT_STATE_SHAPES = {t.name: joint_state_shape(t.name) for t in contract.TOPICS
+                       if t.msgtype == 'sensor_msgs/msg/JointState'}
+
+
+def decode_contract_message(topic: str, raw: bytes):
+    """A message of a contract topic decoded and checked against its row of the table (the
+    joint name and the number of entries of a JointState, the layout label and size of a
+    Float64MultiArray, the byte layout of every type); CdrError when it does not match.
+    Values are not judged here (NaN read-outs are legal samples).  Topics or types without a
+    decoder (diagnostics) return None."""
+    entry = contract.topic(topic)
+    msgtype = entry.msgtype
+    if msgtype == 'sensor_msgs/msg/JointState':
+        msg = cdr.decode_joint_state(raw)
+        joint, lengths = _JOINT_STATE_SHAPES[topic]
+        got = (len(msg.position), len(msg.velocity), len(msg.effort))
+        if msg.name != (joint,) or got != lengths:
+            raise cdr.CdrError(f'joint state {list(msg.name)} with {got[0]}/{got[1]}/{got[2]} position/velocity/effort '
+                               f"entries, expected ['{joint}'] with {lengths[0]}/{lengths[1]}/{lengths[2]}")
+        return msg
+    if msgtype == 'sensor_msgs/msg/FluidPressure':
+        return cdr.decode_fluid_pressure(raw)
+    if msgtype == 'std_msgs/msg/Float64MultiArray':
+        return _LAYOUT_CODECS[topic].decode(raw)
+    if msgtype == 'std_msgs/msg/Bool':
+        return cdr.decode_bool(raw)
+    if msgtype == 'std_msgs/msg/Float64':
+        return cdr.decode_float64(raw)
+    if msgtype == 'std_msgs/msg/String':
+        return cdr.decode_string(raw)
+    if msgtype == 'rosgraph_msgs/msg/Clock':
+        return cdr.read_stamp_ns(raw)
+    return None
+
+
 class LayoutCodec:
     """A Float64MultiArray topic of the contract (labelled fields, sample time first)."""
 
@@ -118,6 +161,9 @@ class LayoutCodec:
         if label != self.label or len(values) != len(self.fields):
             raise cdr.CdrError(f'layout {label!r} with {len(values)} values, expected {self.label!r}')
         return values
+
+
+_LAYOUT_CODECS = {name: LayoutCodec(name) for name in contract.LAYOUTS}
 
 
 class StepAssembler:

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
+from . import contract
+
 
 class PlaybackError(ValueError):
     """A bag, topic selection or remapping the player cannot use."""
@@ -70,11 +72,22 @@ class BagSource:
     def __init__(self, path: str | Path, selected: list[str], excluded: list[str], remaps: dict[str, str]):
         from rosbags.rosbag2 import Reader
 
-        self.path = Path(path)
-        if not (self.path / 'metadata.yaml').exists():
-            raise PlaybackError(f'{self.path} is not a closed rosbag2 bag (no metadata.yaml)')
+        from .bag_tools import BagToolError, check_bag_directory, one_line, read_metadata
+
+        try:
+            self.path = check_bag_directory(path)
+            if not (self.path / 'metadata.yaml').exists():
+                raise PlaybackError(f'{self.path} is not a closed rosbag2 bag (no metadata.yaml)')
+            read_metadata(self.path)
+        except BagToolError as exc:
+            raise PlaybackError(str(exc)) from None
         self.reader = Reader(self.path)
-        self.reader.open()
+        try:
+            self.reader.open()
+        except Exception as exc:  # noqa: BLE001 - rosbags raises several types for damaged bags
+            raise PlaybackError(f'bag {self.path} cannot be read: {one_line(exc)}') from None
+        #: topic -> messages skipped because they do not match the contract (malformed)
+        self.malformed: dict[str, int] = {}
         self.topics = played_topics(self.reader.connections, selected, excluded, remaps)
         names = {t.recorded_name for t in self.topics}
         self.connections = [c for c in self.reader.connections if c.topic in names]
@@ -82,9 +95,31 @@ class BagSource:
         self.duration_s = (self.reader.end_time - self.reader.start_time) * 1e-9 if self.connections else 0.0
 
     def messages(self) -> Iterator[tuple[str, int, bytes]]:
-        """(recorded topic, timestamp [ns], raw CDR bytes) in recorded order."""
-        for connection, timestamp, raw in self.reader.messages(connections=self.connections):
-            yield connection.topic, timestamp, bytes(raw)
+        """(recorded topic, timestamp [ns], raw CDR bytes) in recorded order.  A message of a
+        contract topic (in its contract type) that does not match the contract is skipped and
+        counted in ``malformed``; a bag that cannot be read on raises PlaybackError."""
+        from .bag_tools import one_line
+        from .cdr import CdrError
+        from .messages import decode_contract_message
+
+        checked = {c.id: c.topic in contract.BY_NAME and contract.topic(c.topic).msgtype == c.msgtype
+                   for c in self.connections}
+        stream = self.reader.messages(connections=self.connections)
+        while True:
+            try:
+                connection, timestamp, raw = next(stream)
+            except StopIteration:
+                return
+            except Exception as exc:  # noqa: BLE001 - a damaged chunk in the middle of the bag
+                raise PlaybackError(f'bag {self.path} cannot be read on: {one_line(exc)}') from None
+            raw = bytes(raw)
+            if checked[connection.id]:
+                try:
+                    decode_contract_message(connection.topic, raw)
+                except CdrError:
+                    self.malformed[connection.topic] = self.malformed.get(connection.topic, 0) + 1
+                    continue
+            yield connection.topic, timestamp, raw
 
     def close(self) -> None:
         self.reader.close()

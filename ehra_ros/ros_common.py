@@ -346,6 +346,18 @@ def wait_for_acknowledgements(node: Node, timeout_s: float = ACK_TIMEOUT_S) -> L
 TEARDOWN_TIMEOUT_S = 5.0
 
 
+def say(text: str) -> None:
+    """One line to stderr that never raises: when the log cannot be written (its disk is full,
+    the bag's disk say) the node still exits with its own status, not with an exception."""
+    try:
+        print(text, file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        try:
+            sys.stderr = open(os.devnull, 'w')  # and no failing flush at interpreter exit
+        except OSError:
+            pass
+
+
 def _bounded_teardown(node: Node, exit_code: int) -> None:
     """destroy_node and rclpy.try_shutdown, but never a hang: by then the node has finalized,
     its samples were acknowledged (or it said which were not) and it printed its figures, so
@@ -365,8 +377,8 @@ def _bounded_teardown(node: Node, exit_code: int) -> None:
     worker.start()
     worker.join(TEARDOWN_TIMEOUT_S)
     if worker.is_alive():
-        print(f'[{name}] DDS teardown did not return within {TEARDOWN_TIMEOUT_S} s: exiting '
-              f'with status {exit_code} without it', file=sys.stderr, flush=True)
+        say(f'[{name}] DDS teardown did not return within {TEARDOWN_TIMEOUT_S} s: exiting '
+            f'with status {exit_code} without it')
         os._exit(exit_code)
 
 
@@ -397,11 +409,11 @@ def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = N
     try:
         node = node_factory()
     except ParameterError as error:
-        print(f'{error.node_name}: error: {error}', file=sys.stderr, flush=True)
+        say(f'{error.node_name}: error: {error}')
         rclpy.try_shutdown()
         return 2
     except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f'{factory_name}: error: {error}', file=sys.stderr, flush=True)
+        say(f'{factory_name}: error: {error}')
         rclpy.try_shutdown()
         return 2
 
@@ -440,11 +452,11 @@ def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = N
             pass
         exit_report = getattr(node, 'exit_report', None)
         for line in (exit_report() if callable(exit_report) else []):
-            print(f'[{node.get_name()}] {line}', file=sys.stderr, flush=True)
+            say(f'[{node.get_name()}] {line}')
         unacknowledged = wait_for_acknowledgements(node)
         if unacknowledged:  # said, never silent: a subscriber (the recorder) may miss these samples
-            print(f'[{node.get_name()}] samples not acknowledged within {ACK_TIMEOUT_S} s on '
-                  f"{', '.join(unacknowledged)}: a subscriber may not have received them", file=sys.stderr, flush=True)
+            say(f'[{node.get_name()}] samples not acknowledged within {ACK_TIMEOUT_S} s on '
+                f"{', '.join(unacknowledged)}: a subscriber may not have received them")
         # Peak memory and CPU time, for users and for `ehra bench` (which reads them from the
         # node logs); nodes that set ``ready_cpu_s`` at the end of their start-up also get
         # the CPU time spent after it (the stepping, for the graph's nodes).
@@ -452,8 +464,7 @@ def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = N
         cpu_s = usage.ru_utime + usage.ru_stime
         ready = getattr(node, 'ready_cpu_s', None)
         after = '' if ready is None else f' ({time.process_time() - ready:.3f} s after start-up)'
-        print(f'[{node.get_name()}] peak RSS {usage.ru_maxrss / 1024.0:.1f} MiB, CPU {cpu_s:.3f} s{after}',
-              file=sys.stderr, flush=True)
+        say(f'[{node.get_name()}] peak RSS {usage.ru_maxrss / 1024.0:.1f} MiB, CPU {cpu_s:.3f} s{after}')
         _bounded_teardown(node, exit_code if exit_code else int(getattr(node, 'exit_code', 0) or 0))
         for sig, handler in previous_handlers.items():
             signal.signal(sig, handler)

@@ -21,8 +21,10 @@
 # end by itself when the run ends (/clock reaches the run's duration, or the plant's /clock
 # publisher is gone), else the user stops it; the recorder waits up to 20 s for it.
 # Exit status: 0 run complete and bag closed; 2 invalid input (one error line, nothing
-# written); 1 a node failed, died or was stopped during the run (named on stderr; the
-# others are stopped cleanly and the bag is closed); 130 the script got SIGINT/SIGTERM.
+# written; also an option without its value, or an empty --bag); 1 a node failed, died or
+# was stopped during the run (named on stderr; the others are stopped cleanly and the bag
+# is closed; a bag the recorder cannot write, the disk full say, is named with the reason);
+# 130 the script got SIGINT/SIGTERM.
 set -uo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -32,19 +34,26 @@ EXTERNAL=()
 usage() { awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; }
 die() { echo "run_rig.sh: error: $*" >&2; exit 2; }
 
+needs_value() {  # option, number of arguments left: an option at the end has no value (refused)
+    [ "$2" -ge 2 ] || die "$1 needs a value"
+}
 while [ $# -gt 0 ]; do
     case "$1" in
-        --case) CASE="${2:-}"; shift 2 ;;
-        --scenario) SCENARIO="${2:-}"; shift 2 ;;
-        --controller) CONTROLLER="${2:-}"; shift 2 ;;
-        --duration) DURATION="${2:-}"; shift 2 ;;
-        --mode) MODE="${2:-}"; shift 2 ;;
-        --control-period) PERIOD="${2:-}"; shift 2 ;;
-        --config) PARAM_DIR="${2:-}"; shift 2 ;;
-        --bag) BAG="${2:-}"; shift 2 ;;
+        --case|--scenario|--controller|--duration|--mode|--control-period|--config|--bag|--external|--startup-timeout)
+            needs_value "$1" $# ;;
+    esac
+    case "$1" in
+        --case) CASE="$2"; shift 2 ;;
+        --scenario) SCENARIO="$2"; shift 2 ;;
+        --controller) CONTROLLER="$2"; shift 2 ;;
+        --duration) DURATION="$2"; shift 2 ;;
+        --mode) MODE="$2"; shift 2 ;;
+        --control-period) PERIOD="$2"; shift 2 ;;
+        --config) PARAM_DIR="$2"; [ -n "$PARAM_DIR" ] || die "--config needs a directory, got ''"; shift 2 ;;
+        --bag) BAG="$2"; [ -n "$BAG" ] || die "--bag needs a directory, got '' (omit --bag for bags/<time>_<label>)"; shift 2 ;;
         --no-record) RECORD=0; shift ;;
-        --external) IFS=, read -r -a roles <<< "${2:-}"; EXTERNAL+=("${roles[@]}"); shift 2 ;;
-        --startup-timeout) STARTUP_TIMEOUT="${2:-}"; shift 2 ;;
+        --external) IFS=, read -r -a roles <<< "$2"; EXTERNAL+=("${roles[@]}"); shift 2 ;;
+        --startup-timeout) STARTUP_TIMEOUT="$2"; shift 2 ;;
         -h|--help) usage; exit 0 ;;
         *) usage >&2; die "unknown argument '$1'" ;;
     esac
@@ -140,10 +149,12 @@ describe_code() {  # exit code -> text (130/143: a node that stopped on SIGINT/S
     esac
 }
 
+declare -A STOPPED=()   # nodes this script sent SIGINT: their status 130 is the clean stop we asked for
 interrupt() {  # names...: SIGINT (and SIGCONT, for a stopped node) to each running node
     local name
     for name in "$@"; do
         alive "$name" || continue
+        STOPPED[$name]=1
         kill -INT -- "-${PIDS[$name]}" 2>/dev/null
         kill -CONT -- "-${PIDS[$name]}" 2>/dev/null
     done
@@ -230,8 +241,13 @@ while alive plant; do
         # before the plant process has exited.
         if [ "$name" = recorder ] && [ "${CODES[recorder]}" = 0 ]; then RECORDER_DONE=1; continue; fi
         FAILED="$name"
-        echo "run_rig.sh: node '$name' died during the run ($(describe_code "${CODES[$name]}")); stopping the others; see $LOGS/$name.log" >&2
-        tail -n 5 "$LOGS/$name.log" | sed 's/^/  | /' >&2
+        if [ "$name" = recorder ] && [ "${CODES[recorder]}" = 6 ]; then  # the recorder's WRITE_FAILED_EXIT_CODE
+            echo "run_rig.sh: the recorder $(grep -m1 -o 'cannot write the bag .*' "$LOGS/recorder.log" | sed 's/; recording stopped.*//');" \
+                 "stopping the others; see $LOGS/recorder.log" >&2
+        else
+            echo "run_rig.sh: node '$name' died during the run ($(describe_code "${CODES[$name]}")); stopping the others; see $LOGS/$name.log" >&2
+            tail -n 5 "$LOGS/$name.log" | sed 's/^/  | /' >&2
+        fi
         break 2
     done
     sleep 0.1
@@ -269,6 +285,8 @@ STATUS=0
 [ -n "$FAILED" ] && STATUS=1
 for name in "${ALL_NODES[@]}"; do
     code="${CODES[$name]:-}"
+    # A node we stopped with SIGINT after another failed exits 130 (the plant: run incomplete): a clean stop.
+    [ -n "$FAILED" ] && [ -n "${STOPPED[$name]:-}" ] && [ "$code" = 130 ] && continue
     if [ "$code" != 0 ] && [ "$name" != "$FAILED" ]; then
         echo "run_rig.sh: node '$name' exited with $(describe_code "$code"); see $LOGS/$name.log" >&2
         STATUS=1

@@ -190,6 +190,7 @@ class Player(Node):
         self.start_wall_s = 0.0
         self.reply_deadline = None
         self.published_count = 0
+        self.read_failed = False
         self.start_timer = self.create_timer(0.01, self.try_start, clock=self.wall_clock)
         self.play_timer = None
         self.get_logger().info(
@@ -241,8 +242,23 @@ class Player(Node):
 
     def begin_pass(self) -> None:
         self.messages = self.source.messages()
-        self.pending = next(self.messages, None)
+        self.pending = self._next_message()
         self.start_wall_s = time.monotonic()
+
+    def _next_message(self):
+        """The next message of the bag, or None at its end (and when it cannot be read on:
+        said on one line, exit status 1)."""
+        try:
+            return next(self.messages, None)
+        except PlaybackError as exc:
+            self.get_logger().error(f'{exc}; stopping after {self.published_count} messages')
+            self.read_failed = True
+            return None
+
+    def exit_report(self) -> list[str]:
+        """The malformed messages skipped (said at exit, never silent)."""
+        return [f'{topic}: {count} malformed message(s) skipped (they do not match the contract)'
+                for topic, count in sorted(self.source.malformed.items())]
 
     # --- playback -------------------------------------------------------------------
     def on_reply(self, _raw: bytes) -> None:
@@ -277,8 +293,11 @@ class Player(Node):
                             self.lockstep_sent.clear()
                             self.replies_pending += 1
                             self.reply_deadline = time.monotonic() + self.lockstep_timeout_s
-            self.pending = next(self.messages, None)
+            self.pending = self._next_message()
             now = time.monotonic()
+        if self.read_failed:
+            self.stop(1)
+            return
         if self.loop:
             self.begin_pass()
             return

@@ -83,6 +83,8 @@ _INFINITE_NS = 2**63 - 1
 #: rosgraph_msgs/Clock in CDR: 4-byte encapsulation header, int32 sec, uint32 nanosec.
 _CLOCK_LITTLE_ENDIAN = struct.Struct('<iI')
 _CLOCK_BIG_ENDIAN = struct.Struct('>iI')
+#: Exit status when the bag cannot be written (disk full, I/O error): said on one line.
+WRITE_FAILED_EXIT_CODE = 6
 
 PARAMETERS = (
     ParameterSpec('bag_path', '', 'Bag directory to create (must not exist). '
@@ -193,7 +195,12 @@ class Recorder(Node):
                                   'refusing to overwrite it (choose another bag_path)')
 
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
-        self.writer = BagWriter(self.bag_path)
+        try:
+            self.writer = BagWriter(self.bag_path)
+        except OSError as error:  # disk full, read-only: one line, exit 2 (run_node)
+            raise ValueError(f'cannot create the bag {self.bag_path}: {error.strerror or error}') from None
+        self.write_error: Optional[OSError] = None   # the first failed write (disk full): recording stopped
+        self.lost_after_write_error = 0
         self.writer.set_custom_data('ehra.run_label', self.params['run_label'])
         self.writer.set_custom_data('ehra.contract_version', str(contract.CONTRACT_VERSION))
         self._finalized = False
@@ -304,8 +311,33 @@ class Recorder(Node):
             return self._latest_clock_ns if self._clock_received else 0
         return time.time_ns()
 
-    def _make_callback(self, topic: str, msgtype: str, connection) -> Callable[[bytes], None]:
+    def _guarded_write(self):
+        """writer.write that turns a failed write (ENOSPC, EIO) into one error line and a stop
+        with WRITE_FAILED_EXIT_CODE instead of an exception in the executor; messages after it
+        are counted as lost."""
         write = self.writer.write
+
+        def guarded(connection, stamp: int, raw) -> None:
+            if self.write_error is not None:
+                self.lost_after_write_error += 1
+                return
+            try:
+                write(connection, stamp, raw)
+            except OSError as error:
+                self._on_write_error(error)
+        return guarded
+
+    def _on_write_error(self, error: OSError) -> None:
+        if self.write_error is not None:
+            return
+        self.write_error = error
+        self.get_logger().error(f'cannot write the bag {self.bag_path}: {error.strerror or error}; recording '
+                                f'stopped (what was flushed before stays readable: `ehra bag reindex '
+                                f'{self.bag_path}` once there is space)')
+        request_shutdown(self, WRITE_FAILED_EXIT_CODE)
+
+    def _make_callback(self, topic: str, msgtype: str, connection) -> Callable[[bytes], None]:
+        write = self._guarded_write()
         counts = self.message_counts
         receipt_stamp = self._timestamp_ns
         entry = contract.BY_NAME.get(topic)
@@ -349,13 +381,14 @@ class Recorder(Node):
         for followers in self._followers.values():
             for follower, pairing in followers.items():
                 while pairing.values:
-                    self.writer.write(self._connections[follower], self._timestamp_ns(), pairing.values.popleft())
+                    self._guarded_write()(self._connections[follower], self._timestamp_ns(),
+                                          pairing.values.popleft())
                     flushed += 1
                 pairing.stamps.clear()
         return flushed
 
     def _make_clock_callback(self, connection) -> Callable[[bytes], None]:
-        write = self.writer.write
+        write = self._guarded_write()
         counts = self.message_counts
 
         def on_clock(raw: bytes) -> None:
@@ -415,8 +448,11 @@ class Recorder(Node):
 
     def flush_chunk(self) -> None:
         """Close the pending MCAP chunk (if it holds messages) and flush the file."""
-        if not self._finalized:
-            self.writer.flush_chunk()
+        if not self._finalized and self.write_error is None:
+            try:
+                self.writer.flush_chunk()
+            except OSError as error:
+                self._on_write_error(error)
 
     # ------------------------------------------------------------------ shutdown
     def drain_subscriptions(self) -> int:
@@ -455,8 +491,17 @@ class Recorder(Node):
         for subscription in self._recording_subscriptions.values():
             self.destroy_subscription(subscription)
         self._recording_subscriptions.clear()
-        self.writer.set_custom_data('ehra.message_counts', json.dumps(self.message_counts))
-        self.writer.close()
+        if self.write_error is None:
+            self.writer.set_custom_data('ehra.message_counts', json.dumps(self.message_counts))
+            try:
+                self.writer.close()
+            except OSError as error:
+                self._on_write_error(error)
+        if self.write_error is not None:
+            self.get_logger().error(f'bag {self.bag_path} NOT closed: {self.write_error.strerror or self.write_error} '
+                                    f'({self.lost_after_write_error} message(s) after the failed write were not '
+                                    f'written); free space, then `ehra bag reindex {self.bag_path}`')
+            return
         total = sum(self.message_counts.values())
         lines = '\n'.join(f'  {topic}: {count}' for topic, count in sorted(
             self.message_counts.items()))
