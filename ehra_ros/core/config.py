@@ -18,9 +18,10 @@ from typing import Any, Mapping
 from .controllers import BacksteppingParameters, ControllerConfig, FlowFtcParameters, PidParameters
 from .nuio_design import NuioDesignParameters
 from .observer import FdiParameters
-from .parameters import ConfigError, PlantParameters, dataclass_subset, read_ros_parameter_file, reject_unknown
+from .parameters import ConfigError, PlantParameters, dataclass_subset, reject_unknown
 from .rig import RIG_PARAMETERS
 from .scenario import Scenario, load_scenario
+from .yaml_files import read_parameter_file
 
 
 def config_dir() -> Path:
@@ -86,8 +87,19 @@ class RigConfig:
     controller: ControllerConfig
 
 
+#: The graph nodes that read each parameter file (scripts/run_rig.sh passes it to them): its
+#: node-name key must match every one of them, or rcl would hand some of them nothing.
+PARAMETER_FILE_READERS = {
+    'rig': ('plant', 'fault_injector', 'fdi', 'controller', 'recorder'),
+    'plant': ('plant', 'fault_injector'),
+    'fdi': ('fdi',),
+    'controller': ('controller',),
+}
+
+
 def read_flat(name: str, directory: Path | None = None) -> dict[str, Any]:
-    return flatten(read_ros_parameter_file((directory or config_dir()) / f'{name}.yaml'))
+    """The flattened ros__parameters of config/<name>.yaml, as rcl hands them to its nodes."""
+    return flatten(read_parameter_file((directory or config_dir()) / f'{name}.yaml', PARAMETER_FILE_READERS[name]))
 
 
 def load_rig_config(scenario: str | None = None, controller_type: str | None = None,

@@ -14,7 +14,6 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
 
 DEG = math.pi / 180.0  # one degree in radians
 MPA = 1.0e6            # one megapascal in pascals
@@ -87,26 +86,6 @@ def from_mapping(cls, values: Mapping[str, Any], source: str = ''):
     except ConfigError as exc:
         raise ConfigError(f'{exc}{where}') from None
     return obj
-
-
-def read_ros_parameter_file(path: str | Path) -> dict[str, Any]:
-    """Return the ``ros__parameters`` mapping of a ROS 2 parameter YAML file.
-
-    Accepts the wildcard (``/**``) or a node-name key; exactly one section is expected.
-    """
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f'parameter file {path} does not exist') from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'parameter file {path} is not valid YAML: {exc}') from None
-    if not isinstance(data, dict) or len(data) != 1:
-        raise ConfigError(f'parameter file {path} must hold exactly one node section')
-    (section,) = data.values()
-    if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'), dict):
-        raise ConfigError(f'parameter file {path} has no ros__parameters mapping')
-    return dict(section['ros__parameters'])
 
 
 def dataclass_subset(cls, values: Mapping[str, Any], source: str = ''):

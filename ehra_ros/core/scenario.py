@@ -19,9 +19,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
 from .parameters import DEG, ConfigError, from_mapping, info
+from .yaml_files import load_yaml_file
 
 
 @dataclass(frozen=True)
@@ -253,12 +252,4 @@ def scenario_from_dict(data: Any, source: str = '<scenario>') -> Scenario:
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario YAML file."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f'scenario file {path} does not exist') from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'{path}: not valid YAML: {exc}') from None
-    return scenario_from_dict(data, str(path))
+    return scenario_from_dict(load_yaml_file(path, 'scenario file'), str(path))

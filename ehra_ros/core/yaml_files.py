@@ -10,7 +10,8 @@ file inside allowed keys took 50 s and 3.4 GB before a MemoryError).  This loade
 * refuses files over :data:`MAX_FILE_BYTES` and text that is not UTF-8 (naming the file);
 * refuses anchors and aliases (rcl refuses aliases: "Will not support aliasing"), so nothing
   is ever expanded;
-* refuses duplicate keys (PyYAML silently keeps the last one; rcl too);
+* refuses duplicate keys (PyYAML silently keeps the last one; rcl too) and explicit tags
+  (``!!float 12`` is a float to PyYAML, an integer to rcl);
 * reads plain scalars as rcl's ``get_value`` does (checked against rcl in the tests):
   booleans only ``y Y yes Yes YES true True TRUE on On ON`` and their negatives, integers
   as C ``strtol(s, 0)`` reads the whole scalar (``010`` is 8, ``0x1F`` 31; out of int64
@@ -96,6 +97,9 @@ class _Loader(yaml.SafeLoader):
             raise ConfigError(f'{self.source}: line {event.start_mark.line + 1}: YAML {kind} '
                               f'{"*" if kind == "alias" else "&"}{event.anchor} refused (anchors and aliases are not '
                               'supported: rcl refuses aliases, and their expansion is unbounded)')
+        if getattr(event, 'tag', None) not in (None, '!'):
+            raise ConfigError(f'{self.source}: line {event.start_mark.line + 1}: explicit YAML tag {event.tag} refused '
+                              '(rcl ignores tags: the value would differ)')
         return super().compose_node(parent, index)
 
     def construct_plain_or_quoted(self, node):
@@ -148,9 +152,10 @@ _Loader.add_constructor('tag:yaml.org,2002:seq', _Loader.construct_sequence)
 _Loader.add_constructor('tag:yaml.org,2002:map', _Loader.construct_mapping)
 
 
-def read_text(path: str | Path, what: str = 'file', max_bytes: int = MAX_FILE_BYTES) -> str:
-    """The UTF-8 text of ``path`` (at most ``max_bytes``); ConfigError naming the file otherwise."""
+def read_text(path: str | Path, what: str = 'file') -> str:
+    """The UTF-8 text of ``path`` (at most MAX_FILE_BYTES); ConfigError naming the file otherwise."""
     path = Path(path)
+    max_bytes = MAX_FILE_BYTES
     try:
         with open(path, 'rb') as handle:
             data = handle.read(max_bytes + 1)
