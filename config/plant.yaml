@@ -21,3 +21,6 @@
     # Fixed RK4 sub-step; checked at start-up against the Jacobian's stiffness bound.
     integration_step_s: 1.0e-4
     initial_angle_rad: 0.0
+    # Vane end stops at +-45 deg (inelastic), beyond the paper's +-30 deg working range and
+    # inside the chambers' +-1 rad stroke: a runaway stops there, as on a real actuator.
+    end_stop_angle_rad: 0.7853981633974483

@@ -382,6 +382,11 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
             run.notes.append(f'{name}: {gaps} step(s) without a message took the previous value')
     truth = run.series[TRUTH][:n]
     faults = run.series[TRUTH_FAULTS][:n]
+    contacts = end_stop_contacts(run, truth[:, 1])
+    if contacts is not None and contacts[0]:
+        count, steps, first_s, stop_rad = contacts
+        run.notes.append(f'the vane ran onto its end stop (+-{math.degrees(stop_rad):.4g} deg) {count} time(s), '
+                         f'first at t = {first_s:.6g} s; {steps} step(s) on a stop')
     if np.abs(truth[:, 0] - faults[:, 0]).max(initial=0.0) > 1e-9:
         raise BagError(f'bag {run.path}: truth topics are not aligned by sample time')
     onset = run.scenario.get('sensor_fault', {}).get('onset_s') if run.scenario.get('sensor_fault') else None
@@ -391,6 +396,19 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
         fault_estimate_rad=filled[FAULT_ESTIMATE], true_sensor_fault_rad=faults[:, 1],
         sample_period_s=run.control_period_s, sensor_fault_onset_s=onset,
         scenario_name=str(run.scenario.get('name', '?')), controller=run.controller_type)
+
+
+def end_stop_contacts(run: RecordedRun, true_angle_rad: np.ndarray):
+    """(contacts, steps on a stop, time of the first contact [s], stop angle [rad]) from the
+    true angle and the plant's announced end_stop_angle_rad; None when the plant announced
+    none (bags before the end stops)."""
+    stop = (run.run_info.get('plant', {}).get('plant') or {}).get('end_stop_angle_rad')
+    if isinstance(stop, bool) or not isinstance(stop, (int, float)) or not stop > 0:
+        return None
+    on_stop = np.abs(np.nan_to_num(true_angle_rad)) >= stop
+    starts = np.flatnonzero(on_stop & ~np.concatenate(([False], on_stop[:-1])))
+    first_s = float(starts[0] * run.control_period_s) if len(starts) else math.nan
+    return len(starts), int(on_stop.sum()), first_s, float(stop)
 
 
 def _hold_last(values: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, int]:

@@ -194,6 +194,17 @@ STEP_TOPICS = tuple(t.name for t in TOPICS if t.is_step and t.name != CLOCK)
 LAYOUTS = {t.name: tuple(t.fields[1][1].split(', ')) for t in TOPICS if t.stamp == STAMP_FIRST_FIELD}
 
 
+# --- what every subscription checks: physically plausible values ------------------------
+#: |value| bound of each kind of signal on the loop topics, in the table's units.  A finite
+#: value beyond it is no reading of this rig (a reading of 1e308 rad made the ABTSMC's
+#: command NaN): its consumer handles it as a failed read-out (NaN, the NaN rules), counted.
+PLAUSIBLE_ABS = {
+    'angle_rad': 3.141592653589793,   # a vane turns less than half a revolution either way
+    'velocity_rad_s': 1.0e3,          # ~200x what the valve can drive (k_t u_max sqrt(Ps) / A = 5 rad/s)
+    'pressure_Pa': 1.0e8,             # 10x the supply pressure, either sign (a biased transducer)
+}
+
+
 def topic(name: str) -> Topic:
     return BY_NAME[name]
 

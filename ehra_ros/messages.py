@@ -63,14 +63,35 @@ def encode_readings(sample: SensorSample, displacement_m3_rad: float,
             cdr.encode_fluid_pressure(stamp, frame, p2, variances_Pa2[1]))
 
 
-def decode_reading_part(part: str, raw: bytes):
-    """(stamp [ns], value) of one reading message: (angle, velocity) for the joint state,
-    the pressure [Pa] for a chamber.  CdrError when malformed."""
+def plausible(kind: str, value: float) -> float:
+    """``value``, or NaN (a failed read-out) when it is finite and beyond contract.PLAUSIBLE_ABS
+    for its kind; NaN and inf stay as they are (read-out failures already)."""
+    return math.nan if math.isfinite(value) and abs(value) > contract.PLAUSIBLE_ABS[kind] else value
+
+
+def on_control_grid(stamp: int, control_period_s: float) -> bool:
+    """True when ``stamp`` [ns] is a sample time k T (k >= 0) as the plant stamps them."""
+    return stamp >= 0 and stamp_ns(round(stamp / (control_period_s * 1e9)) * control_period_s) == stamp
+
+
+def decode_reading_part(part: str, raw: bytes, topic: str = contract.MEASURED_JOINT_STATE):
+    """(stamp [ns], value, number of implausible values) of one reading message, checked
+    against the contract (joint name, one entry each: decode_contract_message) with
+    implausible values replaced by NaN (:func:`plausible`): (angle, velocity) for the joint
+    state, the pressure [Pa] for a chamber.  CdrError when malformed."""
     if part == 'joint_state':
-        msg = cdr.decode_joint_state(raw)
-        return msg.stamp_ns, (msg.value(contract.VANE_JOINT, 'position'), msg.value(contract.VANE_JOINT, 'velocity'))
+        msg = decode_contract_message(topic, raw)
+        angle, velocity = msg.position[0], msg.velocity[0]
+        value = (plausible('angle_rad', angle), plausible('velocity_rad_s', velocity))
+        return msg.stamp_ns, value, _replaced((angle, velocity), value)
     msg = cdr.decode_fluid_pressure(raw)
-    return msg.stamp_ns, msg.fluid_pressure_Pa
+    value = plausible('pressure_Pa', msg.fluid_pressure_Pa)
+    return msg.stamp_ns, value, _replaced((msg.fluid_pressure_Pa,), (value,))
+
+
+def _replaced(before, after) -> int:
+    """How many values :func:`plausible` replaced (finite before, NaN after)."""
+    return sum(1 for b, a in zip(before, after) if math.isfinite(b) and not math.isfinite(a))
 
 
 def sample_of(time_s: float, parts: dict) -> SensorSample:
@@ -83,8 +104,10 @@ def encode_command(time_s: float, command_V: float) -> bytes:
 
 
 def decode_command(raw: bytes) -> tuple[int, float]:
-    msg = cdr.decode_joint_state(raw)
-    return msg.stamp_ns, msg.value(contract.VALVE_JOINT, 'effort')
+    """(stamp [ns], u [V]) of a valve command, checked against the contract (one entry,
+    servo_valve, effort only); CdrError otherwise."""
+    msg = decode_contract_message(contract.VALVE_COMMAND, raw)
+    return msg.stamp_ns, msg.effort[0]
 
 
 def encode_joint_position(time_s: float, position_rad: float, velocity_rad_s: float | None = None) -> bytes:
@@ -94,15 +117,20 @@ def encode_joint_position(time_s: float, position_rad: float, velocity_rad_s: fl
                                   velocity)
 
 
-def decode_joint_position(raw: bytes) -> tuple[int, float]:
-    msg = cdr.decode_joint_state(raw)
-    return msg.stamp_ns, msg.value(contract.VANE_JOINT, 'position')
+def decode_estimated_angle(raw: bytes) -> tuple[int, float, int]:
+    """(stamp [ns], x_hat_1 [rad] (NaN when implausible), number of implausible values) of a
+    /ehra/fdi/estimated_angle message, checked against the contract; CdrError otherwise."""
+    msg = decode_contract_message(contract.ESTIMATED_ANGLE, raw)
+    angle = plausible('angle_rad', msg.position[0])
+    return msg.stamp_ns, angle, _replaced(msg.position, (angle,))
 
 
-def decode_reference(raw: bytes) -> tuple[int, tuple[float, float]]:
-    """(stamp [ns], (q_d [rad], dq_d [rad/s])) of a /ehra/reference message."""
-    msg = cdr.decode_joint_state(raw)
-    return msg.stamp_ns, (msg.value(contract.VANE_JOINT, 'position'), msg.value(contract.VANE_JOINT, 'velocity'))
+def decode_reference(raw: bytes) -> tuple[int, tuple[float, float], int]:
+    """(stamp [ns], (q_d [rad], dq_d [rad/s]) (NaN when implausible), number of implausible
+    values) of a /ehra/reference message, checked against the contract; CdrError otherwise."""
+    msg = decode_contract_message(contract.REFERENCE, raw)
+    value = (plausible('angle_rad', msg.position[0]), plausible('velocity_rad_s', msg.velocity[0]))
+    return msg.stamp_ns, value, _replaced((msg.position[0], msg.velocity[0]), value)
 
 
 def joint_state_shape(topic: str) -> tuple[str, tuple[int, int, int]]:

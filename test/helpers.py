@@ -129,7 +129,7 @@ class FaultInjectorProbe:
 
         def on_reading(part):
             def on_raw(raw):
-                done = assembler.add(part, *messages.decode_reading_part(part, raw))
+                done = assembler.add(part, *messages.decode_reading_part(part, raw)[:2])
                 if done is not None:
                     self.measured.append(list(messages.sample_of(done[0] * 1e-9, done[1])))
             return on_raw

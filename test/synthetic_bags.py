@@ -130,10 +130,11 @@ def known_signals(step: int) -> dict:
 
 
 def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2', drop=(),
-                    external: dict | None = None) -> Path:
+                    external: dict | None = None, plant: PlantParameters | None = None) -> Path:
     """A bag as our recorder writes it, with the signals of ``known_signals``; ``drop``: (topic, step)
     pairs whose message is left out (a message the recorder lost); ``external``: role -> name of a
-    user's node whose bare announcement (the join protocol's fields only) replaces ours."""
+    user's node whose bare announcement (the join protocol's fields only) replaces ours; ``plant``: the
+    plant parameters announced."""
     bag = BagBuilder(path, drop)
     rig = {'control_period_s': PERIOD_S, 'scenario_file': f'{scenario}.yaml', 'duration_s': STEPS * PERIOD_S,
            'recording': True}
@@ -144,7 +145,7 @@ def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2
             'disturbance': {'onset_s': 0.5}, 'leakage': {'onset_s': 2.0}}},
         {'node': 'controller', 'rig': rig, 'controller': {'controller_type': controller}},
         {'node': 'fdi', 'rig': rig, 'fdi': {'threshold_deg': 5.0}},
-        {'node': 'plant', 'rig': rig, 'plant': asdict(PlantParameters())},
+        {'node': 'plant', 'rig': rig, 'plant': asdict(plant or PlantParameters())},
     ]
     for role, name in (external or {}).items():
         infos = [info for info in infos if info['node'] != role]

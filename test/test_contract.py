@@ -134,7 +134,7 @@ def test_readings_round_trip_and_carry_the_torque():
     raws = messages.encode_readings(sample, 1.2e-4, (1.0, 2.0))
     parts = {}
     for part, raw in zip(messages.READING_PARTS, raws):
-        stamp, parts[part] = messages.decode_reading_part(part, raw)
+        stamp, parts[part], _ = messages.decode_reading_part(part, raw)
         assert stamp == 2_500_000_000
     assert messages.sample_of(2.5, parts) == sample
     assert cdr.decode_joint_state(raws[0]).effort == (pytest.approx(1.2e-4 * 2.0e6),)

@@ -214,7 +214,9 @@ def test_pressures_stay_physical_under_a_saturated_command(u):
         assert all(math.isfinite(v) for v in plant.state)
         assert -margin <= p1 <= P.supply_pressure_Pa + margin
         assert -margin <= p2 <= P.supply_pressure_Pa + margin
-    assert math.copysign(1.0, plant.state[1]) == math.copysign(1.0, u)
+    # 0.5 s at full opening drives the vane onto the end stop on the command's side (~0.15 s).
+    assert plant.at_end_stop == math.copysign(1.0, u) and plant.end_stop_contacts == 1
+    assert abs(plant.state[0]) == P.end_stop_angle_rad and plant.state[1] == 0.0
 
 
 def test_saturation_clips_the_command():

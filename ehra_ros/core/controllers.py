@@ -373,18 +373,24 @@ class FlowFtc:
 
 
 class SafeController:
-    """Guards a controller against non-finite inputs (a NaN/inf sensor read-out).
+    """Guards a controller against non-finite inputs (a NaN/inf sensor read-out) and outputs.
 
     On such a sample the inner controller is not called (its states stay clean), the last
     good command is held for ``hold_s`` and then the valve is centred (0 V);
     ``input_valid`` is False meanwhile.  Good samples pass straight through.  The inputs
-    checked are the ones the inner controller reads: all of them, unless it says
-    ``reads_angle_channel = False`` (flow_ftc), when the measured and the selected angle
-    may be NaN (the NUIO's x_hat_1 goes on through an angle-only read-out failure).
+    checked are the ones the inner controller reads: all of them (the reference included),
+    unless it says ``reads_angle_channel = False`` (flow_ftc), when the measured and the
+    selected angle may be NaN (the NUIO's x_hat_1 goes on through an angle-only read-out
+    failure).  The output is checked too: finite inputs can still overflow (a reading of
+    1e308 made the ABTSMC's command NaN); such a command is never returned but handled as
+    an invalid input, and the inner controller, whose states may hold the overflow, is
+    replaced by a fresh one (``rebuild``), counted in ``output_faults``.
     """
 
-    def __init__(self, inner, period_s: float, hold_s: float, delay_steps: int = 0):
+    def __init__(self, inner, period_s: float, hold_s: float, delay_steps: int = 0, rebuild=None):
         self.inner = inner
+        self._rebuild = rebuild
+        self.output_faults = 0
         self.hold_steps = round(hold_s / period_s)
         self.last_command_V = 0.0
         self.invalid_steps = 0
@@ -410,11 +416,20 @@ class SafeController:
         finite = math.isfinite
         if ((not self._reads_angle or (finite(fdi.selected_angle_rad) and finite(sample.angle_rad)))
                 and finite(fdi.estimated_angle_rad) and finite(sample.velocity_rad_s)
-                and finite(sample.chamber_1_pressure_Pa) and finite(sample.chamber_2_pressure_Pa)):
-            self.input_valid = True
-            self.invalid_steps = 0
-            self.last_command_V = self.inner.compute(sample, fdi, reference)
-            return self.last_command_V
+                and finite(sample.chamber_1_pressure_Pa) and finite(sample.chamber_2_pressure_Pa)
+                and all(finite(r) for r in reference)):
+            try:
+                command = self.inner.compute(sample, fdi, reference)
+            except ArithmeticError:   # an overflow or a division by an underflowed volume
+                command = math.nan
+            if finite(command):
+                self.input_valid = True
+                self.invalid_steps = 0
+                self.last_command_V = command
+                return command
+            self.output_faults += 1
+            if self._rebuild is not None:
+                self.inner = self._rebuild()
         self.input_valid = False
         self.invalid_steps += 1
         return self.last_command_V if self.invalid_steps <= self.hold_steps else 0.0
@@ -447,12 +462,14 @@ class ControllerConfig:
 
 def make_controller(config: ControllerConfig, period_s: float) -> SafeController:
     kind = config.controller_type
-    if kind in ('abtsmc', 'tsmc'):
-        inner = BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=(kind == 'abtsmc'))
-    elif kind in ('pidc', 'pid'):
-        inner = Pid(config.pid, config.model, period_s, use_observer=(kind == 'pidc'))
-    elif kind == 'flow_ftc':
-        inner = FlowFtc(config.flow_ftc, config.model, period_s)
-    else:
+    if kind not in CONTROLLER_TYPES:
         raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')
-    return SafeController(inner, period_s, config.invalid_input_hold_s, config.computation_delay_steps)
+
+    def inner():
+        if kind in ('abtsmc', 'tsmc'):
+            return BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=(kind == 'abtsmc'))
+        if kind in ('pidc', 'pid'):
+            return Pid(config.pid, config.model, period_s, use_observer=(kind == 'pidc'))
+        return FlowFtc(config.flow_ftc, config.model, period_s)
+    return SafeController(inner(), period_s, config.invalid_input_hold_s, config.computation_delay_steps,
+                          rebuild=inner)

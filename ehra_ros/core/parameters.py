@@ -145,8 +145,16 @@ class PlantParameters:
     integration_step_s: float = info(1.0e-4, 'fixed RK4 sub-step of the plant [s]', 0.0, 1.0e-3,
                                      exclusive_minimum=True)
     initial_angle_rad: float = info(0.0, 'initial angle q(0) [rad]', -0.5, 0.5)
+    # A runaway (a foreign command, a failed controller) must hit a stop as on a real
+    # actuator, not turn the vane through 900 deg: 45 deg is beyond the paper's +-30 deg
+    # working range and inside the chambers' +-1 rad (57 deg) stroke.
+    end_stop_angle_rad: float = info(math.radians(45.0), 'vane end stops at +-this angle [rad] (inelastic: the '
+                                     'vane stops there; default 45 deg, beyond the paper\'s +-30 deg working range)',
+                                     0.0, 1.0, exclusive_minimum=True)
 
     def __post_init__(self):
         validate(self)
         if self.return_pressure_Pa >= self.supply_pressure_Pa:
             raise ConfigError('return_pressure_Pa must be below supply_pressure_Pa')
+        if abs(self.initial_angle_rad) > self.end_stop_angle_rad:
+            raise ConfigError('initial_angle_rad must lie between the end stops (+-end_stop_angle_rad)')

@@ -128,6 +128,8 @@ class EhraPlant:
         # Hydrostatic equilibrium at rest: u = 0, both chambers at the mean pressure.
         self.state = (params.initial_angle_rad, 0.0, mid, mid)
         self.step_index = 0  # time is step_index * period: no accumulated rounding
+        self.end_stop_contacts = 0   # periods in which the vane ran onto an end stop
+        self.at_end_stop = 0         # +1 / -1: resting on the upper / lower stop at the last sample
 
     @property
     def time_s(self) -> float:
@@ -154,7 +156,11 @@ class EhraPlant:
             check_step(self.params, self.control_period_s, faults.leakage_coefficient)
             self._checked_leakage = faults.leakage_coefficient
         u = self.saturate(command_V)
-        self.state = _rk4_period(self.state, u, faults, self.params, self.substeps)
+        q, w, p1, p2, stop = _rk4_period(self.state, u, faults, self.params, self.substeps)
+        self.state = (q, w, p1, p2)
+        if stop and stop != self.at_end_stop:
+            self.end_stop_contacts += 1
+        self.at_end_stop = stop
         self.step_index += 1
 
     def linearised_eigenvalues(self, state=None, command_V: float = 0.0, faults: ActuatorFaults = NO_FAULTS):
@@ -238,10 +244,14 @@ def _make_derivative(p: PlantParameters, u: float, faults: ActuatorFaults):
 
 
 def _rk4_period(state, u, faults, p, substeps):
+    """(q, q_dot, P1, P2, end stop) after one control period: end stop +1 / -1 when the vane
+    rests on the upper / lower stop at its end, else 0.  The stops are inelastic: past a stop
+    the angle is put back on it and a velocity into it is zeroed (the pressures go on)."""
     f = _make_derivative(p, u, faults)
     h = p.integration_step_s
     half = 0.5 * h
     sixth = h / 6.0
+    stop = p.end_stop_angle_rad
     q, w, p1, p2 = state
     for _ in range(substeps):
         a0, a1, a2, a3 = f(q, w, p1, p2)
@@ -256,4 +266,12 @@ def _rk4_period(state, u, faults, p, substeps):
             p1 = 0.0
         if p2 < 0.0:
             p2 = 0.0
-    return (q, w, p1, p2)
+        if q >= stop:
+            q = stop
+            if w > 0.0:
+                w = 0.0
+        elif q <= -stop:
+            q = -stop
+            if w < 0.0:
+                w = 0.0
+    return (q, w, p1, p2, 1 if q >= stop else -1 if q <= -stop else 0)

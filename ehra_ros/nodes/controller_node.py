@@ -57,20 +57,34 @@ class Controller(Node):
                                                extra_parts=('fdi', 'reference'))
         self.io.subscribe(contract.ESTIMATED_ANGLE, self.on_angle)
         self.io.subscribe(contract.FAULT_FLAG, self.on_flag)
-        self.io.subscribe(contract.REFERENCE, lambda raw: self.feed('reference', *messages.decode_reference(raw)))
+        self.io.subscribe(contract.REFERENCE, self.on_reference)
         self.input_valid = True
+        io_report = self.io.exit_report
+        self.exit_report = lambda: io_report() + (
+            [f'{self.controller.output_faults} non-finite command(s) computed and not sent (held / 0 V instead; the '
+             'controller restarted from its initial state)'] if self.controller.output_faults else [])
         self.announcer = Announcer(self, self.rig, self.io.requirements(), {'controller': config},
                                    name=config.controller_type)
 
+    def on_reference(self, raw: bytes) -> None:
+        stamp, reference, implausible = messages.decode_reference(raw)
+        if implausible:
+            self.io.count(self.io.implausible, contract.REFERENCE, f'implausible reference at {stamp} ns: read as NaN')
+        self.feed('reference', stamp, reference, contract.REFERENCE)
+
     def on_angle(self, raw: bytes) -> None:
-        self.feed_fdi(self.fdi_pairing.add_stamp(*messages.decode_joint_position(raw)))
+        stamp, angle, implausible = messages.decode_estimated_angle(raw)
+        if implausible:
+            self.io.count(self.io.implausible, contract.ESTIMATED_ANGLE, f'implausible estimate at {stamp} ns: read '
+                                                                         'as NaN')
+        self.feed_fdi(self.fdi_pairing.add_stamp(stamp, angle))
 
     def on_flag(self, raw: bytes) -> None:
         self.feed_fdi(self.fdi_pairing.add_value(cdr.decode_bool(raw)))
 
     def feed_fdi(self, pairs) -> None:
         for stamp, estimate, detected in pairs:
-            self.feed('fdi', stamp, (estimate, detected))
+            self.feed('fdi', stamp, (estimate, detected), contract.ESTIMATED_ANGLE)
 
     def compute(self, time_s: float, parts: dict) -> None:
         sample = messages.sample_of(time_s, parts)
@@ -92,7 +106,7 @@ class Controller(Node):
             message = f'inputs valid again at t = {sample.time_s:.6g} s'
             self.get_logger().info(message)
         else:
-            message = (f'non-finite input at t = {sample.time_s:.6g} s (sensors {tuple(sample)}, '
+            message = (f'non-finite or implausible input at t = {sample.time_s:.6g} s (sensors {tuple(sample)}, '
                        f'estimated angle {estimate}): holding {command_V:.6g} V, then 0 V')
             self.get_logger().warning(message)
         status = DiagnosticStatus(level=DiagnosticStatus.OK if valid else DiagnosticStatus.WARN,

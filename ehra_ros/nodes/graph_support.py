@@ -96,6 +96,8 @@ class GraphIo:
         self.use_sim_time = bool(node.get_parameter('use_sim_time').value)
         self.publishers: dict[str, object] = {}
         self.malformed: dict[str, int] = {}
+        self.implausible: dict[str, int] = {}   # topic -> values beyond contract.PLAUSIBLE_ABS (read as NaN)
+        self.off_grid: dict[str, int] = {}      # topic -> samples stamped off the control grid (dropped)
         self.assemblers: dict[str, messages.StepAssembler] = {}
         for entry in contract.published_by(role):
             self.publisher(entry.name)
@@ -124,27 +126,52 @@ class GraphIo:
         return self.node.create_subscription(import_message_class(entry.msgtype), name, guarded,
                                              QOS_BY_NAME[entry.qos][1], raw=True)
 
+    def count(self, counter: dict, name: str, what: str) -> None:
+        """One more sample of ``name`` in ``counter`` (implausible, off_grid, ...), logged on the
+        first and every 1000th."""
+        total = counter[name] = counter.get(name, 0) + 1
+        if total % 1000 == 1:
+            self.node.get_logger().warning(f'{name}: {what}; {total} so far')
+
     def subscribe_readings(self, names: tuple[str, ...], on_step, extra_parts: tuple[str, ...] = ()):
         """Subscribe to the three reading topics ``names``; ``on_step(time_s, parts)`` gets each
         sample once all its parts (and ``extra_parts``) of one stamp are in (rules in
-        ehra_ros.messages).  Returns ``feed(part, stamp, value)`` for the extra parts."""
+        ehra_ros.messages).  Returns ``feed(part, stamp, value, topic)`` for the extra parts.
+
+        Every part is checked against the contract first: its layout (a malformed one is
+        dropped, GraphIo.subscribe), its stamp (off the control grid: no sample of this rig,
+        dropped and counted, so it can never complete a step of its own) and its values
+        (beyond contract.PLAUSIBLE_ABS: NaN, a failed read-out under the NaN rules, counted)."""
         assembler = messages.StepAssembler(messages.READING_PARTS + tuple(extra_parts))
         self.assemblers[names[0]] = assembler
         period = self.rig.control_period_s
 
-        def feed(part: str, stamp: int, value) -> None:
+        def feed(part: str, stamp: int, value, topic: str) -> None:
+            if not messages.on_control_grid(stamp, period):
+                self.count(self.off_grid, topic, f'sample stamped {stamp} ns, off the control grid: dropped')
+                return
             done = assembler.add(part, stamp, value)
             if done is not None:
                 on_step(messages.sample_time_s(done[0], period), done[1])
 
+        def on_reading(part: str, name: str, raw: bytes) -> None:
+            stamp, value, implausible = messages.decode_reading_part(part, raw, name if part == 'joint_state'
+                                                                     else contract.MEASURED_JOINT_STATE)
+            if implausible:
+                self.count(self.implausible, name, f'implausible reading at {stamp} ns: read as NaN')
+            feed(part, stamp, value, name)
+
         for part, name in zip(messages.READING_PARTS, names):
-            self.subscribe(name, lambda raw, part=part: feed(part, *messages.decode_reading_part(part, raw)))
+            self.subscribe(name, lambda raw, part=part, name=name: on_reading(part, name, raw))
         return feed
 
     def exit_report(self) -> list[str]:
         """What this node dropped (malformed messages, late / given-up / duplicate parts): said at
         exit, never silent."""
         lines = [f'{name}: {count} malformed message(s) dropped' for name, count in self.malformed.items()]
+        lines += [f'{name}: {count} implausible value(s) read as NaN (failed read-outs)'
+                  for name, count in self.implausible.items()]
+        lines += [f'{name}: {count} sample(s) stamped off the control grid dropped' for name, count in self.off_grid.items()]
         for name, assembler in self.assemblers.items():
             if assembler.dropped:
                 lines.append(f'samples from {name.rsplit("/", 1)[0]}: {assembler.late} late, {assembler.given_up} '

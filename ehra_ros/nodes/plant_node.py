@@ -36,6 +36,7 @@ number when SIGINT/SIGTERM stopped an unfinished run.
 from __future__ import annotations
 
 import collections
+import math
 import sys
 import time
 
@@ -56,6 +57,7 @@ MODES = RUN_MODES
 #: Exit status of a lockstep run stopped by the watchdog.
 WATCHDOG_EXIT_CODE = 5
 WATCHDOG_STATUS_NAME = 'ehra/plant/watchdog'
+END_STOP_STATUS_NAME = 'ehra/plant/end_stop'
 
 #: Which node publishes the step inputs of the loop, in graph order (upstream first).
 NODE_OUTPUTS = tuple((node, tuple(t.name for t in contract.published_by(node) if t.consumers))
@@ -100,6 +102,7 @@ class Plant(Node):
         self.watchdog_trips = 0
         self.complete = False
         self.io = GraphIo(self, self.rig, 'plant')
+        self.exit_report = self.exit_report_lines
         # Created before stepping so the recorder subscribes to it in time.
         self.diagnostics_pub = self.io.publisher(contract.DIAGNOSTICS)
         self.clock_pub = self.io.publishers[contract.CLOCK]
@@ -117,6 +120,7 @@ class Plant(Node):
         self.latest_faults_stamp = -1
         self.sent_wall_s = collections.OrderedDict()   # sample stamp -> perf_counter at publish
         self.command_latencies_s = []
+        self.unanswerable: dict[str, int] = {}   # topic -> inputs not answering the current sample
         self.io.subscribe(contract.VALVE_COMMAND, self.on_command)
         self.io.subscribe(contract.ACTUATOR_FAULTS, self.on_actuator_faults)
 
@@ -237,8 +241,28 @@ class Plant(Node):
             self.reference_pub.publish(messages.encode_joint_position(t, reference[0], reference[1]))
             self.waiting_since = time.monotonic()
 
+    def answers_current_sample(self, name: str, stamp: int) -> bool:
+        """An input must answer the sample the plant published last: in lockstep stamped with
+        exactly it, in realtime with it or an earlier one (a command cannot answer a sample
+        not yet sent).  Anything else (a foreign or replayed stamp) is dropped and counted, so
+        extra samples can never queue inputs for later steps."""
+        current = messages.stamp_ns(self.plant.time_s)
+        if stamp == current if self.mode == 'lockstep' else stamp <= current:
+            return True
+        self.io.count(self.unanswerable, name, f'input stamped {stamp} ns while the current sample is {current} ns: '
+                                               'dropped')
+        return False
+
     def on_command(self, raw: bytes) -> None:
         stamp, command_V = messages.decode_command(raw)
+        if not self.answers_current_sample(contract.VALVE_COMMAND, stamp):
+            return
+        if not (math.isfinite(command_V) and abs(command_V) <= self.plant.params.valve_saturation_V):
+            # A failed read-out of the command: the valve is centred for this step, as the
+            # watchdog does, never driven by a value no controller of this rig sends.
+            self.io.count(self.io.implausible, contract.VALVE_COMMAND, f'command {command_V!r} V (not finite or '
+                          f'beyond +-{self.plant.params.valve_saturation_V:g} V): 0 V applied')
+            command_V = 0.0
         sent = self.sent_wall_s.pop(stamp, None)
         if sent is not None:
             self.command_latencies_s.append(time.perf_counter() - sent)
@@ -250,8 +274,15 @@ class Plant(Node):
 
     def on_actuator_faults(self, raw: bytes) -> None:
         time_s, leakage, viscous, coulomb = self.faults_codec.decode(raw)
+        stamp = messages.stamp_ns(time_s) if math.isfinite(time_s) and abs(time_s) < 1e9 else -1
+        if not self.answers_current_sample(contract.ACTUATOR_FAULTS, stamp):
+            return
         faults = ActuatorFaults(leakage, viscous, coulomb)
-        stamp = messages.stamp_ns(time_s)
+        if not (all(map(math.isfinite, faults)) and leakage >= 0.0):
+            # A failed read-out of the fault channel: the faults of the last good message hold.
+            self.io.count(self.io.implausible, contract.ACTUATOR_FAULTS, f'actuator faults {tuple(faults)} not '
+                          'finite or negative leakage: the last good ones held')
+            faults = self.latest_faults
         if self.mode == 'lockstep':
             self.lockstep_input('faults', stamp, faults)
         elif stamp > self.latest_faults_stamp:
@@ -271,6 +302,7 @@ class Plant(Node):
                                       f't = {expected * 1e-9:.9g} s: not used')
             return
         self.last_command_sim_s = self.plant.time_s
+        self.latest_faults = inputs['faults']
         self.step(inputs['command'], inputs['faults'])
 
     def realtime_step(self) -> None:
@@ -329,8 +361,32 @@ class Plant(Node):
             'nodes_without_publishers': ','.join(gone), 'sample_time_s': repr(t),
             'applied_command_V': '0.0', 'mode': self.mode, 'silence': silence})
 
-    def publish_diagnostic(self, level, message: str, values: dict) -> None:
-        status = DiagnosticStatus(level=level, name=WATCHDOG_STATUS_NAME, message=message, hardware_id='ehra_plant',
+    def report_end_stop(self) -> None:
+        """WARN on /diagnostics when the vane runs onto an end stop, OK when it leaves it."""
+        side = self.plant.at_end_stop
+        stop_deg = math.degrees(self.plant.params.end_stop_angle_rad)
+        t = self.plant.time_s
+        if side:
+            message = f'vane on its {"+" if side > 0 else "-"}{stop_deg:.4g} deg end stop at t = {t:.6g} s'
+            self.get_logger().warning(message)
+        else:
+            message = f'vane off its end stop at t = {t:.6g} s'
+        self.publish_diagnostic(DiagnosticStatus.WARN if side else DiagnosticStatus.OK, message, {
+            'sample_time_s': repr(t), 'end_stop': str(side), 'end_stop_angle_rad': repr(self.plant.params.end_stop_angle_rad),
+            'contacts': str(self.plant.end_stop_contacts)}, name=END_STOP_STATUS_NAME)
+
+    def exit_report_lines(self) -> list[str]:
+        """GraphIo's drops, the inputs that answered no current sample, the end-stop contacts."""
+        lines = self.io.exit_report()
+        lines += [f'{name}: {count} input(s) not answering the current sample dropped'
+                  for name, count in self.unanswerable.items()]
+        if self.plant.end_stop_contacts:
+            lines.append(f'the vane ran onto an end stop {self.plant.end_stop_contacts} time(s) '
+                         f'(+-{math.degrees(self.plant.params.end_stop_angle_rad):.4g} deg)')
+        return lines
+
+    def publish_diagnostic(self, level, message: str, values: dict, name: str = WATCHDOG_STATUS_NAME) -> None:
+        status = DiagnosticStatus(level=level, name=name, message=message, hardware_id='ehra_plant',
                                   values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
         array = DiagnosticArray(status=[status])
         array.header.stamp.sec, array.header.stamp.nanosec = contract.seconds_to_stamp(self.plant.time_s)
@@ -338,7 +394,10 @@ class Plant(Node):
         self.diagnostics_pub.publish(array)
 
     def step(self, command_V: float, faults: ActuatorFaults) -> None:
+        on_stop = self.plant.at_end_stop
         self.plant.advance(command_V, faults)
+        if self.plant.at_end_stop != on_stop:
+            self.report_end_stop()
         self.publish_sample()
         if self.plant.step_index >= self.steps:
             self.complete = True

@@ -203,6 +203,16 @@ class LanePlant:
         x_views, stage_views = state_views(x), state_views(stage)
         k1_views, k2_views, k3_views, k4_views = (rate_views(k) for k in (k1, k2, k3, k4))
         pressures_x = x[2:4]
+        angle_x, velocity_x = x[0], x[1]
+        stop = p.end_stop_angle_rad
+
+        def end_stops():
+            # As core.plant: the angle put back on a stop, a velocity into it zeroed.
+            for side in (1.0, -1.0):
+                lanes = angle_x * side >= stop
+                if lanes.any():
+                    angle_x[lanes] = side * stop
+                    velocity_x[lanes & (velocity_x * side > 0.0)] = 0.0
 
         def period():
             for _ in range(substeps):
@@ -223,6 +233,8 @@ class LanePlant:
                 multiply(acc, sixth, out=acc)
                 add(x, acc, out=x)
                 maximum(pressures_x, 0.0, out=pressures_x)
+                if angle_x.max() >= stop or angle_x.min() <= -stop:
+                    end_stops()
 
         return period
 
