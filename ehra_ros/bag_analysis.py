@@ -57,6 +57,7 @@ class RecordedRun:
     contract_version: int = 1
     log_time_offsets_ns: dict[str, int] = field(default_factory=dict)  # topic -> max |log time - sample time|
     present: dict[str, np.ndarray] = field(default_factory=dict)  # scalar step signal -> steps with a message
+    foreign_publishers: dict[str, list] = field(default_factory=dict)  # loop topic -> its publishers (several)
 
     @property
     def scenario(self) -> dict:
@@ -161,6 +162,7 @@ def read_bag(path: str | Path) -> RecordedRun:
         raise BagError(str(exc)) from None
     recovered = custom.get(RECOVERED_KEY)
     version = _contract_version(custom)
+    foreign = _foreign_publishers(custom)
     run_info: dict[str, dict] = {}
     data: dict[str, _TopicData] = {}
     counts: dict[str, int] = {}
@@ -201,6 +203,10 @@ def read_bag(path: str | Path) -> RecordedRun:
                       log_time_offsets_ns=offsets)
     if recovered is not None:
         run.notes.append(f'bag was NOT closed cleanly: recovered by `ehra bag reindex` ({recovered})')
+    if foreign:
+        run.notes.append('FOREIGN publishers were on the loop topics (the bag holds their messages too; the graph\'s '
+                         'nodes drop them): ' + '; '.join(f'{t}: {", ".join(n)}' for t, n in sorted(foreign.items())))
+        run.foreign_publishers = foreign
     if data:
         period_s = _control_period_s(run_info, path) if run_info else None
         run.series, run.present, out_of_run = _step_signals(data, period_s, _step_limit(run_info, data))
@@ -247,6 +253,22 @@ def _step_limit(run_info: dict, data: dict) -> int:
     if expected is not None:
         return expected + 1   # + the sample at the run's end
     return STEPS_PER_MESSAGE_BOUND * max((len(entry.keys) for entry in data.values()), default=0) + 1
+
+
+#: metadata.yaml custom data the recorder writes when a loop topic had several publishers.
+FOREIGN_PUBLISHERS_KEY = 'ehra.foreign_publishers'
+
+
+def _foreign_publishers(custom: dict) -> dict:
+    """topic -> publisher names of the loop topics that had several (the recorder's mark)."""
+    import json
+
+    try:
+        marked = json.loads(custom.get(FOREIGN_PUBLISHERS_KEY) or '{}')
+    except (ValueError, TypeError):
+        return {}
+    return {str(t): [str(n) for n in names] for t, names in marked.items() if isinstance(names, list)} \
+        if isinstance(marked, dict) else {}
 
 
 def _contract_version(custom: dict) -> int:

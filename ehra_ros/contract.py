@@ -179,13 +179,16 @@ TOPICS: tuple[Topic, ...] = (
     Topic(CONTROLLER_STATE, 'std_msgs/msg/Float64MultiArray', 'controller', (), QOS_STEP, 'step',
           STAMP_FIRST_FIELD, _array_fields(CONTROLLER_STATE_FIELDS),
           "the controller's internal signals (x_bar_1, q_d, d_hat, f_a_hat, flag, input valid)"),
-    Topic(RUN_INFO, 'std_msgs/msg/String', '*', ('plant',), QOS_LATCHED, 'latched', STAMP_NONE,
+    Topic(RUN_INFO, 'std_msgs/msg/String', '*', GRAPH_NODES, QOS_LATCHED, 'latched', STAMP_NONE,
           (('data', 'JSON announcement: required `node` (role), `name` (label), `contract_version`; '
                     'ours add their parameters, scenario, design report'),),
-          "every node's start-up announcement (published once its publishers are matched; the join protocol)"),
+          "every node's start-up announcement (published once its publishers are matched; the join protocol); "
+          "the plant waits for them, our other nodes read the plant's (its mode)"),
     Topic(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', '*', (), QOS_EVENTS, 'event', STAMP_HEADER,
-          (('header.stamp', 'sim time of the event [s]'), ('status', 'watchdog, controller input states')),
-          'watchdog and input-validity events (plant, controller)'),
+          (('header.stamp', 'sim time of the event [s]'),
+           ('status', 'watchdog, end stops, controller input states, foreign publishers')),
+          'watchdog and end-stop events (plant), input validity (controller), a foreign publisher on a loop topic '
+          '(ERROR, any node)'),
 )
 
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}

@@ -23,7 +23,8 @@
 # Exit status: 0 run complete and bag closed; 2 invalid input (one error line, nothing
 # written; also an option without its value, or an empty --bag); 1 a node failed, died or
 # was stopped during the run (named on stderr; the others are stopped cleanly and the bag
-# is closed; a bag the recorder cannot write, the disk full say, is named with the reason);
+# is closed; a bag the recorder cannot write, the disk full say, is named with the reason;
+# in lockstep a foreign publisher on a loop topic stops the run, named on one line);
 # 130 the script got SIGINT/SIGTERM.
 set -uo pipefail
 
@@ -241,7 +242,10 @@ while alive plant; do
         # before the plant process has exited.
         if [ "$name" = recorder ] && [ "${CODES[recorder]}" = 0 ]; then RECORDER_DONE=1; continue; fi
         FAILED="$name"
-        if [ "$name" = recorder ] && [ "${CODES[recorder]}" = 6 ]; then  # the recorder's WRITE_FAILED_EXIT_CODE
+        if [ "${CODES[$name]}" = 7 ]; then  # graph_support.FOREIGN_PUBLISHER_EXIT_CODE
+            echo "run_rig.sh: node '$name' stopped the run: $(grep -m1 -o 'foreign publisher on .*' "$LOGS/$name.log");" \
+                 "stopping the others; see $LOGS/$name.log" >&2
+        elif [ "$name" = recorder ] && [ "${CODES[recorder]}" = 6 ]; then  # the recorder's WRITE_FAILED_EXIT_CODE
             echo "run_rig.sh: the recorder $(grep -m1 -o 'cannot write the bag .*' "$LOGS/recorder.log" | sed 's/; recording stopped.*//');" \
                  "stopping the others; see $LOGS/recorder.log" >&2
         else
@@ -269,6 +273,7 @@ if [ -z "$FAILED" ]; then
         FAILED=plant
         case "$PLANT_CODE" in
             5) why="its watchdog stopped the run: $(grep -m1 'watchdog:' "$LOGS/plant.log" | sed 's/^.*\]: //')" ;;
+            7) why="it stopped the run: $(grep -m1 -o 'foreign publisher on .*' "$LOGS/plant.log")" ;;
             3) why="$(grep -m1 'start-up timed out\|start-up failed' "$LOGS/plant.log" | sed 's/^.*\]: //')" ;;
             2) why="invalid configuration: $(grep -m1 'error' "$LOGS/plant.log")" ;;
             130|143) why="it was stopped by signal $((PLANT_CODE - 128)) before the run completed" ;;

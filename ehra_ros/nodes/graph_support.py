@@ -14,15 +14,31 @@ import json
 import time
 from dataclasses import dataclass, fields
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_msgs.msg import String
 
 from .. import contract, messages
 from ..cdr import CdrError
+from ..core.rig import RUN_MODES
+from ..publisher_identity import AVAILABLE as PUBLISHER_IDENTITY_AVAILABLE
+from ..publisher_identity import gid_text, make_sourced_subscription
 from ..core.config import resolve_scenario
 from ..core.parameters import ConfigError, from_mapping, parameter_infos
 from ..core.scenario import Scenario, load_scenario
-from ..ros_common import LATCHED_QOS, QOS_BY_NAME, ParameterSpec, declare_parameters
+from ..ros_common import LATCHED_QOS, LATCHED_READER_QOS, QOS_BY_NAME, ParameterSpec, declare_parameters, \
+    request_shutdown
 from ..topic_tools import import_message_class
+
+
+#: Exit status of a node that stopped a lockstep run because a foreign publisher was matched
+#: on one of its loop topics (said on one line and on /diagnostics).
+FOREIGN_PUBLISHER_EXIT_CODE = 7
+
+
+def _full_name(info) -> str:
+    """'/namespace/node' of a graph API TopicEndpointInfo."""
+    namespace = info.node_namespace.rstrip('/')
+    return f'{namespace}/{info.node_name}'
 
 
 @dataclass(frozen=True)
@@ -99,9 +115,23 @@ class GraphIo:
         self.implausible: dict[str, int] = {}   # topic -> values beyond contract.PLAUSIBLE_ABS (read as NaN)
         self.off_grid: dict[str, int] = {}      # topic -> samples stamped off the control grid (dropped)
         self.assemblers: dict[str, messages.StepAssembler] = {}
+        # Publisher identity (module docstring of ehra_ros.publisher_identity, README "Foreign
+        # publishers"): topic -> (node name, GID) of the publisher this node acts on.
+        self.expected_publishers: dict[str, tuple[str, bytes]] = {}
+        self.foreign: dict[str, int] = {}          # topic -> foreign (or unattributable) samples dropped
+        self.reported_foreign: set = set()          # (topic, gid) already on /diagnostics
+        self.mode = None if role != 'plant' else 'lockstep'   # the plant's mode (its announcement)
         for entry in contract.published_by(role):
             self.publisher(entry.name)
+        self.publisher(contract.DIAGNOSTICS)   # before stepping, so the recorder has it when an event comes
+        if role != 'plant':
+            node.create_subscription(String, contract.RUN_INFO, self._on_run_info, LATCHED_READER_QOS)
         node.exit_report = self.exit_report  # run_node prints it at exit
+
+    def _on_run_info(self, msg: String) -> None:
+        info = contract.parse_run_info(msg.data)
+        if self.mode is None and info is not None and info['node'] == 'plant' and info.get('mode') in RUN_MODES:
+            self.mode = info['mode']
 
     def publisher(self, name: str):
         if name not in self.publishers:
@@ -111,11 +141,25 @@ class GraphIo:
         return self.publishers[name]
 
     def subscribe(self, name: str, on_raw):
-        """Subscribe raw to ``name``; ``on_raw(raw)`` may raise CdrError for a malformed message."""
+        """Subscribe raw to ``name`` (a loop topic); ``on_raw(raw)`` may raise CdrError for a
+        malformed message.
+
+        Only the graph's own publisher's samples reach ``on_raw``.  While one publisher is
+        matched (the normal case) every sample is its; the first one teaches this node that
+        publisher's node name and GID (the graph API).  When a second publisher is matched
+        (checked on every sample: the subscription's matched count, ~1 us) the sample at hand
+        is dropped (it cannot be attributed), the foreign publisher is named on /diagnostics
+        (ERROR) and in the log, and then: lockstep, the node stops with
+        FOREIGN_PUBLISHER_EXIT_CODE; realtime, the topic is taken through a
+        SourcedSubscription (each sample's publisher GID) and foreign samples are dropped and
+        counted while the loop goes on."""
         entry = contract.topic(name)
         logger = self.node.get_logger()
+        msg_type = import_message_class(entry.msgtype)
+        qos = QOS_BY_NAME[entry.qos][1]
+        state = {'subscription': None, 'sourced': False}
 
-        def guarded(raw: bytes) -> None:
+        def act(raw: bytes) -> None:
             try:
                 on_raw(raw)
             except CdrError as error:
@@ -123,8 +167,84 @@ class GraphIo:
                 if count % 1000 == 1:
                     logger.error(f'{name}: malformed message dropped ({error}); {count} so far')
 
-        return self.node.create_subscription(import_message_class(entry.msgtype), name, guarded,
-                                             QOS_BY_NAME[entry.qos][1], raw=True)
+        def only_publisher(raw: bytes) -> None:
+            if state['subscription'].get_publisher_count() > 1 or not self._expects_the_only_publisher(name):
+                self.foreign[name] = self.foreign.get(name, 0) + 1
+                self._foreign_publisher(name, state)
+                return
+            act(raw)
+
+        def sourced(raw: bytes, gid: bytes) -> None:
+            expected = self.expected_publishers.get(name)
+            if expected is None or gid != expected[1]:
+                self.foreign[name] = self.foreign.get(name, 0) + 1
+                if (name, gid) not in self.reported_foreign:
+                    self._foreign_publisher(name, state)
+                return
+            act(raw)
+
+        state['subscription'] = self.node.create_subscription(msg_type, name, only_publisher, qos, raw=True)
+        state['make_sourced'] = lambda: make_sourced_subscription(self.node, msg_type, name, qos, sourced)
+        return state['subscription']
+
+    def _expects_the_only_publisher(self, name: str) -> bool:
+        """True when the topic's one publisher is the one this node learnt (learning it on the
+        first sample); False when the graph shows another or none yet."""
+        expected = self.expected_publishers.get(name)
+        if expected is not None:
+            return True   # one matched publisher, learnt before: itself (a new one would make two)
+        infos = self.node.get_publishers_info_by_topic(name)
+        if len(infos) != 1:
+            return False
+        self.expected_publishers[name] = (_full_name(infos[0]), bytes(infos[0].endpoint_gid))
+        return True
+
+    def _foreign_publisher(self, name: str, state: dict) -> None:
+        """Name the publishers that are not the learnt one on /diagnostics, then stop (lockstep)
+        or switch the topic to per-sample identity (realtime)."""
+        infos = self.node.get_publishers_info_by_topic(name)
+        expected = self.expected_publishers.get(name)
+        if expected is None:   # a second publisher before the first sample: the contract's producer, if unique
+            producer = contract.topic(name).producer
+            own = [i for i in infos if i.node_name == producer]
+            if len(own) == 1:
+                expected = self.expected_publishers[name] = (_full_name(own[0]), bytes(own[0].endpoint_gid))
+        foreign = [i for i in infos if expected is None or bytes(i.endpoint_gid) != expected[1]]
+        new = [i for i in foreign if (name, bytes(i.endpoint_gid)) not in self.reported_foreign]
+        if not new and (expected is not None or (name, None) in self.reported_foreign):
+            return
+        self.reported_foreign.update((name, bytes(i.endpoint_gid)) for i in new)
+        self.reported_foreign.add((name, None))
+        nodes = ', '.join(f'{_full_name(i)} (gid {gid_text(i.endpoint_gid)})' for i in (new or foreign)) or '?'
+        own = f'the graph\'s own is {expected[0]}' if expected else 'the graph\'s own cannot be told apart'
+        lockstep = self.mode != 'realtime'
+        message = (f'foreign publisher on {name}: {nodes}; {own}; its samples are dropped'
+                   + ('; lockstep run stopped' if lockstep else ''))
+        self.node.get_logger().error(message)
+        self.report(DiagnosticStatus.ERROR, f'ehra/{self.role}/foreign_publisher', message, {
+            'topic': name, 'foreign_nodes': ','.join(_full_name(i) for i in foreign),
+            'foreign_gids': ','.join(gid_text(i.endpoint_gid) for i in foreign),
+            'expected_node': expected[0] if expected else '', 'mode': self.mode or 'unknown'})
+        if lockstep:
+            request_shutdown(self.node, FOREIGN_PUBLISHER_EXIT_CODE)
+        elif not state['sourced'] and PUBLISHER_IDENTITY_AVAILABLE:
+            state['sourced'] = True
+
+            def switch() -> None:   # not from inside the subscription's own callback
+                timer.cancel()
+                self.node.destroy_subscription(state['subscription'])
+                state['subscription'] = state['make_sourced']()
+            timer = self.node.create_timer(0.001, switch, clock=steady_clock())
+
+    def report(self, level, status_name: str, message: str, values: dict) -> None:
+        """One DiagnosticStatus on /diagnostics, stamped with the node's latest sim time."""
+        status = DiagnosticStatus(level=level, name=status_name, message=message,
+                                  hardware_id=f'ehra_{self.role}',
+                                  values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.node.get_clock().now().to_msg()
+        array.header.frame_id = contract.FRAME_ID
+        self.publisher(contract.DIAGNOSTICS).publish(array)
 
     def count(self, counter: dict, name: str, what: str) -> None:
         """One more sample of ``name`` in ``counter`` (implausible, off_grid, ...), logged on the
@@ -172,6 +292,8 @@ class GraphIo:
         lines += [f'{name}: {count} implausible value(s) read as NaN (failed read-outs)'
                   for name, count in self.implausible.items()]
         lines += [f'{name}: {count} sample(s) stamped off the control grid dropped' for name, count in self.off_grid.items()]
+        lines += [f'{name}: {count} sample(s) of a foreign publisher (or while one was matched) dropped'
+                  for name, count in self.foreign.items()]
         for name, assembler in self.assemblers.items():
             if assembler.dropped:
                 lines.append(f'samples from {name.rsplit("/", 1)[0]}: {assembler.late} late, {assembler.given_up} '

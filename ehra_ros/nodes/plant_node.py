@@ -30,8 +30,18 @@ Watchdog (fail safe and loud):
     fault_injector: actuator faults), or, if some node's outputs have no publisher left in
     the ROS graph, that node (the root cause upstream).
 
-Exit status: 0 run complete, 3 start-up timed out, 5 watchdog (lockstep), 128 + signal
-number when SIGINT/SIGTERM stopped an unfinished run.
+Inputs (graph_support.GraphIo): only the graph's own publisher's samples are used (a
+foreign publisher on the command or fault topic: ERROR on /diagnostics; lockstep stops with
+status 7, realtime drops its samples), and only those answering the published sample
+(stamps); a command that is not finite or beyond the valve saturation is applied as 0 V.
+So the watchdog sees the controller's own stamped commands only: nothing else keeps it quiet.
+
+End stops: the vane stops inelastically at +-end_stop_angle_rad (PlantParameters); each
+contact is a WARN 'ehra/plant/end_stop' on /diagnostics (OK when it leaves the stop).
+
+Exit status: 0 run complete, 3 start-up timed out, 5 watchdog (lockstep), 7 a foreign
+publisher on an input (lockstep), 128 + signal number when SIGINT/SIGTERM stopped an
+unfinished run.
 """
 from __future__ import annotations
 
@@ -102,6 +112,7 @@ class Plant(Node):
         self.watchdog_trips = 0
         self.complete = False
         self.io = GraphIo(self, self.rig, 'plant')
+        self.io.mode = self.mode
         self.exit_report = self.exit_report_lines
         # Created before stepping so the recorder subscribes to it in time.
         self.diagnostics_pub = self.io.publisher(contract.DIAGNOSTICS)

@@ -67,6 +67,7 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ehra_ros import cdr, contract, messages
+from ehra_ros.bag_analysis import FOREIGN_PUBLISHERS_KEY
 from ehra_ros.bag_writer import BagWriter
 from ehra_ros.ros_common import ParameterSpec, declare_parameters, request_shutdown, run_node
 from ehra_ros.topic_tools import import_message_class
@@ -83,6 +84,10 @@ _INFINITE_NS = 2**63 - 1
 #: rosgraph_msgs/Clock in CDR: 4-byte encapsulation header, int32 sec, uint32 nanosec.
 _CLOCK_LITTLE_ENDIAN = struct.Struct('<iI')
 _CLOCK_BIG_ENDIAN = struct.Struct('>iI')
+#: Topics of the loop (one producer each, ehra_ros.contract) and /clock: their publishers are
+#: noted at every discovery poll; metadata.yaml custom data keys for them.
+LOOP_TOPICS = frozenset(t.name for t in contract.TOPICS if t.producer != '*')
+PUBLISHERS_KEY = 'ehra.publishers'
 #: Exit status when the bag cannot be written (disk full, I/O error): said on one line.
 WRITE_FAILED_EXIT_CODE = 6
 
@@ -217,6 +222,8 @@ class Recorder(Node):
         self._clock_received = False  # sim time 0 is a valid time: track receipt explicitly
         self._stop_clock_ns = int(round(self.params['stop_after_clock_s'] * 1e9))
         self._stop_timer = None
+        self.publishers_seen: Dict[str, set] = {}       # loop topic -> every publisher seen on it
+        self.foreign_publishers: Dict[str, list] = {}   # loop topic -> its publishers, when it had several
 
         wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.params['discovery_period_s'], self.discover_topics,
@@ -234,8 +241,11 @@ class Recorder(Node):
 
     # ----------------------------------------------------------------- discovery
     def discover_topics(self) -> None:
-        """Subscribe to every recorded topic that has a publisher and no subscription yet."""
+        """Subscribe to every recorded topic that has a publisher and no subscription yet, and
+        note every publisher seen on the loop topics (foreign ones are marked in the bag)."""
         for topic, types in self.get_topic_names_and_types():
+            if topic in LOOP_TOPICS:
+                self._note_publishers(topic)
             if topic in self._recording_subscriptions or not is_recorded_topic(topic):
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
@@ -248,6 +258,19 @@ class Recorder(Node):
                 self._subscribe(topic, msgtype, publishers)
             except Exception as error:  # noqa: BLE001 - unknown type etc.: keep recording the rest
                 self._skip_once(topic, f'cannot be recorded: {error}')
+
+    def _note_publishers(self, topic: str) -> None:
+        """Remember the publishers of a loop topic; two or more at once (the contract has one
+        producer per topic) are foreign, said once in the log and kept for metadata.yaml."""
+        names = {f'{info.node_namespace.rstrip("/")}/{info.node_name}' for info in self.get_publishers_info_by_topic(topic)
+                 if info.node_name != '_NODE_NAME_UNKNOWN_'}   # discovery has not named it yet: next poll
+        seen = self.publishers_seen.setdefault(topic, set())
+        seen |= names
+        if len(names) > 1 and topic not in self.foreign_publishers:
+            self.get_logger().warning(f'{topic} has {len(names)} publishers ({", ".join(sorted(names))}): the contract '
+                                      'has one; recording all of them, marked in the bag metadata')
+        if len(names) > 1:
+            self.foreign_publishers[topic] = sorted(set(self.foreign_publishers.get(topic, ())) | names)
 
     def _skip_once(self, topic: str, reason: str) -> None:
         if self._skipped_topics.get(topic) != reason:
@@ -493,6 +516,9 @@ class Recorder(Node):
         self._recording_subscriptions.clear()
         if self.write_error is None:
             self.writer.set_custom_data('ehra.message_counts', json.dumps(self.message_counts))
+            self.writer.set_custom_data(PUBLISHERS_KEY, json.dumps({t: sorted(n) for t, n in self.publishers_seen.items()}))
+            if self.foreign_publishers:
+                self.writer.set_custom_data(FOREIGN_PUBLISHERS_KEY, json.dumps(self.foreign_publishers))
             try:
                 self.writer.close()
             except OSError as error:
