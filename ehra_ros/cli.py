@@ -82,6 +82,11 @@ def cmd_contract(args) -> int:
     if args.schema:
         print(json.dumps(contract.ANNOUNCEMENT_SCHEMA, indent=2))
         return 0
+    if args.sros2_policy:
+        from .security_policy import policy_xml
+
+        print(policy_xml(), end='')
+        return 0
     table = contract.markdown_table()
     print(table)
     if args.update_readme:
@@ -327,6 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
     contract_parser.add_argument('--update-readme', action='store_true', help="rewrite the README's topic table")
     contract_parser.add_argument('--schema', action='store_true',
                                  help='print the JSON Schema of the announcement on /ehra/run_info (join protocol)')
+    contract_parser.add_argument('--sros2-policy', action='store_true',
+                                 help='print the SROS2 access-control policy (one enclave per node, the topics the '
+                                      'table gives it); an apt ROS 2 install can enforce it, the PyPI build cannot')
     contract_parser.set_defaults(func=cmd_contract)
     nuio = sub.add_parser('nuio', help='design the NUIO (rank test, LMIs) and compare with the paper')
     nuio.add_argument('--json', action='store_true')

@@ -127,7 +127,10 @@ ALL_NODES=("${SIM_NODES[@]}")
 start_node() {  # name, extra args...; own session so a signal reaches its whole process tree
     local name="$1"; shift
     # shellcheck disable=SC2046
-    setsid $(node_cmd "$name") "${COMMON[@]}" "$@" >"$LOGS/$name.log" 2>&1 < /dev/null &
+    local enclave=()
+    # SROS2 (apt install with a keystore, README "SROS2"): each node in its enclave /ehra/<node>.
+    [ "${ROS_SECURITY_ENABLE:-}" = true ] && enclave=(--enclave "/ehra/$name")
+    setsid $(node_cmd "$name") "${COMMON[@]}" "${enclave[@]}" "$@" >"$LOGS/$name.log" 2>&1 < /dev/null &
     PIDS[$name]=$!
 }
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-from ehra_ros import bag_tools, contract
-from ehra_ros.bag_analysis import BagError, read_bag, run_metrics
+from ehra_ros import contract
+from ehra_ros.bag_analysis import read_bag, run_metrics
 from ehra_ros.cli import main as ehra_main
 from ehra_ros.playback import BagSource, PlaybackError
 

@@ -19,55 +19,11 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(pytest.importorskip('rclpy') is None, reason='needs rclpy')
 
 
-class RogueReadings:
-    """A node of another name that answers every reference sample with a NaN vane reading of the
-    same stamp on the measured joint state (the issue's "200 NaN samples")."""
+class RogueNode:
+    """A node of another name on the rig's domain that answers every /ehra/reference sample on a
+    loop topic (``answer(stamp)`` -> raw CDR), spun in a thread of the test process."""
 
-    def __init__(self, domain_id: int):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import JointState
-
-        from ehra_ros.ros_common import QOS_BY_NAME
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node('rogue_sensor', context=self.context)
-        step_qos = QOS_BY_NAME[contract.QOS_STEP]
-        self.publisher = self.node.create_publisher(JointState, contract.MEASURED_JOINT_STATE, step_qos[0])
-        nan = float('nan')
-
-        def on_reference(raw: bytes) -> None:
-            stamp = cdr.read_stamp_ns(raw)   # (independent of the decoders under test)
-            self.publisher.publish(cdr.encode_joint_state(stamp, contract.FRAME_ID, (contract.VANE_JOINT,), (nan,),
-                                                          (nan,), (nan,)))
-        self.node.create_subscription(JointState, contract.REFERENCE, on_reference, step_qos[1], raw=True)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while not self.stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def close(self) -> None:
-        import rclpy
-
-        self.stop.set()
-        self.thread.join(5)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
-class RogueController:
-    """A node of another name on the rig's domain: for every reference sample it publishes a 10 V
-    valve command stamped with that sample (a well-formed answer, racing the controller's)."""
-
-    def __init__(self, domain_id: int, node_name: str = 'rogue', volts: float = 10.0):
+    def __init__(self, domain_id: int, node_name: str, topic: str, answer):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -79,12 +35,11 @@ class RogueController:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(node_name, context=self.context)
         step_qos = QOS_BY_NAME[contract.QOS_STEP]
-        self.publisher = self.node.create_publisher(JointState, contract.VALVE_COMMAND, step_qos[0])
+        self.publisher = self.node.create_publisher(JointState, topic, step_qos[0])
         self.sent = 0
 
         def on_reference(raw: bytes) -> None:
-            stamp = cdr.read_stamp_ns(raw)   # (independent of the decoders under test)
-            self.publisher.publish(messages.encode_command(stamp * 1e-9, volts))
+            self.publisher.publish(answer(cdr.read_stamp_ns(raw)))   # (independent of the decoders under test)
             self.sent += 1
         self.node.create_subscription(JointState, contract.REFERENCE, on_reference, step_qos[1], raw=True)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -107,6 +62,20 @@ class RogueController:
         rclpy.try_shutdown(context=self.context)
 
 
+def RogueController(domain_id: int, node_name: str = 'rogue', volts: float = 10.0) -> RogueNode:
+    """A well-formed ``volts`` valve command stamped with each sample, racing the controller's."""
+    return RogueNode(domain_id, node_name, contract.VALVE_COMMAND, lambda stamp: messages.encode_command(stamp * 1e-9,
+                                                                                                        volts))
+
+
+def RogueReadings(domain_id: int) -> RogueNode:
+    """A NaN vane reading with each sample's stamp on the measured joint state (the issue's
+    "200 NaN samples")."""
+    nan = float('nan')
+    return RogueNode(domain_id, 'rogue_sensor', contract.MEASURED_JOINT_STATE, lambda stamp: cdr.encode_joint_state(
+        stamp, contract.FRAME_ID, (contract.VANE_JOINT,), (nan,), (nan,), (nan,)))
+
+
 def _run(tmp_path: Path, domain_id: int, *args: str):
     from ehra_ros.dds_env import localhost_ros_env
 
@@ -115,6 +84,23 @@ def _run(tmp_path: Path, domain_id: int, *args: str):
                              '--bag', str(bag), *args], env=localhost_ros_env(domain_id), capture_output=True,
                             text=True, timeout=240)
     return bag, result
+
+
+def _lockstep_run_beside(make_rogue, tmp_path: Path):
+    """(bag, run_rig.sh result, its stderr lines naming a foreign publisher) of a 2 s lockstep run
+    with the rogue ``make_rogue(domain_id)`` on its domain; the run must fail (status 1)."""
+    from ehra_ros.dds_env import pick_free_domain_id
+
+    domain_id = pick_free_domain_id()
+    rogue = make_rogue(domain_id)
+    try:
+        bag, result = _run(tmp_path, domain_id, '--duration', '2')
+    finally:
+        rogue.close()
+    assert result.returncode == 1, result.stderr[-3000:]
+    lines = [line for line in result.stderr.splitlines() if 'foreign publisher on' in line]
+    assert len(lines) == 1, result.stderr
+    return bag, result, lines
 
 
 def _foreign_errors(bag: Path) -> list[tuple[str, dict]]:
@@ -135,17 +121,7 @@ def _foreign_errors(bag: Path) -> list[tuple[str, dict]]:
 
 def test_lockstep_stops_on_a_foreign_command_publisher_with_status_7_and_one_line(tmp_path):
     """Before: the rogue's 10 V answers were taken as the controller's, the vane ran off, exit 0."""
-    from ehra_ros.dds_env import pick_free_domain_id
-
-    domain_id = pick_free_domain_id()
-    rogue = RogueController(domain_id)
-    try:
-        bag, result = _run(tmp_path, domain_id, '--duration', '2')
-    finally:
-        rogue.close()
-    assert result.returncode == 1, result.stderr[-3000:]
-    lines = [line for line in result.stderr.splitlines() if 'foreign publisher on' in line]
-    assert len(lines) == 1, result.stderr
+    bag, _, lines = _lockstep_run_beside(RogueController, tmp_path)
     assert "node 'plant' failed (status 7)" in lines[0] and f'foreign publisher on {contract.VALVE_COMMAND}' in lines[0]
     assert '/rogue' in lines[0] and 'the graph\'s own is /controller' in lines[0]
     if (bag / 'metadata.yaml').exists():   # a run that stepped: the ERROR is in the bag
@@ -186,17 +162,7 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
 def test_a_foreign_reading_publisher_stops_a_lockstep_run_at_its_consumer(tmp_path):
     """The FDI and the controller take the measured readings: the first of them to see the second
     publisher stops the run (status 7, one line naming the topic and the node)."""
-    from ehra_ros.dds_env import pick_free_domain_id
-
-    domain_id = pick_free_domain_id()
-    rogue = RogueReadings(domain_id)
-    try:
-        _, result = _run(tmp_path, domain_id, '--duration', '2')
-    finally:
-        rogue.close()
-    assert result.returncode == 1, result.stderr[-3000:]
-    lines = [line for line in result.stderr.splitlines() if 'foreign publisher on' in line]
-    assert len(lines) == 1, result.stderr
+    _, _, lines = _lockstep_run_beside(RogueReadings, tmp_path)
     assert f'foreign publisher on {contract.MEASURED_JOINT_STATE}: /rogue_sensor' in lines[0]
     assert "stopped the run" in lines[0] and ("node 'fdi'" in lines[0] or "node 'controller'" in lines[0]), lines
 

@@ -1,14 +1,9 @@
 """Samples against the contract (issue 14): layout, control-grid stamps, plausible values; no
 controller output is ever non-finite; vane end stops in the plant, reported in the analysis;
-the plant takes only inputs that answer the sample it published (a graph run with a foreign
-publisher of future-stamped commands equals the in-process runner)."""
+the plant takes only inputs that answer the sample it published."""
 from __future__ import annotations
 
-import dataclasses
 import math
-import subprocess
-import threading
-import time
 import warnings
 from pathlib import Path
 
@@ -147,74 +142,34 @@ def test_the_analysis_reports_end_stop_contacts(tmp_path):
 
 
 # ------------------------------------------------------------------ the plant's lockstep inputs
-class ForeignCommands:
-    """A node on the rig's domain that publishes well-formed valve commands of 10 V stamped with
-    future samples (steps FIRST .. FIRST + COUNT), once, as soon as the plant subscribes."""
+@pytest.fixture
+def lockstep_plant(ros_domain_id):
+    """The plant node in this process (not stepping: its current sample is t = 0)."""
+    rclpy = pytest.importorskip('rclpy')
+    from ehra_ros.nodes.plant_node import Plant
 
-    FIRST, COUNT = 300, 200
-
-    def __init__(self, domain_id: int, period_s: float):
-        import rclpy
-        from rclpy.context import Context
-        from sensor_msgs.msg import JointState
-
-        from ehra_ros.ros_common import QOS_BY_NAME
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node('foreign_commands', context=self.context)
-        self.publisher = self.node.create_publisher(JointState, contract.VALVE_COMMAND,
-                                                    QOS_BY_NAME[contract.QOS_STEP][0])
-        self.raws = [messages.encode_command(k * period_s, 10.0) for k in range(self.FIRST, self.FIRST + self.COUNT)]
-        self.stop = threading.Event()
-        self.sent = 0
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self) -> None:
-        while not self.stop.is_set():
-            readers = self.node.get_subscriptions_info_by_topic(contract.VALVE_COMMAND)
-            if any(info.node_name == 'plant' for info in readers) and self.publisher.get_subscription_count() >= \
-                    len(readers):
-                break
-            time.sleep(0.01)
-        for raw in self.raws:
-            self.publisher.publish(raw)
-            self.sent += 1
-
-    def close(self) -> None:
-        import rclpy
-
-        self.stop.set()
-        self.thread.join(5)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+    rclpy.init(args=['--ros-args', '-p', 'use_sim_time:=true', '-p', 'recording:=false', '-p', 'scenario:=case1'],
+               domain_id=ros_domain_id)
+    plant = Plant()
+    yield plant
+    plant.destroy_node()
+    rclpy.try_shutdown()
 
 
-def test_future_stamped_foreign_commands_never_reach_the_lockstep_plant(tmp_path):
-    """Before: a command stamped with a later sample waited in the plant's queue and was used
-    when the plant got there (a rogue 10 V publisher: the vane ran to ~900 deg, exit 0)."""
-    pytest.importorskip('rclpy')
-    from ehra_ros.bag_analysis import read_bag
-    from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
-    from test_reliability import in_process
+def test_the_plant_queues_no_input_for_a_later_sample(lockstep_plant):
+    """Before: a well-formed command stamped with a later sample waited in the lockstep queue and
+    was used when the plant got there (a foreign publisher's 10 V commands drove the vane)."""
+    plant = lockstep_plant
+    for k in range(1, 200):
+        plant.on_command(messages.encode_command(k * 1e-3, 10.0))
+    assert plant.inputs.pending == {}
+    assert plant.unanswerable == {contract.VALVE_COMMAND: 199}
+    plant.on_command(messages.encode_command(0.0, 2.5))   # the current sample's: kept
+    assert plant.inputs.pending == {0: {'command': 2.5}}
 
-    domain_id = pick_free_domain_id()
-    duration_s = 0.6
-    foreign = ForeignCommands(domain_id, 1e-3)
-    try:
-        bag = tmp_path / 'bag'
-        result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'pidc',
-                                 '--duration', str(duration_s), '--bag', str(bag)], env=localhost_ros_env(domain_id),
-                                capture_output=True, text=True, timeout=180)
-    finally:
-        foreign.close()
-    assert foreign.sent > 0
-    assert result.returncode == 0, result.stderr[-3000:]
-    run = read_bag(bag)
-    reference = in_process('case1', 'pidc', duration_s)
-    recorded = run.series['truth'][:, 1]
-    assert len(recorded) == len(reference.trace['true_angle_rad'])
-    np.testing.assert_array_equal(recorded, reference.trace['true_angle_rad'])   # lockstep: bit for bit
-    plant_log = (tmp_path / 'bag.logs' / 'plant.log').read_text()
-    assert f'{contract.VALVE_COMMAND}: ' in plant_log and 'not answering the current sample dropped' in plant_log
+
+def test_a_bad_command_for_the_current_sample_is_0V(lockstep_plant):
+    plant = lockstep_plant
+    plant.on_command(messages.encode_command(0.0, math.nan))
+    assert plant.inputs.pending == {0: {'command': 0.0}}
+    assert plant.io.implausible == {contract.VALVE_COMMAND: 1}
