@@ -168,6 +168,7 @@ def read_bag(path: str | Path) -> RecordedRun:
     counts: dict[str, int] = {}
     skipped: dict[str, int] = {}
     offsets: dict[str, int] = {}
+    conflicting: dict[str, list] = {}   # role -> names of the announcements after its first
     try:
         with Reader(path) as reader:
             decoders = {c.id: _decoder(c.topic, c.msgtype, version) for c in reader.connections}
@@ -179,7 +180,9 @@ def read_bag(path: str | Path) -> RecordedRun:
                         info = contract.parse_run_info(cdr.decode_string(raw))
                         if info is None or run_info_problem(info):
                             raise ValueError('not a run info announcement')
-                        run_info.setdefault(info['node'], info)
+                        first = run_info.setdefault(info['node'], info)
+                        if first != info:   # a second announcement of a role: one of them is not ours
+                            conflicting.setdefault(info['node'], []).append(_announced_label(info))
                         continue
                     decode = decoders[connection.id]
                     if decode is None:
@@ -203,6 +206,10 @@ def read_bag(path: str | Path) -> RecordedRun:
                       log_time_offsets_ns=offsets)
     if recovered is not None:
         run.notes.append(f'bag was NOT closed cleanly: recovered by `ehra bag reindex` ({recovered})')
+    for role, names in sorted(conflicting.items()):
+        run.notes.append(f'FOREIGN run info: {len(names) + 1} different announcements of the {role} '
+                         f"('{_announced_label(run_info[role])}', then {', '.join(repr(n) for n in names)}): the "
+                         'analysis uses the first')
     if foreign:
         run.notes.append('FOREIGN publishers were on the loop topics (the bag holds their messages too; the graph\'s '
                          'nodes drop them): ' + '; '.join(f'{t}: {", ".join(n)}' for t, n in sorted(foreign.items())))
@@ -216,6 +223,12 @@ def read_bag(path: str | Path) -> RecordedRun:
         run.notes.insert(0, 'malformed messages skipped: ' + ', '.join(
             f'{t}: {n}' for t, n in sorted(skipped.items())))
     return run
+
+
+def _announced_label(info: dict) -> str:
+    """The label an announcement gives its node (bags before the join protocol: the controller
+    type, else the role)."""
+    return str(info.get('name') or (info.get('controller') or {}).get('controller_type') or info['node'])
 
 
 def run_info_problem(info: dict) -> str | None:

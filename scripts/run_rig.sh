@@ -20,6 +20,8 @@
 # ROS_DOMAIN_ID.  The script never starts, signals or stops an external node: it should
 # end by itself when the run ends (/clock reaches the run's duration, or the plant's /clock
 # publisher is gone), else the user stops it; the recorder waits up to 20 s for it.
+# With ROS_SECURITY_ENABLE=true (an apt install with an SROS2 keystore, README "SROS2") each
+# node runs in the enclave /ehra/<node> (`ehra contract --sros2-policy` is its policy).
 # Exit status: 0 run complete and bag closed; 2 invalid input (one error line, nothing
 # written; also an option without its value, or an empty --bag); 1 a node failed, died or
 # was stopped during the run (named on stderr; the others are stopped cleanly and the bag

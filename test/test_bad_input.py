@@ -93,8 +93,9 @@ def test_reindex_of_a_file_or_a_closed_bag_is_one_error_line(tmp_path, good_bag,
 
 
 # ------------------------------------------------------------------ malformed messages
-def _rewrite(good_bag: Path, path: Path, topic: str, mutate) -> None:
-    """``good_bag`` with the first message of ``topic`` after 0.5 s replaced by ``mutate(raw)``."""
+def _rewrite(good_bag: Path, path: Path, topic: str, mutate, extra=None) -> None:
+    """``good_bag`` with the first message of ``topic`` after 0.5 s replaced by ``mutate(raw)``
+    and, with ``extra`` = (log time, raw), one more message of ``topic`` at its end."""
     with Reader(good_bag) as reader:
         connections = list(reader.connections)
         messages = [(c, t, bytes(raw)) for c, t, raw in reader.messages()]
@@ -109,6 +110,8 @@ def _rewrite(good_bag: Path, path: Path, topic: str, mutate) -> None:
         if connection.topic == topic and not done and (stamp > 500_000_000 or topic == contract.RUN_INFO):
             raw, done = mutate(raw), True
         writer.write(ids[connection.id], stamp, raw)
+    if extra is not None:
+        writer.write(next(ids[c.id] for c in connections if c.topic == topic), *extra)
     writer.close()
 
 
@@ -221,3 +224,21 @@ def test_run_rig_refuses_an_option_without_value(args, message):
     assert result.stderr.strip().splitlines() == [f'run_rig.sh: error: {message}' +
                                                   (' (omit --bag for bags/<time>_<label>)' if 'directory' in message
                                                    and '--bag' in message else '')]
+
+
+
+def test_a_second_announcement_of_a_role_is_noted_and_the_first_one_used(tmp_path):
+    """Before: a fake /ehra/run_info made `ehra analyze` label an ABTSMC bag as flow_ftc."""
+    path = known.write_known_run(tmp_path / 'abtsmc', 'abtsmc')
+    fake = '{"node": "controller", "name": "flow_ftc", "contract_version": 2, "rig": {"control_period_s": 0.01}}'
+    bag = tmp_path / 'fake_info'
+    _rewrite(path, bag, contract.RUN_INFO, lambda raw: raw, extra=(5_000_000, _string_cdr(fake)))
+    run = read_bag(bag)
+    assert run.controller_name == 'abtsmc'
+    assert any("FOREIGN run info: 2 different announcements of the controller ('abtsmc', then 'flow_ftc')" in note
+               for note in run.notes), run.notes
+
+
+def _string_cdr(text: str) -> bytes:
+    data = text.encode()
+    return b'\x00\x01\x00\x00' + struct.pack('<I', len(data) + 1) + data + b'\x00'

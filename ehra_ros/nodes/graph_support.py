@@ -33,6 +33,10 @@ from ..topic_tools import import_message_class
 #: Exit status of a node that stopped a lockstep run because a foreign publisher was matched
 #: on one of its loop topics (said on one line and on /diagnostics).
 FOREIGN_PUBLISHER_EXIT_CODE = 7
+#: The graph API's name of an endpoint whose node discovery has not named yet, and how long a
+#: foreign publisher's report waits for its name (its samples are dropped meanwhile) [s].
+UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
+NAMING_WAIT_S = 1.0
 
 
 def _full_name(info) -> str:
@@ -203,6 +207,8 @@ class GraphIo:
         """Name the publishers that are not the learnt one on /diagnostics, then stop (lockstep)
         or switch the topic to per-sample identity (realtime)."""
         infos = self.node.get_publishers_info_by_topic(name)
+        if any(i.node_name == UNKNOWN_NODE_NAME for i in infos) and self._await_names(name, state):
+            return   # its samples are dropped meanwhile; named (or given up on) within NAMING_WAIT_S
         expected = self.expected_publishers.get(name)
         if expected is None:   # a second publisher before the first sample: the contract's producer, if unique
             producer = contract.topic(name).producer
@@ -235,6 +241,21 @@ class GraphIo:
                 self.node.destroy_subscription(state['subscription'])
                 state['subscription'] = state['make_sourced']()
             timer = self.node.create_timer(0.001, switch, clock=steady_clock())
+
+    def _await_names(self, name: str, state: dict) -> bool:
+        """True while discovery has not named every publisher of ``name`` yet (it delivers an
+        endpoint before its node's name): retried every 20 ms for up to NAMING_WAIT_S."""
+        now = time.monotonic()
+        deadline = state.setdefault('naming_deadline', now + NAMING_WAIT_S)
+        if now >= deadline:
+            return False
+        if state.get('naming_timer') is None:
+            def retry() -> None:
+                state['naming_timer'].cancel()
+                state['naming_timer'] = None
+                self._foreign_publisher(name, state)
+            state['naming_timer'] = self.node.create_timer(0.02, retry, clock=steady_clock())
+        return True
 
     def report(self, level, status_name: str, message: str, values: dict) -> None:
         """One DiagnosticStatus on /diagnostics, stamped with the node's latest sim time."""
