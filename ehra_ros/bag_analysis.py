@@ -39,6 +39,8 @@ STEP_SIGNALS = (TRUTH, MEASURED, COMMAND, ESTIMATED_ANGLE, FAULT_FLAG, FAULT_EST
                 CONTROLLER_STATE, ACTUATOR_FAULTS, SENSOR_ISOLATION)
 
 CONTRACT_VERSION_KEY = 'ehra.contract_version'
+#: A sample stamp more than this fraction of the control period off k T is no sample time.
+GRID_TOLERANCE = 0.01
 
 
 class BagError(RuntimeError):
@@ -56,6 +58,7 @@ class RecordedRun:
     contract_version: int = 1
     log_time_offsets_ns: dict[str, int] = field(default_factory=dict)  # topic -> max |log time - sample time|
     present: dict[str, np.ndarray] = field(default_factory=dict)  # scalar step signal -> steps with a message
+    foreign_publishers: dict[str, list] = field(default_factory=dict)  # loop topic -> its publishers (several)
 
     @property
     def scenario(self) -> dict:
@@ -142,26 +145,33 @@ def _decoder(topic: str, msgtype: str, version: int):
 def read_bag(path: str | Path) -> RecordedRun:
     from rosbags.rosbag2 import Reader
 
-    path = Path(path)
-    if not path.exists():
-        raise BagError(f'bag {path} does not exist')
+    from .bag_tools import RECOVERED_KEY, BagToolError, check_bag_directory, custom_data, one_line, read_metadata
+
+    try:
+        path = check_bag_directory(path)
+    except BagToolError as exc:
+        raise BagError(str(exc)) from None
     closed = (path / 'metadata.yaml').exists()
     if not closed:
-        if not path.is_dir() or not any(path.glob('*.mcap')):
+        if not any(path.glob('*.mcap')):
             raise BagError(f'{path} is not a bag (no metadata.yaml and no .mcap file)')
         raise BagError(f'bag {path} was not closed (no metadata.yaml): the recorder did not finish; '
                        f'run `ehra bag reindex {path}` to recover what was written')
-    from .bag_tools import recovery_note
-
-    recovered = recovery_note(path)
+    try:
+        custom = custom_data(read_metadata(path))
+    except BagToolError as exc:
+        raise BagError(str(exc)) from None
+    recovered = custom.get(RECOVERED_KEY)
+    version = _contract_version(custom)
+    foreign = _foreign_publishers(custom)
     run_info: dict[str, dict] = {}
     data: dict[str, _TopicData] = {}
     counts: dict[str, int] = {}
     skipped: dict[str, int] = {}
     offsets: dict[str, int] = {}
+    conflicting: dict[str, list] = {}   # role -> names of the announcements after its first
     try:
         with Reader(path) as reader:
-            version = _contract_version(path)
             decoders = {c.id: _decoder(c.topic, c.msgtype, version) for c in reader.connections}
             for connection, timestamp, raw in reader.messages():
                 topic = connection.topic
@@ -169,9 +179,11 @@ def read_bag(path: str | Path) -> RecordedRun:
                 try:
                     if topic == contract.RUN_INFO:
                         info = contract.parse_run_info(cdr.decode_string(raw))
-                        if info is None:
+                        if info is None or run_info_problem(info):
                             raise ValueError('not a run info announcement')
-                        run_info[info['node']] = info
+                        first = run_info.setdefault(info['node'], info)
+                        if first != info:   # a second announcement of a role: one of them is not ours
+                            conflicting.setdefault(info['node'], []).append(_announced_label(info))
                         continue
                     decode = decoders[connection.id]
                     if decode is None:
@@ -190,41 +202,116 @@ def read_bag(path: str | Path) -> RecordedRun:
     except BagError:
         raise
     except Exception as exc:  # noqa: BLE001 - rosbags raises several types for damaged bags
-        raise BagError(f'bag {path} cannot be read: {exc}') from exc
+        raise BagError(f'bag {path} cannot be read: {one_line(exc)}') from exc
     run = RecordedRun(path, run_info, {}, counts, closed=recovered is None, contract_version=version,
                       log_time_offsets_ns=offsets)
-    if skipped:
-        run.notes.append('malformed messages skipped: ' + ', '.join(f'{t}: {n}' for t, n in sorted(skipped.items())))
     if recovered is not None:
         run.notes.append(f'bag was NOT closed cleanly: recovered by `ehra bag reindex` ({recovered})')
+    for role, names in sorted(conflicting.items()):
+        run.notes.append(f'FOREIGN run info: {len(names) + 1} different announcements of the {role} '
+                         f"('{_announced_label(run_info[role])}', then {', '.join(repr(n) for n in names)}): the "
+                         'analysis uses the first')
+    if foreign:
+        run.notes.append('FOREIGN publishers were on the loop topics (the bag holds their messages too; the graph\'s '
+                         'nodes drop them): ' + '; '.join(f'{t}: {", ".join(n)}' for t, n in sorted(foreign.items())))
+        run.foreign_publishers = foreign
     if data:
-        run.series, run.present = _step_signals(data, _control_period_s(run_info, path) if run_info else None)
+        period_s = _control_period_s(run_info, path) if run_info else None
+        run.series, run.present, out_of_run = _step_signals(data, period_s, _step_limit(run_info, data))
+        for topic, count in out_of_run.items():
+            skipped[topic] = skipped.get(topic, 0) + count
+    if skipped:
+        run.notes.insert(0, 'malformed messages skipped: ' + ', '.join(
+            f'{t}: {n}' for t, n in sorted(skipped.items())))
     return run
 
 
-def _contract_version(path: Path) -> int:
-    """The contract a bag was recorded with (the recorder's custom data; 1 before it said)."""
-    import yaml
+def _announced_label(info: dict) -> str:
+    """The label an announcement gives its node (bags before the join protocol: the controller
+    type, else the role)."""
+    return str(info.get('name') or (info.get('controller') or {}).get('controller_type') or info['node'])
+
+
+def run_info_problem(info: dict) -> str | None:
+    """What makes a recorded announcement unusable for the analysis (its rig and the fields
+    the analysis reads have the wrong shape), or None."""
+    rig = info.get('rig')
+    if rig is not None:
+        if not isinstance(rig, dict):
+            return 'rig is not a mapping'
+        for key in ('control_period_s', 'duration_s'):
+            value = rig.get(key)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                      or not math.isfinite(value) or value <= 0):
+                return f'rig.{key} is {value!r}'
+    for key in ('scenario', 'controller', 'fdi', 'plant'):
+        if key in info and not isinstance(info[key], dict):
+            return f'{key} is not a mapping'
+    scenario = info.get('scenario') or {}
+    for name, spec in scenario.items():
+        if isinstance(spec, dict) and 'onset_s' in spec and (
+                isinstance(spec['onset_s'], bool) or not isinstance(spec['onset_s'], (int, float))):
+            return f'scenario.{name}.onset_s is {spec["onset_s"]!r}'
+    return None
+
+
+#: Recorded run info sets the steps a bag can hold; without it no step index beyond this
+#: many times the largest per-topic message count is believed (a garbage stamp must not
+#: make the analysis allocate terabytes).
+STEPS_PER_MESSAGE_BOUND = 4
+
+
+def _step_limit(run_info: dict, data: dict) -> int:
+    """One past the largest believable step index of the bag."""
+    expected = _expected_steps_of(run_info)
+    if expected is not None:
+        return expected + 1   # + the sample at the run's end
+    return STEPS_PER_MESSAGE_BOUND * max((len(entry.keys) for entry in data.values()), default=0) + 1
+
+
+#: metadata.yaml custom data the recorder writes when a loop topic had several publishers.
+FOREIGN_PUBLISHERS_KEY = 'ehra.foreign_publishers'
+
+
+def _foreign_publishers(custom: dict) -> dict:
+    """topic -> publisher names of the loop topics that had several (the recorder's mark)."""
+    import json
 
     try:
-        info = yaml.safe_load((path / 'metadata.yaml').read_text()) or {}
-        custom = (info.get('rosbag2_bagfile_information') or {}).get('custom_data') or {}
+        marked = json.loads(custom.get(FOREIGN_PUBLISHERS_KEY) or '{}')
+    except (ValueError, TypeError):
+        return {}
+    return {str(t): [str(n) for n in names] for t, names in marked.items() if isinstance(names, list)} \
+        if isinstance(marked, dict) else {}
+
+
+def _contract_version(custom: dict) -> int:
+    """The contract a bag was recorded with (the recorder's custom data; 1 before it said)."""
+    try:
         return int(custom.get(CONTRACT_VERSION_KEY, 1))
-    except (OSError, ValueError, TypeError, AttributeError, yaml.YAMLError):
+    except (ValueError, TypeError):
         return 1
 
 
-def _step_signals(data: dict[str, _TopicData], period_s: float | None) -> tuple[dict, dict]:
-    """Every step signal the bag has, as arrays indexed by the control step, and for the
-    scalar ones the steps that had a message."""
+def _step_signals(data: dict[str, _TopicData], period_s: float | None, limit: int) -> tuple[dict, dict, dict]:
+    """Every step signal the bag has, as arrays indexed by the control step, for the scalar
+    ones the steps that had a message, and per topic the messages skipped: a step outside
+    [0, ``limit``), a stamp off the control grid, a second message for a step (the first
+    one is kept)."""
     if period_s is None:
         period_s = 1.0
     period_ns = period_s * 1e9
     columns: dict[str, dict[int, tuple]] = {}
+    skipped: dict[str, int] = {}
     for topic, entry in data.items():
         by_step = {}
         for index, (key, values) in enumerate(zip(entry.keys, entry.values)):
-            by_step[index if key is None else round(key / period_ns)] = values
+            step = index if key is None else round(key / period_ns)
+            if (not 0 <= step < limit or step in by_step
+                    or (key is not None and abs(key - step * period_ns) > GRID_TOLERANCE * period_ns)):
+                skipped[topic] = skipped.get(topic, 0) + 1
+                continue
+            by_step[step] = values
         columns[topic] = by_step
     steps = 1 + max((max(c) for c in columns.values() if c), default=-1)
 
@@ -290,7 +377,7 @@ def _step_signals(data: dict[str, _TopicData], period_s: float | None) -> tuple[
                         (ACTUATOR_FAULTS, contract.ACTUATOR_FAULTS), (SENSOR_ISOLATION, contract.SENSOR_ISOLATION)):
         if topic in columns:
             series[name] = gather(topic, len(contract.LAYOUTS[topic]))
-    return series, present
+    return series, present, skipped
 
 
 def complete_steps(run: RecordedRun, signals: tuple[str, ...]) -> int:
@@ -331,6 +418,11 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
             run.notes.append(f'{name}: {gaps} step(s) without a message took the previous value')
     truth = run.series[TRUTH][:n]
     faults = run.series[TRUTH_FAULTS][:n]
+    contacts = end_stop_contacts(run, truth[:, 1])
+    if contacts is not None and contacts[0]:
+        count, steps, first_s, stop_rad = contacts
+        run.notes.append(f'the vane ran onto its end stop (+-{math.degrees(stop_rad):.4g} deg) {count} time(s), '
+                         f'first at t = {first_s:.6g} s; {steps} step(s) on a stop')
     if np.abs(truth[:, 0] - faults[:, 0]).max(initial=0.0) > 1e-9:
         raise BagError(f'bag {run.path}: truth topics are not aligned by sample time')
     onset = run.scenario.get('sensor_fault', {}).get('onset_s') if run.scenario.get('sensor_fault') else None
@@ -340,6 +432,19 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
         fault_estimate_rad=filled[FAULT_ESTIMATE], true_sensor_fault_rad=faults[:, 1],
         sample_period_s=run.control_period_s, sensor_fault_onset_s=onset,
         scenario_name=str(run.scenario.get('name', '?')), controller=run.controller_type)
+
+
+def end_stop_contacts(run: RecordedRun, true_angle_rad: np.ndarray):
+    """(contacts, steps on a stop, time of the first contact [s], stop angle [rad]) from the
+    true angle and the plant's announced end_stop_angle_rad; None when the plant announced
+    none (bags before the end stops)."""
+    stop = (run.run_info.get('plant', {}).get('plant') or {}).get('end_stop_angle_rad')
+    if isinstance(stop, bool) or not isinstance(stop, (int, float)) or not stop > 0:
+        return None
+    on_stop = np.abs(np.nan_to_num(true_angle_rad)) >= stop
+    starts = np.flatnonzero(on_stop & ~np.concatenate(([False], on_stop[:-1])))
+    first_s = float(starts[0] * run.control_period_s) if len(starts) else math.nan
+    return len(starts), int(on_stop.sum()), first_s, float(stop)
 
 
 def _hold_last(values: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, int]:
@@ -363,8 +468,12 @@ def _first_column(values: np.ndarray) -> np.ndarray:
 
 def _expected_steps(run: RecordedRun) -> int | None:
     """Steps the run was configured for (rig duration / control period), if the run info says."""
-    for info in run.run_info.values():
-        rig = info.get('rig', {})
+    return _expected_steps_of(run.run_info)
+
+
+def _expected_steps_of(run_info: dict) -> int | None:
+    for info in run_info.values():
+        rig = info.get('rig') or {}
         if rig.get('duration_s') and rig.get('control_period_s'):
             return round(float(rig['duration_s']) / float(rig['control_period_s']))
     return None

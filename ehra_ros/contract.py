@@ -187,19 +187,33 @@ TOPICS: tuple[Topic, ...] = (
           'it needs the applied valve command); faulty_sensor 0 none, 1 detected but not isolated, 2 position '
           'sensor, 3 velocity sensor (also while that channel reads NaN); fault_onset_s the onset estimate [s] '
           '(NaN: none); other controllers publish 0, NaN'),
-    Topic(RUN_INFO, 'std_msgs/msg/String', '*', ('plant',), QOS_LATCHED, 'latched', STAMP_NONE,
+    Topic(RUN_INFO, 'std_msgs/msg/String', '*', GRAPH_NODES, QOS_LATCHED, 'latched', STAMP_NONE,
           (('data', 'JSON announcement: required `node` (role), `name` (label), `contract_version`; '
                     'ours add their parameters, scenario, design report'),),
-          "every node's start-up announcement (published once its publishers are matched; the join protocol)"),
+          "every node's start-up announcement (published once its publishers are matched; the join protocol); "
+          "the plant waits for them, our other nodes read the plant's (its mode)"),
     Topic(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', '*', (), QOS_EVENTS, 'event', STAMP_HEADER,
-          (('header.stamp', 'sim time of the event [s]'), ('status', 'watchdog, controller input states')),
-          'watchdog and input-validity events (plant, controller)'),
+          (('header.stamp', 'sim time of the event [s]'),
+           ('status', 'watchdog, end stops, controller input states, foreign publishers')),
+          'watchdog and end-stop events (plant), input validity (controller), a foreign publisher on a loop topic '
+          '(ERROR, any node)'),
 )
 
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 STEP_TOPICS = tuple(t.name for t in TOPICS if t.is_step and t.name != CLOCK)
 #: Float64MultiArray topics: their field names (the layout label).
 LAYOUTS = {t.name: tuple(t.fields[1][1].split(', ')) for t in TOPICS if t.stamp == STAMP_FIRST_FIELD}
+
+
+# --- what every subscription checks: physically plausible values ------------------------
+#: |value| bound of each kind of signal on the loop topics, in the table's units.  A finite
+#: value beyond it is no reading of this rig (a reading of 1e308 rad made the ABTSMC's
+#: command NaN): its consumer handles it as a failed read-out (NaN, the NaN rules), counted.
+PLAUSIBLE_ABS = {
+    'angle_rad': 3.141592653589793,   # a vane turns less than half a revolution either way
+    'velocity_rad_s': 1.0e3,          # ~200x what the valve can drive (k_t u_max sqrt(Ps) / A = 5 rad/s)
+    'pressure_Pa': 1.0e8,             # 10x the supply pressure, either sign (a biased transducer)
+}
 
 
 def topic(name: str) -> Topic:

@@ -63,14 +63,35 @@ def encode_readings(sample: SensorSample, displacement_m3_rad: float,
             cdr.encode_fluid_pressure(stamp, frame, p2, variances_Pa2[1]))
 
 
-def decode_reading_part(part: str, raw: bytes):
-    """(stamp [ns], value) of one reading message: (angle, velocity) for the joint state,
-    the pressure [Pa] for a chamber.  CdrError when malformed."""
+def plausible(kind: str, value: float) -> float:
+    """``value``, or NaN (a failed read-out) when it is finite and beyond contract.PLAUSIBLE_ABS
+    for its kind; NaN and inf stay as they are (read-out failures already)."""
+    return math.nan if math.isfinite(value) and abs(value) > contract.PLAUSIBLE_ABS[kind] else value
+
+
+def on_control_grid(stamp: int, control_period_s: float) -> bool:
+    """True when ``stamp`` [ns] is a sample time k T (k >= 0) as the plant stamps them."""
+    return stamp >= 0 and stamp_ns(round(stamp / (control_period_s * 1e9)) * control_period_s) == stamp
+
+
+def decode_reading_part(part: str, raw: bytes, topic: str = contract.MEASURED_JOINT_STATE):
+    """(stamp [ns], value, number of implausible values) of one reading message, checked
+    against the contract (joint name, one entry each: decode_contract_message) with
+    implausible values replaced by NaN (:func:`plausible`): (angle, velocity) for the joint
+    state, the pressure [Pa] for a chamber.  CdrError when malformed."""
     if part == 'joint_state':
-        msg = cdr.decode_joint_state(raw)
-        return msg.stamp_ns, (msg.value(contract.VANE_JOINT, 'position'), msg.value(contract.VANE_JOINT, 'velocity'))
+        msg = decode_contract_message(topic, raw)
+        angle, velocity = msg.position[0], msg.velocity[0]
+        value = (plausible('angle_rad', angle), plausible('velocity_rad_s', velocity))
+        return msg.stamp_ns, value, _replaced((angle, velocity), value)
     msg = cdr.decode_fluid_pressure(raw)
-    return msg.stamp_ns, msg.fluid_pressure_Pa
+    value = plausible('pressure_Pa', msg.fluid_pressure_Pa)
+    return msg.stamp_ns, value, _replaced((msg.fluid_pressure_Pa,), (value,))
+
+
+def _replaced(before, after) -> int:
+    """How many values :func:`plausible` replaced (finite before, NaN after)."""
+    return sum(1 for b, a in zip(before, after) if math.isfinite(b) and not math.isfinite(a))
 
 
 def sample_of(time_s: float, parts: dict) -> SensorSample:
@@ -83,8 +104,10 @@ def encode_command(time_s: float, command_V: float) -> bytes:
 
 
 def decode_command(raw: bytes) -> tuple[int, float]:
-    msg = cdr.decode_joint_state(raw)
-    return msg.stamp_ns, msg.value(contract.VALVE_JOINT, 'effort')
+    """(stamp [ns], u [V]) of a valve command, checked against the contract (one entry,
+    servo_valve, effort only); CdrError otherwise."""
+    msg = decode_contract_message(contract.VALVE_COMMAND, raw)
+    return msg.stamp_ns, msg.effort[0]
 
 
 def encode_joint_position(time_s: float, position_rad: float, velocity_rad_s: float | None = None) -> bytes:
@@ -94,15 +117,63 @@ def encode_joint_position(time_s: float, position_rad: float, velocity_rad_s: fl
                                   velocity)
 
 
-def decode_joint_position(raw: bytes) -> tuple[int, float]:
-    msg = cdr.decode_joint_state(raw)
-    return msg.stamp_ns, msg.value(contract.VANE_JOINT, 'position')
+def decode_estimated_angle(raw: bytes) -> tuple[int, float, int]:
+    """(stamp [ns], x_hat_1 [rad] (NaN when implausible), number of implausible values) of a
+    /ehra/fdi/estimated_angle message, checked against the contract; CdrError otherwise."""
+    msg = decode_contract_message(contract.ESTIMATED_ANGLE, raw)
+    angle = plausible('angle_rad', msg.position[0])
+    return msg.stamp_ns, angle, _replaced(msg.position, (angle,))
 
 
-def decode_reference(raw: bytes) -> tuple[int, tuple[float, float]]:
-    """(stamp [ns], (q_d [rad], dq_d [rad/s])) of a /ehra/reference message."""
-    msg = cdr.decode_joint_state(raw)
-    return msg.stamp_ns, (msg.value(contract.VANE_JOINT, 'position'), msg.value(contract.VANE_JOINT, 'velocity'))
+def decode_reference(raw: bytes) -> tuple[int, tuple[float, float], int]:
+    """(stamp [ns], (q_d [rad], dq_d [rad/s]) (NaN when implausible), number of implausible
+    values) of a /ehra/reference message, checked against the contract; CdrError otherwise."""
+    msg = decode_contract_message(contract.REFERENCE, raw)
+    value = (plausible('angle_rad', msg.position[0]), plausible('velocity_rad_s', msg.velocity[0]))
+    return msg.stamp_ns, value, _replaced((msg.position[0], msg.velocity[0]), value)
+
+
+def joint_state_shape(topic: str) -> tuple[str, tuple[int, int, int]]:
+    """(joint name, lengths of position / velocity / effort) a JointState topic of the
+    contract carries: one entry where its fields say so, none where they say '[] (empty)'."""
+    fields = dict(contract.topic(topic).fields)
+    joint = fields['name'].strip("[]'")
+    return joint, tuple(0 if fields[f].startswith('[]') else 1 for f in ('position', 'velocity', 'effort'))
+
+
+_JOINT_STATE_SHAPES = {t.name: joint_state_shape(t.name) for t in contract.TOPICS
+                       if t.msgtype == 'sensor_msgs/msg/JointState'}
+
+
+def decode_contract_message(topic: str, raw: bytes):
+    """A message of a contract topic decoded and checked against its row of the table (the
+    joint name and the number of entries of a JointState, the layout label and size of a
+    Float64MultiArray, the byte layout of every type); CdrError when it does not match.
+    Values are not judged here (NaN read-outs are legal samples).  Topics or types without a
+    decoder (diagnostics) return None."""
+    entry = contract.topic(topic)
+    msgtype = entry.msgtype
+    if msgtype == 'sensor_msgs/msg/JointState':
+        msg = cdr.decode_joint_state(raw)
+        joint, lengths = _JOINT_STATE_SHAPES[topic]
+        got = (len(msg.position), len(msg.velocity), len(msg.effort))
+        if msg.name != (joint,) or got != lengths:
+            raise cdr.CdrError(f'joint state {list(msg.name)} with {got[0]}/{got[1]}/{got[2]} position/velocity/effort '
+                               f"entries, expected ['{joint}'] with {lengths[0]}/{lengths[1]}/{lengths[2]}")
+        return msg
+    if msgtype == 'sensor_msgs/msg/FluidPressure':
+        return cdr.decode_fluid_pressure(raw)
+    if msgtype == 'std_msgs/msg/Float64MultiArray':
+        return _LAYOUT_CODECS[topic].decode(raw)
+    if msgtype == 'std_msgs/msg/Bool':
+        return cdr.decode_bool(raw)
+    if msgtype == 'std_msgs/msg/Float64':
+        return cdr.decode_float64(raw)
+    if msgtype == 'std_msgs/msg/String':
+        return cdr.decode_string(raw)
+    if msgtype == 'rosgraph_msgs/msg/Clock':
+        return cdr.read_stamp_ns(raw)
+    return None
 
 
 class LayoutCodec:
@@ -118,6 +189,9 @@ class LayoutCodec:
         if label != self.label or len(values) != len(self.fields):
             raise cdr.CdrError(f'layout {label!r} with {len(values)} values, expected {self.label!r}')
         return values
+
+
+_LAYOUT_CODECS = {name: LayoutCodec(name) for name in contract.LAYOUTS}
 
 
 class StepAssembler:

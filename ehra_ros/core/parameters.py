@@ -11,10 +11,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, fields
-from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
 
 DEG = math.pi / 180.0  # one degree in radians
 MPA = 1.0e6            # one megapascal in pascals
@@ -89,26 +87,6 @@ def from_mapping(cls, values: Mapping[str, Any], source: str = ''):
     return obj
 
 
-def read_ros_parameter_file(path: str | Path) -> dict[str, Any]:
-    """Return the ``ros__parameters`` mapping of a ROS 2 parameter YAML file.
-
-    Accepts the wildcard (``/**``) or a node-name key; exactly one section is expected.
-    """
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f'parameter file {path} does not exist') from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'parameter file {path} is not valid YAML: {exc}') from None
-    if not isinstance(data, dict) or len(data) != 1:
-        raise ConfigError(f'parameter file {path} must hold exactly one node section')
-    (section,) = data.values()
-    if not isinstance(section, dict) or not isinstance(section.get('ros__parameters'), dict):
-        raise ConfigError(f'parameter file {path} has no ros__parameters mapping')
-    return dict(section['ros__parameters'])
-
-
 def dataclass_subset(cls, values: Mapping[str, Any], source: str = ''):
     """Build ``cls`` from the keys of ``values`` that belong to it (others ignored)."""
     names = {f.name for f in fields(cls)}
@@ -166,8 +144,16 @@ class PlantParameters:
     integration_step_s: float = info(1.0e-4, 'fixed RK4 sub-step of the plant [s]', 0.0, 1.0e-3,
                                      exclusive_minimum=True)
     initial_angle_rad: float = info(0.0, 'initial angle q(0) [rad]', -0.5, 0.5)
+    # A runaway (a foreign command, a failed controller) must hit a stop as on a real
+    # actuator, not turn the vane through 900 deg: 45 deg is beyond the paper's +-30 deg
+    # working range and inside the chambers' +-1 rad (57 deg) stroke.
+    end_stop_angle_rad: float = info(math.radians(45.0), 'vane end stops at +-this angle [rad] (inelastic: the '
+                                     'vane stops there; default 45 deg, beyond the paper\'s +-30 deg working range)',
+                                     0.0, 1.0, exclusive_minimum=True)
 
     def __post_init__(self):
         validate(self)
         if self.return_pressure_Pa >= self.supply_pressure_Pa:
             raise ConfigError('return_pressure_Pa must be below supply_pressure_Pa')
+        if abs(self.initial_angle_rad) > self.end_stop_angle_rad:
+            raise ConfigError('initial_angle_rad must lie between the end stops (+-end_stop_angle_rad)')

@@ -67,6 +67,7 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ehra_ros import cdr, contract, messages
+from ehra_ros.bag_analysis import FOREIGN_PUBLISHERS_KEY
 from ehra_ros.bag_writer import BagWriter
 from ehra_ros.ros_common import ParameterSpec, declare_parameters, request_shutdown, run_node
 from ehra_ros.topic_tools import import_message_class
@@ -83,6 +84,12 @@ _INFINITE_NS = 2**63 - 1
 #: rosgraph_msgs/Clock in CDR: 4-byte encapsulation header, int32 sec, uint32 nanosec.
 _CLOCK_LITTLE_ENDIAN = struct.Struct('<iI')
 _CLOCK_BIG_ENDIAN = struct.Struct('>iI')
+#: Topics of the loop (one producer each, ehra_ros.contract) and /clock: their publishers are
+#: noted at every discovery poll; metadata.yaml custom data keys for them.
+LOOP_TOPICS = frozenset(t.name for t in contract.TOPICS if t.producer != '*')
+PUBLISHERS_KEY = 'ehra.publishers'
+#: Exit status when the bag cannot be written (disk full, I/O error): said on one line.
+WRITE_FAILED_EXIT_CODE = 6
 
 PARAMETERS = (
     ParameterSpec('bag_path', '', 'Bag directory to create (must not exist). '
@@ -193,7 +200,12 @@ class Recorder(Node):
                                   'refusing to overwrite it (choose another bag_path)')
 
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
-        self.writer = BagWriter(self.bag_path)
+        try:
+            self.writer = BagWriter(self.bag_path)
+        except OSError as error:  # disk full, read-only: one line, exit 2 (run_node)
+            raise ValueError(f'cannot create the bag {self.bag_path}: {error.strerror or error}') from None
+        self.write_error: Optional[OSError] = None   # the first failed write (disk full): recording stopped
+        self.lost_after_write_error = 0
         self.writer.set_custom_data('ehra.run_label', self.params['run_label'])
         self.writer.set_custom_data('ehra.contract_version', str(contract.CONTRACT_VERSION))
         self._finalized = False
@@ -210,6 +222,8 @@ class Recorder(Node):
         self._clock_received = False  # sim time 0 is a valid time: track receipt explicitly
         self._stop_clock_ns = int(round(self.params['stop_after_clock_s'] * 1e9))
         self._stop_timer = None
+        self.publishers_seen: Dict[str, set] = {}       # loop topic -> every publisher seen on it
+        self.foreign_publishers: Dict[str, list] = {}   # loop topic -> its publishers, when it had several
 
         wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.params['discovery_period_s'], self.discover_topics,
@@ -227,8 +241,11 @@ class Recorder(Node):
 
     # ----------------------------------------------------------------- discovery
     def discover_topics(self) -> None:
-        """Subscribe to every recorded topic that has a publisher and no subscription yet."""
+        """Subscribe to every recorded topic that has a publisher and no subscription yet, and
+        note every publisher seen on the loop topics (foreign ones are marked in the bag)."""
         for topic, types in self.get_topic_names_and_types():
+            if topic in LOOP_TOPICS:
+                self._note_publishers(topic)
             if topic in self._recording_subscriptions or not is_recorded_topic(topic):
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
@@ -241,6 +258,19 @@ class Recorder(Node):
                 self._subscribe(topic, msgtype, publishers)
             except Exception as error:  # noqa: BLE001 - unknown type etc.: keep recording the rest
                 self._skip_once(topic, f'cannot be recorded: {error}')
+
+    def _note_publishers(self, topic: str) -> None:
+        """Remember the publishers of a loop topic; two or more at once (the contract has one
+        producer per topic) are foreign, said once in the log and kept for metadata.yaml."""
+        names = {f'{info.node_namespace.rstrip("/")}/{info.node_name}' for info in self.get_publishers_info_by_topic(topic)
+                 if info.node_name != '_NODE_NAME_UNKNOWN_'}   # discovery has not named it yet: next poll
+        seen = self.publishers_seen.setdefault(topic, set())
+        seen |= names
+        if len(names) > 1 and topic not in self.foreign_publishers:
+            self.get_logger().warning(f'{topic} has {len(names)} publishers ({", ".join(sorted(names))}): the contract '
+                                      'has one; recording all of them, marked in the bag metadata')
+        if len(names) > 1:
+            self.foreign_publishers[topic] = sorted(set(self.foreign_publishers.get(topic, ())) | names)
 
     def _skip_once(self, topic: str, reason: str) -> None:
         if self._skipped_topics.get(topic) != reason:
@@ -304,8 +334,33 @@ class Recorder(Node):
             return self._latest_clock_ns if self._clock_received else 0
         return time.time_ns()
 
-    def _make_callback(self, topic: str, msgtype: str, connection) -> Callable[[bytes], None]:
+    def _guarded_write(self):
+        """writer.write that turns a failed write (ENOSPC, EIO) into one error line and a stop
+        with WRITE_FAILED_EXIT_CODE instead of an exception in the executor; messages after it
+        are counted as lost."""
         write = self.writer.write
+
+        def guarded(connection, stamp: int, raw) -> None:
+            if self.write_error is not None:
+                self.lost_after_write_error += 1
+                return
+            try:
+                write(connection, stamp, raw)
+            except OSError as error:
+                self._on_write_error(error)
+        return guarded
+
+    def _on_write_error(self, error: OSError) -> None:
+        if self.write_error is not None:
+            return
+        self.write_error = error
+        self.get_logger().error(f'cannot write the bag {self.bag_path}: {error.strerror or error}; recording '
+                                f'stopped (what was flushed before stays readable: `ehra bag reindex '
+                                f'{self.bag_path}` once there is space)')
+        request_shutdown(self, WRITE_FAILED_EXIT_CODE)
+
+    def _make_callback(self, topic: str, msgtype: str, connection) -> Callable[[bytes], None]:
+        write = self._guarded_write()
         counts = self.message_counts
         receipt_stamp = self._timestamp_ns
         entry = contract.BY_NAME.get(topic)
@@ -349,13 +404,14 @@ class Recorder(Node):
         for followers in self._followers.values():
             for follower, pairing in followers.items():
                 while pairing.values:
-                    self.writer.write(self._connections[follower], self._timestamp_ns(), pairing.values.popleft())
+                    self._guarded_write()(self._connections[follower], self._timestamp_ns(),
+                                          pairing.values.popleft())
                     flushed += 1
                 pairing.stamps.clear()
         return flushed
 
     def _make_clock_callback(self, connection) -> Callable[[bytes], None]:
-        write = self.writer.write
+        write = self._guarded_write()
         counts = self.message_counts
 
         def on_clock(raw: bytes) -> None:
@@ -415,8 +471,11 @@ class Recorder(Node):
 
     def flush_chunk(self) -> None:
         """Close the pending MCAP chunk (if it holds messages) and flush the file."""
-        if not self._finalized:
-            self.writer.flush_chunk()
+        if not self._finalized and self.write_error is None:
+            try:
+                self.writer.flush_chunk()
+            except OSError as error:
+                self._on_write_error(error)
 
     # ------------------------------------------------------------------ shutdown
     def drain_subscriptions(self) -> int:
@@ -455,8 +514,20 @@ class Recorder(Node):
         for subscription in self._recording_subscriptions.values():
             self.destroy_subscription(subscription)
         self._recording_subscriptions.clear()
-        self.writer.set_custom_data('ehra.message_counts', json.dumps(self.message_counts))
-        self.writer.close()
+        if self.write_error is None:
+            self.writer.set_custom_data('ehra.message_counts', json.dumps(self.message_counts))
+            self.writer.set_custom_data(PUBLISHERS_KEY, json.dumps({t: sorted(n) for t, n in self.publishers_seen.items()}))
+            if self.foreign_publishers:
+                self.writer.set_custom_data(FOREIGN_PUBLISHERS_KEY, json.dumps(self.foreign_publishers))
+            try:
+                self.writer.close()
+            except OSError as error:
+                self._on_write_error(error)
+        if self.write_error is not None:
+            self.get_logger().error(f'bag {self.bag_path} NOT closed: {self.write_error.strerror or self.write_error} '
+                                    f'({self.lost_after_write_error} message(s) after the failed write were not '
+                                    f'written); free space, then `ehra bag reindex {self.bag_path}`')
+            return
         total = sum(self.message_counts.values())
         lines = '\n'.join(f'  {topic}: {count}' for topic, count in sorted(
             self.message_counts.items()))
