@@ -185,11 +185,12 @@ def _unshare_tmpfs_available() -> bool:
     return probe.returncode == 0
 
 
-@pytest.mark.skipif(not _unshare_tmpfs_available(), reason='needs unshare -rm and a tmpfs mount (user namespaces)')
+@pytest.mark.graph
+@pytest.mark.skipif(not _unshare_tmpfs_available(),
+                    reason='optional: needs unshare -rm and a tmpfs mount (user namespaces)')
 def test_disk_full_during_a_run_names_the_bag_and_the_others_stop_cleanly(tmp_path):
     """The bag (and its logs) on a 300 kB tmpfs in a private mount namespace: the recorder's
     first chunk does not fit."""
-    pytest.importorskip('rclpy')
     from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
 
     mount = tmp_path / 'small_disk'

@@ -16,7 +16,7 @@ from ehra_ros import cdr, contract, messages
 from ehra_ros.core.parameters import DEG
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.skipif(pytest.importorskip('rclpy') is None, reason='needs rclpy')
+pytestmark = [pytest.mark.ros, pytest.mark.graph]
 
 
 class RogueNode:

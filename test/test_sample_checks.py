@@ -145,7 +145,8 @@ def test_the_analysis_reports_end_stop_contacts(tmp_path):
 @pytest.fixture
 def lockstep_plant(ros_domain_id):
     """The plant node in this process (not stepping: its current sample is t = 0)."""
-    rclpy = pytest.importorskip('rclpy')
+    import rclpy
+
     from ehra_ros.nodes.plant_node import Plant
 
     rclpy.init(args=['--ros-args', '-p', 'use_sim_time:=true', '-p', 'recording:=false', '-p', 'scenario:=case1'],
@@ -156,6 +157,7 @@ def lockstep_plant(ros_domain_id):
     rclpy.try_shutdown()
 
 
+@pytest.mark.ros
 def test_the_plant_queues_no_input_for_a_later_sample(lockstep_plant):
     """Before: a well-formed command stamped with a later sample waited in the lockstep queue and
     was used when the plant got there (a foreign publisher's 10 V commands drove the vane)."""
@@ -168,6 +170,7 @@ def test_the_plant_queues_no_input_for_a_later_sample(lockstep_plant):
     assert plant.inputs.pending == {0: {'command': 2.5}}
 
 
+@pytest.mark.ros
 def test_a_bad_command_for_the_current_sample_is_0V(lockstep_plant):
     plant = lockstep_plant
     plant.on_command(messages.encode_command(0.0, math.nan))

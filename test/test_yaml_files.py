@@ -63,8 +63,8 @@ def _same(a, b) -> bool:
     return type(a) is type(b) and a == b
 
 
+@pytest.mark.ros
 def test_parameter_files_read_as_rcl_reads_them(tmp_path, ros_domain_id):
-    pytest.importorskip('rclpy')
     body = '\n    '.join(f'p{i}: {text}' for i, text in enumerate(SCALARS))
     path = _parameter_file(tmp_path / 'values.yaml', body)
     ours = read_parameter_file(path, ('controller',))
@@ -75,9 +75,9 @@ def test_parameter_files_read_as_rcl_reads_them(tmp_path, ros_domain_id):
     assert ours['p0'] == 1.5e9 and ours['p1'] == '4_5.0'   # the issue's two cases
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize('case', sorted(RCL_REFUSES))
 def test_what_rcl_refuses_the_loader_refuses(tmp_path, ros_domain_id, case):
-    pytest.importorskip('rclpy')
     import rclpy
     from rclpy.context import Context
 
