@@ -24,9 +24,9 @@ from .core.parameters import DEG
 
 CONTROLLER_LABELS = {'pid': 'PID', 'pidc': 'PIDC', 'tsmc': 'TSMC', 'abtsmc': 'ABTSMC (proposed)'}
 CONTROLLER_COLOURS = {'pid': 'tab:orange', 'pidc': 'tab:green', 'tsmc': 'tab:purple', 'abtsmc': 'tab:blue',
-                      'flow_ftc': 'tab:red', 'isolating_ftc': 'tab:blue'}
+                      'flow_ftc': 'tab:red', 'isolating_ftc': 'tab:olive'}
 #: Colours of the runs labelled by a user's node (``run_rig.sh --external``), in turn.
-EXTERNAL_COLOURS = ('tab:cyan', 'tab:olive', 'tab:brown', 'tab:pink', 'tab:gray', 'gold')
+EXTERNAL_COLOURS = ('tab:cyan', 'tab:brown', 'tab:pink', 'tab:gray', 'gold')
 ONSET_STYLES = {'sensor_fault': dict(color='0.25', linestyle='--', linewidth=1.1),
                 'disturbance': dict(color='tab:brown', linestyle='--', linewidth=1.1),
                 'leakage': dict(color='tab:pink', linestyle='-.', linewidth=1.3)}

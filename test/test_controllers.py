@@ -22,7 +22,8 @@ SATURATION = PlantParameters().valve_saturation_V
 
 @pytest.fixture(scope='module')
 def case1(paper_runs):
-    return {c: paper_runs[(1, c)] for c in CONTROLLER_TYPES}
+    # The paper table's runs, and case 1 of the controllers outside it (isolating_ftc).
+    return {c: paper_runs[(1, c)] if (1, c) in paper_runs else runner.run_case('case1', c) for c in CONTROLLER_TYPES}
 
 
 @pytest.fixture(scope='module')

@@ -314,6 +314,12 @@ def test_each_class_runs_in_process_with_finite_results(fault_class):
     # still below chi at 6 s, and faults that are not angle offsets are never flagged.
     first_flag = {'position_stuck': (4.2, 4.5), 'position_bias': (4.0, 4.0005), 'position_noise_burst': (4.0, 4.2)}
     detection = row['detection_time_s']
+    if fault_class.startswith('velocity_'):
+        # The paper's NUIO dead-reckons from the velocity sensor: a velocity fault is outside its
+        # scope (stuck: 42 deg, burst: 15 deg here; README, Fault classes), and isolating_ftc's
+        # own tests hold what tolerates it (test_isolating_ftc.py).
+        assert row['false_alarms_before_onset'] == 0
+        return
     if fault_class in first_flag:
         low, high = first_flag[fault_class]
         assert detection is not None and low <= detection <= high, detection
