@@ -13,6 +13,7 @@ import pytest
 from ehra_ros.core.config import (config_dir, controller_config_from, dataclass_defaults, load_rig_config,
                                   read_flat, section)
 from ehra_ros.core.controllers import BacksteppingParameters, ControllerConfig, FlowFtcParameters, PidParameters
+from ehra_ros.core.isolation import IsolationParameters
 from ehra_ros.core.metrics import PAPER_L2_DEG
 from ehra_ros.core.nuio_design import NuioDesignParameters
 from ehra_ros.core.observer import FdiParameters
@@ -143,8 +144,10 @@ def test_controller_yaml_matches_the_defaults():
     assert set(section(flat, 'backstepping')) == set(dataclass_defaults(BacksteppingParameters))
     assert set(section(flat, 'pid')) == set(dataclass_defaults(PidParameters))
     assert set(section(flat, 'flow_ftc')) == set(dataclass_defaults(FlowFtcParameters))
+    assert set(section(flat, 'isolation')) == set(dataclass_defaults(IsolationParameters))
+    _check_values(section(flat, 'isolation'), IsolationParameters)
     known_roots = {'controller_type', 'invalid_input_hold_s', 'computation_delay_steps', 'backstepping', 'pid',
-                   'flow_ftc', 'model'}
+                   'flow_ftc', 'isolation', 'model'}
     assert flat['invalid_input_hold_s'] == ControllerConfig().invalid_input_hold_s
     assert flat['computation_delay_steps'] == ControllerConfig().computation_delay_steps
     assert {k.split('.')[0] for k in flat} <= known_roots

@@ -203,13 +203,15 @@ def test_vectorised_equals_scalar_with_nan_read_outs(base, design):
     controllers = tuple(LANE_CONTROLLERS)
     lanes, _ = _check_equal(scenarios, base, design, controllers)
     assert np.isnan(lanes.trace['estimated_angle_rad']).sum() == 0   # the NUIO held or went on
-    # After the 20 ms hold the valve is centred, except for flow_ftc on the angle failure (it
-    # does not read the angle; the NUIO's x_hat_1 goes on).
+    # After the 20 ms hold the valve is centred, except where the controller does not read the
+    # failed channel: flow_ftc on the angle (the NUIO's x_hat_1 goes on), isolating_ftc on the
+    # angle or the velocity (it goes on from the other sensor and the flow law).
+    tolerated = {('angle', 'flow_ftc'), ('angle', 'isolating_ftc'), ('velocity', 'isolating_ftc')}
     late = (lanes.trace['time_s'][:, 0, 0] >= 0.6225) & (lanes.trace['time_s'][:, 0, 0] < 0.63)
     for s, channel in enumerate(channels):
         for c, controller in enumerate(controllers):
             commands = lanes.trace['command_V'][late, s, c]
-            if channel == 'angle' and controller == 'flow_ftc':
+            if (channel, controller) in tolerated:
                 assert np.all(commands != 0.0)
             else:
                 assert np.all(commands == 0.0), (channel, controller)

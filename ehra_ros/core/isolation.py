@@ -85,13 +85,13 @@ class IsolationParameters:
                                          exclusive_minimum=True)
     flow_gain: float = info(0.02, 'K_f: encoder correction gain of the flow-law filter per sample', 0.0, 1.0,
                             exclusive_minimum=True)
-    flow_uncertainty_fraction: float = info(0.02, 'relative uncertainty of the calibrated flow law (isolation '
+    flow_uncertainty_fraction: float = info(0.005, 'relative uncertainty of the calibrated flow law (isolation '
                                             'referee)', 0.0, 1.0)
-    flow_uncertainty_rate_deg_s: float = info(0.1, 'absolute uncertainty rate of the flow law (leakage, '
+    flow_uncertainty_rate_deg_s: float = info(0.03, 'absolute uncertainty rate of the flow law (leakage, '
                                               'compression) [deg/s]', 0.0, 100.0)
-    isolation_margin_sigmas: float = info(4.0, 'how far one sensor must be further from the referee than the '
+    isolation_margin_sigmas: float = info(3.0, 'how far one sensor must be further from the referee than the '
                                           'other to be isolated [std]', 0.0, 100.0, exclusive_minimum=True)
-    isolation_timeout_s: float = info(0.5, 'an alarm not isolated within this is dropped [s]', 0.0, 60.0,
+    isolation_timeout_s: float = info(2.0, 'an alarm not isolated within this is dropped [s]', 0.0, 60.0,
                                       exclusive_minimum=True)
     return_hold_s: float = info(1.0, 'a faulty sensor is trusted again after agreeing this long [s]', 0.0, 600.0,
                                 exclusive_minimum=True)
