@@ -83,30 +83,28 @@ def pytest_collection_modifyitems(config, items):
                                         f'{error}); run scripts/setup_venv.sh') from None
 
 
-def pytest_terminal_summary(terminalreporter, exitstatus, config):
-    skipped = terminalreporter.stats.get('skipped', [])
-    reasons = [report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
-               for report in skipped]
+def _unexpected_skips(reporter) -> list[str]:
+    """Reasons of the skips that fail the run: all of them in CI (EHRA_REQUIRE_ALL_TESTS=1),
+    else those not marked optional."""
     strict = os.environ.get('EHRA_REQUIRE_ALL_TESTS', '') not in ('', '0')
-    unexpected = [r for r in reasons if strict or not r.removeprefix('Skipped: ').startswith(OPTIONAL_SKIP_PREFIX)]
+    reasons = [report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+               for report in (reporter.stats.get('skipped', []) if reporter is not None else [])]
+    return [r for r in reasons if strict or not r.removeprefix('Skipped: ').startswith(OPTIONAL_SKIP_PREFIX)]
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
     deselected = getattr(config, '_ehra_slow_deselected', 0)
     if deselected:
         terminalreporter.write_line(f'{deselected} slow tests deselected ({SLOW_ENV}=1 runs them)')
+    unexpected = _unexpected_skips(terminalreporter)
     if unexpected:
         terminalreporter.write_line(f'FAILED: {len(unexpected)} unexpected skip(s) (a required dependency or '
                                     f'set-up is missing): {sorted(set(unexpected))}', red=True)
-        config._ehra_unexpected_skips = len(unexpected)
 
 
 def pytest_sessionfinish(session, exitstatus):
-    reporter = session.config.pluginmanager.get_plugin('terminalreporter')
-    skipped = reporter.stats.get('skipped', []) if reporter is not None else []
-    strict = os.environ.get('EHRA_REQUIRE_ALL_TESTS', '') not in ('', '0')
-    for report in skipped:
-        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
-        if strict or not reason.removeprefix('Skipped: ').startswith(OPTIONAL_SKIP_PREFIX):
-            session.exitstatus = pytest.ExitCode.TESTS_FAILED
-            return
+    if _unexpected_skips(session.config.pluginmanager.get_plugin('terminalreporter')):
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
 # --- shared runs ----------------------------------------------------------------------------------
