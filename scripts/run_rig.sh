@@ -136,14 +136,34 @@ start_node() {  # name, extra args...; own session so a signal reaches its whole
     PIDS[$name]=$!
 }
 
-alive() { [ -n "${PIDS[$1]:-}" ] && kill -0 "${PIDS[$1]}" 2>/dev/null; }
+alive() { [ -n "${PIDS[$1]:-}" ] && [ -z "${REAPED[$1]:-}" ] && kill -0 "${PIDS[$1]}" 2>/dev/null; }
 
+declare -A REAPED=()    # nodes whose exit status wait_for_exit already collected
 reap() {  # name: record the exit code of a node that ended
     local name="$1"
     [ -n "${PIDS[$1]:-}" ] || return 0
-    wait "${PIDS[$name]}" 2>/dev/null
-    CODES[$name]=$?
+    if [ -z "${REAPED[$name]:-}" ]; then
+        wait "${PIDS[$name]}" 2>/dev/null
+        CODES[$name]=$?
+    fi
     unset "PIDS[$name]"
+}
+
+# Up to 0.1 s, returning as soon as a node exits (so a dead node is named at once, not at the
+# next poll): `wait -n -p` (bash >= 5.1) collects its status, kept for reap.  Older bash polls.
+wait_for_exit() {
+    if [ "${BASH_VERSINFO[0]}${BASH_VERSINFO[1]}" -lt 51 ]; then sleep 0.1; return 0; fi
+    local timer finished="" status name
+    sleep 0.1 & timer=$!
+    wait -n -p finished "$timer" "${PIDS[@]}" 2>/dev/null
+    status=$?
+    if [ "$finished" != "$timer" ]; then
+        kill "$timer" 2>/dev/null; wait "$timer" 2>/dev/null
+        for name in "${!PIDS[@]}"; do
+            [ "${PIDS[$name]}" = "$finished" ] && { CODES[$name]=$status; REAPED[$name]=1; }
+        done
+    fi
+    return 0
 }
 
 describe_code() {  # exit code -> text (130/143: a node that stopped on SIGINT/SIGTERM by itself)
@@ -231,7 +251,7 @@ for role in "${EXTERNAL[@]}"; do
          "up to ${STARTUP_TIMEOUT:-30} s) ..." >&2
 done
 
-# --- supervise: every node is polled each 0.1 s ------------------------------------------
+# --- supervise: every node is checked when one exits, and at least every 0.1 s -------------
 FAILED="" RECORDER_DONE=0 JOINED=0
 while alive plant; do
     if [ "$JOINED" = 0 ] && [ "${#EXTERNAL[@]}" -gt 0 ] && stepped; then
@@ -259,7 +279,7 @@ while alive plant; do
         fi
         break 2
     done
-    sleep 0.1
+    wait_for_exit
 done
 
 if [ -z "$FAILED" ]; then

@@ -97,11 +97,41 @@ class Rig:
             rclpy.shutdown(context=context)
         assert reached and latest[0] >= sim_s, f'the graph reached only t = {latest[0]} s:\n{self.stderr}'
 
+    def watch_clock(self) -> list[tuple[float, float]]:
+        """Start recording (monotonic wall time, /clock sim time) pairs on a thread until
+        finish(); returns the list it appends to."""
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rosgraph_msgs.msg import Clock
+
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=self.domain_id)
+        node = rclpy.create_node('sim_time_watch', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        seen: list[tuple[float, float]] = []
+        node.create_subscription(Clock, contract.CLOCK, lambda m: seen.append(
+            (time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9)), 100)
+        self._watching = True
+
+        def spin() -> None:
+            while self._watching:
+                executor.spin_once(timeout_sec=0.02)
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.shutdown(context=context)
+        self._watcher = threading.Thread(target=spin, daemon=True)
+        self._watcher.start()
+        return seen
+
     def finish(self, timeout_s: float = 90.0) -> int:
         # Not communicate(): it would also read stderr, racing the reader thread for lines.
         self.stdout = self.process.stdout.read()
         self.process.wait(timeout=timeout_s)
         self._reader.join(timeout=5)
+        if getattr(self, '_watcher', None) is not None:
+            self._watching = False
+            self._watcher.join(timeout=5)
         return self.process.returncode
 
     @property
@@ -296,6 +326,11 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     assert [s.level for s in statuses][:2] == [2, 0], f'{statuses}\n{rig.stderr}\n{plant_log}'  # ERROR, then OK
     values = {kv.key: kv.value for kv in statuses[0].values}
     assert values['silent_node'] == 'controller' and values['mode'] == 'realtime'
+    # The README's 50 ms: it trips at the first plant step after 50 ms of sim time without a
+    # command (the check runs every control period, 2 ms here), and centres the valve.
+    silence_s = float(values['silence'].split()[0])      # '0.052 s sim time'
+    assert values['silence'].endswith('s sim time') and 0.05 < silence_s <= 0.05 + 0.002 + 1e-9, values['silence']
+    assert values['applied_command_V'] == '0.0'
     recorded = read_bag(rig.bag)
     assert recorded.counts[contract.RAW_JOINT_STATE] == 1000
     assert 'not acknowledged' not in rig.stderr + plant_log  # the trips reached the recorder in time
@@ -303,6 +338,21 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     assert set(recorded.log_time_offsets_ns) == set(contract.STEP_TOPICS)
     assert max(recorded.log_time_offsets_ns.values()) == 0, recorded.log_time_offsets_ns
     assert 'command latency over' in plant_log
+
+
+def _wait_for_exit(pid: int, timeout_s: float = 20.0) -> float:
+    """Monotonic time at which process ``pid`` (a child of the script, not ours) has exited:
+    polled every ms for it to become a zombie or vanish (the script reaps it at once)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+        except (OSError, IndexError):
+            return time.monotonic()
+        if state in ('Z', 'X'):
+            return time.monotonic()
+        time.sleep(0.001)
+    raise AssertionError(f'process {pid} did not exit within {timeout_s} s')
 
 
 @pytest.mark.graph
@@ -316,7 +366,7 @@ def test_sigkill_of_a_node_is_noticed_named_and_the_bag_closed(tmp_path, node):
     killed_at = time.monotonic()
     assert rig.finish() == 1, rig.stderr
     noticed = rig.first_line_time(f"node '{node}' died during the run (killed by signal 9 (SIGKILL))")
-    assert noticed - killed_at < 2.0
+    assert noticed - killed_at < 0.1  # the README's claim: named within 0.1 s
     recorded = read_bag(rig.bag)  # metadata written, readable
     assert recorded.counts[contract.RAW_JOINT_STATE] > 100
     assert set(recorded.run_info) == {'plant', 'fault_injector', 'fdi', 'controller'}
@@ -332,12 +382,15 @@ def test_signal_to_a_node_stops_the_run_cleanly(tmp_path, node, sig):
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
     rig.wait_stepping()
     rig.wait_sim_time(domain_id, 0.2)
-    os.kill(node_pid(domain_id, node), sig)
+    pid = node_pid(domain_id, node)
+    os.kill(pid, sig)
+    exited_at = _wait_for_exit(pid)  # the node first stops cleanly by itself; it is named once it exits
     assert rig.finish() == 1, rig.stderr
     if node == 'plant':
-        assert "node 'plant' failed (status 130)" in rig.stderr
+        noticed = rig.first_line_time("node 'plant' failed (status 130)")
     else:
-        assert f"node '{node}' died during the run (exit code 0)" in rig.stderr
+        noticed = rig.first_line_time(f"node '{node}' died during the run (exit code 0)")
+    assert noticed - exited_at < 0.1, (noticed - exited_at, rig.stderr)  # the README: named within 0.1 s
     recorded = read_bag(rig.bag)
     assert 100 < recorded.counts[contract.RAW_JOINT_STATE] < 3000
     assert_no_orphans(domain_id)
@@ -349,8 +402,10 @@ def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
 
     domain_id = pick_free_domain_id()
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
-    rig.wait_stepping(after_s=1.6)  # > chunk_flush_period_s (1 s): at least one chunk on disk
+    clock = rig.watch_clock()
+    rig.wait_stepping(after_s=2.5)  # > chunk_flush_period_s (1 s) + the bound below: chunks on disk
     os.kill(node_pid(domain_id, 'recorder'), signal.SIGKILL)
+    killed_at = time.monotonic()
     assert rig.finish() == 1, rig.stderr
     assert "node 'recorder' died during the run" in rig.stderr, rig.stderr
     assert 'ehra bag reindex' in rig.stderr
@@ -362,11 +417,19 @@ def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
     assert not recorded.closed and any('NOT closed cleanly' in note for note in recorded.notes)
     truth = recorded.series[bag_analysis.TRUTH]
     n = len(truth)
-    assert n > 100
+    assert n > 0  # how many is the wall-time bound below (independent of the load)
     # All step topics hold the steps up to the last flushed chunk (a chunk ends mid-step; a
     # sample DDS had to repair arrives up to one 100 ms heartbeat later, ~100 steps here).
     for topic in contract.STEP_TOPICS:
         assert abs(recorded.counts[topic] - n) <= 150, (topic, recorded.counts[topic], n)
+    # The README's bound: at most chunk_flush_period_s (1 s) of wall time is lost.  Every
+    # sample the graph had reached 1 s (+0.2 s for a late flush timer on a loaded machine)
+    # before the kill is in the recovered bag.
+    reached_before = [sim for wall, sim in clock if wall <= killed_at - 1.2]
+    assert reached_before, f'the clock watch saw nothing in time: {clock[:3]} ... {len(clock)}, killed at {killed_at}'
+    assert truth[-1, 0] >= reached_before[-1] - 1e-9, (truth[-1, 0], reached_before[-1])
+    print(f'recorder SIGKILL: last recovered sample t = {truth[-1, 0]:.3f} s; the clock was at '
+          f'{reached_before[-1]:.3f} s 1.2 s before the kill and at {clock[-1][1] if clock else float("nan"):.3f} s at the end')
     reference = in_process('case1', 'pid', 3.0)
     assert np.array_equal(truth[:, 1], reference.trace['true_angle_rad'][:n])
     from ehra_ros.cli import main
@@ -564,16 +627,29 @@ def _shm_files() -> set[str]:
         return set()
 
 
+#: Runs of the soak (issue 14: one run in about 50 hung in shutdown before the 5 s DDS teardown bound).
+SOAK_RUNS = int(os.environ.get('EHRA_SOAK_RUNS', '50'))
+
+
 @pytest.mark.graph
-@pytest.mark.slow  # long soak (2-4 min): EHRA_SLOW_TESTS=1
-def test_soak_ten_runs_no_orphans_no_leaked_shm_identical_results(tmp_path):
+@pytest.mark.slow  # long soak (50 runs, 6-10 min): EHRA_SLOW_TESTS=1 (EHRA_SOAK_RUNS to change the count)
+def test_soak_runs_no_hang_no_orphans_no_leaked_shm_identical_results(tmp_path):
     before = _shm_files()
     trajectories = []
-    for index in range(10):
+    for index in range(SOAK_RUNS):
         domain_id = pick_free_domain_id()
         bag = tmp_path / f'run{index}'
-        result = run_rig(bag, '--case', '1', '--controller', 'pid', '--duration', '0.5', domain_id=domain_id)
+        started = time.monotonic()
+        # A hang in shutdown shows as a time-out here (a run takes ~5-10 s) or as a node killed
+        # by the script after its 10 s SIGINT grace ("did not stop on SIGINT"), never silently.
+        result = run_rig(bag, '--case', '1', '--controller', 'pid', '--duration', '0.5', domain_id=domain_id,
+                         timeout_s=60.0)
         assert result.returncode == 0, (index, result.stderr[-2000:])
+        assert 'did not stop on SIGINT' not in result.stderr, result.stderr
+        # ... nor a node that exited by the teardown bound (ros_common.TEARDOWN_TIMEOUT_S): 0 hangs.
+        bounded = [log.name for log in Path(f'{bag}.logs').glob('*.log') if 'DDS teardown did not return' in log.read_text()]
+        assert bounded == [], (index, bounded)
+        print(f'soak run {index}: {time.monotonic() - started:.1f} s')
         assert_no_orphans(domain_id)
         recorded = read_bag(bag)
         trajectories.append((recorded.series[bag_analysis.TRUTH], recorded.series[bag_analysis.COMMAND]))

@@ -86,7 +86,8 @@ def test_velocity_stuck_repeats_the_first_window_reading_with_its_noise():
 def test_velocity_noise_burst_has_its_own_stream_and_std():
     spec = VelocityNoiseBurstSpec(onset_s=1.0, duration_s=4.0, std_deg_s=5.0, seed=11)
     out = run_injector(range(6000), velocity_noise_burst=spec)
-    offsets = np.array([velocity_offsets(out)[k] for k in range(6000)])
+    by_step = velocity_offsets(out)
+    offsets = np.array([by_step[k] for k in range(6000)])
     normals = noise_generator('velocity_noise_burst', 11).standard_normal(6000)
     assert np.all(offsets[:1000] == 0.0) and np.all(offsets[5000:] == 0.0)
     assert np.allclose(offsets[1000:5000], 5.0 * DEG * normals[1000:5000], rtol=0, atol=1e-15)
