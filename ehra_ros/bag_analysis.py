@@ -59,6 +59,19 @@ class RecordedRun:
     log_time_offsets_ns: dict[str, int] = field(default_factory=dict)  # topic -> max |log time - sample time|
     present: dict[str, np.ndarray] = field(default_factory=dict)  # scalar step signal -> steps with a message
     foreign_publishers: dict[str, list] = field(default_factory=dict)  # loop topic -> its publishers (several)
+    run_summary: dict[str, str] | None = None    # the plant's contract.RUN_SUMMARY_STATUS key/values (None: bags before it)
+
+    @property
+    def command_latency_us(self) -> dict[str, float] | None:
+        """The plant's command latency (sample published -> its command received at the plant)
+        as {'count', 'median', 'p99', 'max'} [us], from the run summary; None without one."""
+        summary = self.run_summary
+        try:
+            count = int(summary['command_latency_count'])
+            figures = {name: float(summary[f'command_latency_{name}_us']) for name in ('median', 'p99', 'max')}
+        except (TypeError, KeyError, ValueError):
+            return None
+        return dict(count=count, **figures) if count > 0 else None
 
     @property
     def scenario(self) -> dict:
@@ -170,6 +183,7 @@ def read_bag(path: str | Path) -> RecordedRun:
     skipped: dict[str, int] = {}
     offsets: dict[str, int] = {}
     conflicting: dict[str, list] = {}   # role -> names of the announcements after its first
+    run_summary = None
     try:
         with Reader(path) as reader:
             decoders = {c.id: _decoder(c.topic, c.msgtype, version) for c in reader.connections}
@@ -177,6 +191,10 @@ def read_bag(path: str | Path) -> RecordedRun:
                 topic = connection.topic
                 counts[topic] = counts.get(topic, 0) + 1
                 try:
+                    if topic == contract.DIAGNOSTICS:
+                        summary = _run_summary(raw, connection.msgtype) if run_summary is None else None
+                        run_summary = summary or run_summary
+                        continue
                     if topic == contract.RUN_INFO:
                         info = contract.parse_run_info(cdr.decode_string(raw))
                         if info is None or run_info_problem(info):
@@ -204,7 +222,7 @@ def read_bag(path: str | Path) -> RecordedRun:
     except Exception as exc:  # noqa: BLE001 - rosbags raises several types for damaged bags
         raise BagError(f'bag {path} cannot be read: {one_line(exc)}') from exc
     run = RecordedRun(path, run_info, {}, counts, closed=recovered is None, contract_version=version,
-                      log_time_offsets_ns=offsets)
+                      log_time_offsets_ns=offsets, run_summary=run_summary)
     if recovered is not None:
         run.notes.append(f'bag was NOT closed cleanly: recovered by `ehra bag reindex` ({recovered})')
     for role, names in sorted(conflicting.items()):
@@ -224,6 +242,29 @@ def read_bag(path: str | Path) -> RecordedRun:
         run.notes.insert(0, 'malformed messages skipped: ' + ', '.join(
             f'{t}: {n}' for t, n in sorted(skipped.items())))
     return run
+
+
+_TYPESTORE = None
+
+
+def _run_summary(raw: bytes, msgtype: str) -> dict[str, str] | None:
+    """The key/values of the plant's run-summary status in one /diagnostics message, else None
+    (a malformed message raises ValueError: skipped and counted as the others)."""
+    global _TYPESTORE
+    if msgtype != 'diagnostic_msgs/msg/DiagnosticArray':
+        return None
+    if _TYPESTORE is None:
+        from rosbags.typesys import Stores, get_typestore
+
+        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+    try:
+        array = _TYPESTORE.deserialize_cdr(raw, msgtype)
+    except Exception as exc:  # noqa: BLE001 - rosbags raises several types for a bad payload
+        raise ValueError(f'malformed diagnostics: {exc}') from None
+    for status in array.status:
+        if status.name == contract.RUN_SUMMARY_STATUS:
+            return {kv.key: kv.value for kv in status.values}
+    return None
 
 
 def _announced_label(info: dict) -> str:

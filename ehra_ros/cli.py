@@ -167,7 +167,8 @@ def cmd_analyze(args) -> int:
     if args.json:
         print(json.dumps([dict(m.to_dict(), bag=p, controller_name=r.controller_name, fdi_name=r.fdi_name,
                                external=[role for role in ('controller', 'fdi') if r.is_external(role)],
-                               sensor_isolation=isolation[p])
+                               sensor_isolation=isolation[p], command_latency_us=r.command_latency_us,
+                               mode=(r.run_summary or {}).get('mode'))
                           for p, r, m in runs], indent=1))
     elif rows and args.compare:
         from .bag_analysis import compare_table
@@ -181,8 +182,13 @@ def cmd_analyze(args) -> int:
             print()
             print(TABLE_NOTE)
         print()
-        for path, _, m in runs:
+        for path, run, m in runs:
             print(f'bag: {path}  (case {m.case}, {m.controller})')
+            latency = run.command_latency_us
+            if latency is not None:
+                print(f"  command latency (sample published -> command at the plant, {run.run_summary.get('mode', '?')}): "
+                      f"median {latency['median']:.0f} us, p99 {latency['p99']:.0f} us, max {latency['max']:.0f} us "
+                      f"over {latency['count']} samples")
             if isolation[path] is not None:
                 print('sensor isolation (/ehra/fdi/isolation):')
                 print(format_isolation_report(isolation[path]))

@@ -136,6 +136,11 @@ MEASURED_SENSOR_TOPICS = tuple(t.name for t in _MEASURED)
 
 CLOCK = '/clock'
 DIAGNOSTICS = '/diagnostics'
+#: /diagnostics status the plant publishes once at a run's end (level OK): the run's pace
+#: and the command latency (sample published -> its command received at the plant), as
+#: key/values `steps`, `wall_s`, `real_time_factor`, `mode`, `command_latency_count`,
+#: `command_latency_median_us`, `..._p99_us`, `..._max_us`; `ehra analyze` reports it.
+RUN_SUMMARY_STATUS = 'ehra/plant/run_summary'
 REFERENCE = f'{NAMESPACE}/reference'
 ACTUATOR_FAULTS = f'{NAMESPACE}/faults/actuator'
 TRUTH_FAULTS = f'{NAMESPACE}/truth/faults'

@@ -65,7 +65,9 @@ def test_analyze_json_has_the_sim_field_names_and_the_table_order(known_bags, ca
     assert ehra_main(['analyze', str(known_bags['abtsmc']), str(known_bags['pidc']), '--json']) == 0
     rows = json.loads(capsys.readouterr().out)
     sim_fields = {f.name for f in dataclasses.fields(RunMetrics)}
-    assert [set(r) - {'bag', 'controller_name', 'fdi_name', 'external', 'sensor_isolation'} for r in rows] == [sim_fields, sim_fields]
+    analysis_only = {'bag', 'controller_name', 'fdi_name', 'external', 'sensor_isolation', 'command_latency_us', 'mode'}
+    assert [set(r) - analysis_only for r in rows] == [sim_fields, sim_fields]
+    assert [(r['command_latency_us'], r['mode']) for r in rows] == [(None, None)] * 2  # synthetic bags: no plant summary
     assert [r['controller'] for r in rows] == ['pidc', 'abtsmc']   # case, then pid, pidc, tsmc, abtsmc
     assert rows[0]['bag'] == str(known_bags['pidc'])
     assert rows[0]['false_alarms_before_onset'] == 2

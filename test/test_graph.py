@@ -72,6 +72,11 @@ def test_graph_bag_counts_equal_the_steps(case1_graph_run):
     assert clock_every == 10 and recorded.counts[contract.CLOCK] == steps // clock_every + 1  # + the run's end
     assert set(recorded.run_info) == {'plant', 'fault_injector', 'fdi', 'controller'}
     assert recorded.scenario['name'] == 'case1'
+    # The plant's run summary is in the bag: its pace and the command latency of every sample.
+    summary = recorded.run_summary
+    assert summary is not None and summary['mode'] == 'lockstep' and int(summary['steps']) == steps
+    latency = recorded.command_latency_us
+    assert latency['count'] == steps and 0 < latency['median'] <= latency['p99'] <= latency['max']
 
 
 def test_graph_run_equals_the_in_process_runner(case1_graph_run):

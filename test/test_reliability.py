@@ -334,6 +334,11 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     recorded = read_bag(rig.bag)
     assert recorded.counts[contract.RAW_JOINT_STATE] == 1000
     assert 'not acknowledged' not in rig.stderr + plant_log  # the trips reached the recorder in time
+    # The realtime bag carries the command latency, and the script's summary (ehra analyze) prints it.
+    latency = recorded.command_latency_us
+    assert recorded.run_summary['mode'] == 'realtime' and 0 < latency['count'] <= 1000
+    assert 0 < latency['median'] <= latency['p99'] <= latency['max']
+    assert 'command latency (sample published -> command at the plant, realtime): median' in rig.stdout
     # Even around the 0.3 s stall every step message is logged at its sample time (contract 2).
     assert set(recorded.log_time_offsets_ns) == set(contract.STEP_TOPICS)
     assert max(recorded.log_time_offsets_ns.values()) == 0, recorded.log_time_offsets_ns

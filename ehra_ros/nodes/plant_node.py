@@ -422,6 +422,13 @@ class Plant(Node):
                 self.get_logger().info(
                     f'command latency over {latency.count} samples: median {latency.median_s * 1e6:.0f} us, '
                     f'p99 {latency.p99_s * 1e6:.0f} us, max {latency.max_s * 1e6:.0f} us')
+            # The same figures into the bag (the recorder is still subscribed: it waits for us to leave).
+            self.publish_diagnostic(DiagnosticStatus.OK, f'run complete: {self.steps} steps in {wall:.3f} s wall', {
+                'steps': self.steps, 'wall_s': f'{wall:.6f}', 'real_time_factor': f'{self.plant.time_s / wall:.6g}',
+                'mode': self.mode, 'command_latency_count': latency.count,
+                'command_latency_median_us': f'{latency.median_s * 1e6:.1f}',
+                'command_latency_p99_us': f'{latency.p99_s * 1e6:.1f}',
+                'command_latency_max_us': f'{latency.max_s * 1e6:.1f}'}, name=contract.RUN_SUMMARY_STATUS)
             if self.watchdog_trips:
                 self.get_logger().warning(f'watchdog tripped {self.watchdog_trips} time(s) during the run')
             self.finish(0)
