@@ -11,19 +11,26 @@ def synthetic_result():
             'ring_cpu_us_per_cycle': 600.0, 'graph_duration_s': 20.0, 'graph_control_period_s': 1e-3,
             'graph_with_recorder': dict(graph, recorded_min_step_count=20000, steps=20000),
             'graph_without_recorder': dict(graph, us_per_period=800.0, ratio_to_ring=1.78),
+            'graph_realtime_flow_ftc': {'steps': 20000, 'real_time_factor': 1.0, 'recorded_min_step_count': 20000,
+                                        'command_latency_us': {'count': 20000, 'median': 812.0, 'p99': 2400.4,
+                                                               'max': 9100.0},
+                                        'watchdog_trips': 0},
             'in_process_case_1ms_s': 0.9, 'in_process_case_0p1ms_s': 6.0, 'sim_table_s': 6.5,
             'targets': suite.TARGETS}
 
 
 def test_markdown_reports_every_figure_with_its_ratio_and_target():
     text = suite.markdown(synthetic_result())
-    assert '| graph lockstep 1 kHz, with recorder | 900 us/period, RTF 1.11 | 2.00 | RTF >= 1.5, ratio <= 1.5 |' in text
+    assert '| graph lockstep 1 kHz, with recorder | 900 us/period, RTF 1.11 | 2.00 | RTF >= 1.2, ratio <= 1.5 |' in text
     assert '| graph lockstep 1 kHz, no recorder | 800 us/period, RTF 1.11 | 1.78 | ratio <= 1.3 |' in text
     assert '20000 of 20000 steps' in text and 'recorder 85 MiB' in text
     assert '2 cores' in text
     # CPU per period, its floor on the cores, and what the RTF target allows (1 ms / 1.5 on 2 cores)
     assert '| CPU time per cycle, all 4 ring processes | 600 us |' in text
-    assert '1500 us (floor on 2 cores: 750 us); plant 400, recorder 700 | 2.50 (CPU) | <= 1333 us for the RTF |' in text
+    assert ('1500 us (floor on 2 cores: 750 us); plant 400, recorder 700 | 2.50 (CPU) | <= 1300 us (the RTF '
+            'allows 1667 us) |') in text
+    assert ('| graph realtime 1 kHz, with recorder, case 3 flow_ftc | command latency median 812 us, p99 2400 us, '
+            'max 9100 us; watchdog trips 0; step topics 20000 of 20000 in the bag |  | no trip, no loss |') in text
 
 
 def test_update_readme_replaces_only_the_marked_section(tmp_path):

@@ -29,16 +29,19 @@ from ..core.metrics import CONTROLLER_ORDER
 
 ROOT = Path(__file__).resolve().parents[2]
 RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
-TARGETS = {'graph_rtf_with_recorder': 1.5, 'ratio_with_recorder': 1.5, 'ratio_without_recorder': 1.3,
-           'in_process_case_s': 1.0, 'sim_table_s': 15.0}
+#: Issue 12's targets (lockstep 1 kHz): RTF, ratios to the bare ring, CPU of all nodes per period.
+TARGETS = {'graph_rtf_with_recorder': 1.2, 'ratio_with_recorder': 1.5, 'ratio_without_recorder': 1.3,
+           'cpu_us_per_period_with_recorder': 1300.0, 'in_process_case_s': 1.0, 'sim_table_s': 15.0}
 _STEP = re.compile(r'run complete: (\d+) steps, t = [\d.e+-]+ s in ([\d.]+) s wall \(([\d.]+) us/step')
 _RSS = re.compile(r'^\[(\w+)\] peak RSS ([\d.]+) MiB', re.M)
+_WATCHDOG_TRIPS = re.compile(r'watchdog tripped (\d+) time')
 _CPU = re.compile(r'^\[(\w+)\] peak RSS .*\(([\d.]+) s after start-up\)', re.M)
 
 
 def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 'abtsmc',
-              checkout: Path = ROOT) -> dict:
-    """One lockstep graph run through ``checkout``'s scripts/run_rig.sh; figures parsed from node logs.
+              checkout: Path = ROOT, mode: str = 'lockstep') -> dict:
+    """One graph run through ``checkout``'s scripts/run_rig.sh; figures parsed from node logs
+    (and, recorded, the bag's step counts and the plant's run summary: command latency).
 
     ``checkout``: another working tree of this repository (an A/B baseline): its run_rig.sh
     runs, and its nodes import its own ehra_ros (PYTHONPATH), with this venv's packages."""
@@ -50,8 +53,8 @@ def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 
     with tempfile.TemporaryDirectory(prefix='ehra_bench_') as tmp:
         bag = Path(tmp) / 'bag'
         command = ['bash', str(Path(checkout) / 'scripts' / 'run_rig.sh'), '--case', str(case),
-                   '--controller', controller, '--duration', str(duration_s), '--bag', str(bag)] \
-            + ([] if record else ['--no-record'])
+                   '--controller', controller, '--duration', str(duration_s), '--bag', str(bag),
+                   '--mode', mode] + ([] if record else ['--no-record'])
         started = time.perf_counter()
         result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=1800,
                                 cwd=str(checkout))
@@ -71,8 +74,11 @@ def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 
             from .. import contract
             from ..bag_analysis import read_bag
 
-            counts = read_bag(bag).counts
-            figures['recorded_min_step_count'] = min(counts.get(t, 0) for t in contract.STEP_TOPICS)
+            recorded = read_bag(bag)
+            figures['recorded_min_step_count'] = min(recorded.counts.get(t, 0) for t in contract.STEP_TOPICS)
+            figures['command_latency_us'] = recorded.command_latency_us
+        trips = _WATCHDOG_TRIPS.search(logs.get('plant', ''))
+        figures['watchdog_trips'] = int(trips.group(1)) if trips else 0
         return figures
 
 
@@ -109,7 +115,10 @@ def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, 
         if index == 0:
             ring_default.append(run_ring(cycles=ring_cycles // 2, executor='default')
                                 ['us_per_cycle_median_of_blocks'])
-    for runs in (with_rec, without_rec):
+    # The rig's own rate, in real time: 1 kHz, recorded, case 3 with flow_ftc (issue 12's target run).
+    progress('[bench] graph realtime 1 kHz with recorder, case 3 flow_ftc')
+    realtime = graph_run(True, duration_s, case=3, controller='flow_ftc', mode='realtime')
+    for runs in (with_rec, without_rec, [realtime]):
         errors = [r['error'] for r in runs if 'error' in r]
         if errors:
             raise RuntimeError(errors[0])
@@ -146,6 +155,8 @@ def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, 
         'graph_control_period_s': load_rig_config().control_period_s,  # run_rig.sh runs rig.yaml's
         'graph_with_recorder': graph_summary(with_rec),
         'graph_without_recorder': graph_summary(without_rec),
+        'graph_realtime_flow_ftc': {key: realtime[key] for key in (
+            'steps', 'real_time_factor', 'recorded_min_step_count', 'command_latency_us', 'watchdog_trips')},
         'in_process_case_1ms_s': case_1ms,
         'in_process_case_0p1ms_s': case_01ms,
         'sim_table_s': table,
@@ -155,6 +166,8 @@ def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, 
 
 def markdown(result: dict) -> str:
     m, g, n = result['machine'], result['graph_with_recorder'], result['graph_without_recorder']
+    r = result.get('graph_realtime_flow_ftc') or {}
+    rt_latency = r.get('command_latency_us') or {'median': math.nan, 'p99': math.nan, 'max': math.nan}
     ring = result['ring_us_per_cycle']
     ring_cpu = result['ring_cpu_us_per_cycle']
     t = result['targets']
@@ -168,6 +181,10 @@ def markdown(result: dict) -> str:
          f'{n["ratio_to_ring"]:.2f}', f'ratio <= {t["ratio_without_recorder"]}'),
         ('recorded messages per step topic', f'{g["recorded_min_step_count"]} of {g["steps"]} steps', '',
          'no loss'),
+        ('graph realtime 1 kHz, with recorder, case 3 flow_ftc',
+         f'command latency median {rt_latency["median"]:.0f} us, p99 {rt_latency["p99"]:.0f} us, max '
+         f'{rt_latency["max"]:.0f} us; watchdog trips {r["watchdog_trips"]}; step topics '
+         f'{r["recorded_min_step_count"]} of {r["steps"]} in the bag', '', 'no trip, no loss'),
         ('in-process 20 s case, 1 ms control', f'{result["in_process_case_1ms_s"]:.2f} s', '',
          f'<= {t["in_process_case_s"]} s'),
         ('in-process 20 s case, 0.1 ms control', f'{result["in_process_case_0p1ms_s"]:.2f} s', '', ''),
@@ -179,7 +196,8 @@ def markdown(result: dict) -> str:
         ('CPU time per period, all graph nodes, with recorder',
          f'{g["cpu_us_per_period"]:.0f} us (floor on {m["cpus"]} cores: {g["cpu_us_per_period"] / m["cpus"]:.0f} us); '
          + ', '.join(f'{k} {v:.0f}' for k, v in sorted(g['cpu_us_per_period_by_node'].items())),
-         f'{g["cpu_us_per_period"] / ring_cpu:.2f} (CPU)', f'<= {result["graph_control_period_s"] * 1e6 / t["graph_rtf_with_recorder"] * m["cpus"]:.0f} us for the RTF'),
+         f'{g["cpu_us_per_period"] / ring_cpu:.2f} (CPU)', f'<= {t["cpu_us_per_period_with_recorder"]:.0f} us (the RTF allows '
+         f'{result["graph_control_period_s"] * 1e6 / t["graph_rtf_with_recorder"] * m["cpus"]:.0f} us)'),
         ('peak RSS per node (with recorder)', ', '.join(f'{k} {v:.0f} MiB' for k, v in sorted(g['peak_rss_MiB'].items())),
          '', ''),
     ]
