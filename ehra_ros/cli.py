@@ -338,7 +338,7 @@ def cmd_readme(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    """Monte Carlo sweep: random scenarios x controllers, vectorised, sharded over processes."""
+    """Monte Carlo sweep: random scenarios x controllers, vectorised, sharded over processes or a Dask cluster."""
     from .sweep.scenarios import SweepRanges
     from .sweep.study import run_sweep, summary_table, write_plots, write_results
 
@@ -359,6 +359,13 @@ def cmd_sweep(args) -> int:
     if not 0 <= args.delay_steps <= 100:
         print('ehra sweep: error: --delay-steps must be in [0, 100]', file=sys.stderr)
         return 2
+    if args.dask_scheduler and args.workers is not None:
+        print('ehra sweep: error: --workers sizes the local pool; on a Dask cluster its worker threads count '
+              '(--shard-scenarios sizes the shards)', file=sys.stderr)
+        return 2
+    if args.dask_timeout is not None and args.dask_timeout <= 0.0:
+        print('ehra sweep: error: --dask-timeout must be > 0', file=sys.stderr)
+        return 2
     import dataclasses
 
     from .core.config import load_rig_config
@@ -366,16 +373,26 @@ def cmd_sweep(args) -> int:
     base = load_rig_config()
     base = dataclasses.replace(base, controller=dataclasses.replace(
         base.controller, computation_delay_steps=args.delay_steps))
+    options = dict(duration_s=args.duration, controllers=tuple(args.controllers), shard_scenarios=args.shard_scenarios,
+                   ranges=SweepRanges(model_mismatch_fraction=args.model_mismatch,
+                                      fault_free_probability=args.fault_free_probability,
+                                      sensor_noise_probability=args.sensor_noise_probability),
+                   base=base, progress=not args.no_progress)
     try:
-        result = run_sweep(args.scenarios, args.seed, duration_s=args.duration, controllers=tuple(args.controllers),
-                           workers=args.workers, shard_scenarios=args.shard_scenarios,
-                           ranges=SweepRanges(model_mismatch_fraction=args.model_mismatch,
-                                              fault_free_probability=args.fault_free_probability,
-                                              sensor_noise_probability=args.sensor_noise_probability),
-                           base=base,
-                           progress=not args.no_progress)
+        if args.dask_scheduler:
+            from .sweep.cluster import ClusterError, run_sweep_on_cluster
+
+            try:
+                timeout = {} if args.dask_timeout is None else {'connect_timeout_s': args.dask_timeout}
+                result = run_sweep_on_cluster(args.dask_scheduler, args.scenarios, args.seed, **timeout, **options)
+            except ClusterError as error:
+                print(f'ehra sweep: error: {error}', file=sys.stderr)
+                return 2
+        else:
+            result = run_sweep(args.scenarios, args.seed, workers=args.workers, **options)
     except KeyboardInterrupt:
-        print('\nehra sweep: interrupted (workers stopped)', file=sys.stderr)
+        stopped = 'queued shards cancelled on the cluster' if args.dask_scheduler else 'workers stopped'
+        print(f'\nehra sweep: interrupted ({stopped})', file=sys.stderr)
         return 130
     print(summary_table(result))
     if args.out:
@@ -431,6 +448,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help='scenarios per shard (default: N / workers, at most 500)')
     sweep.add_argument('--no-plots', action='store_true', help='with --out: CSV and summary only')
     sweep.add_argument('--no-progress', action='store_true', help='no progress bar on stderr')
+    sweep.add_argument('--dask-scheduler', default=None, metavar='ADDRESS',
+                       help='run the shards on the Dask cluster of this scheduler (e.g. tcp://host:8786; needs the '
+                            'dask extra, and this ehra_ros on every worker)')
+    sweep.add_argument('--dask-timeout', type=float, default=None, metavar='S',
+                       help='with --dask-scheduler: seconds to reach the scheduler, and then for a worker to join '
+                            '(default: sweep.cluster.DEFAULT_CONNECT_TIMEOUT_S, 10)')
     sweep.set_defaults(func=cmd_sweep)
     isolation = sub.add_parser('isolation', help='isolating_ftc against the targets of issue 15 (in-process)')
     isolation.add_argument('--json', action='store_true')

@@ -6,6 +6,7 @@
   sub-steps, fault injector, NUIO and the controllers, equal to the scalar runner.
 * ``study``: shards over a ``concurrent.futures`` executor, FDI and tracking metrics,
   CSV / PNG output and the summary table.
+* ``cluster``: the same shards on a Dask cluster (the optional ``dask`` extra, imported there only).
 
 Pure numerics: imports no ROS module.
 """

@@ -4,8 +4,8 @@ A shard is a ``ShardTask``: the seed, the scenario indices, the duration, the co
 the base configuration with the solved NUIO design (so a worker needs no config files, no
 cvxpy and no cache).  The worker redraws its scenarios from (seed, index) and runs them
 vectorised (``vectorised.run_lanes``).  ``run_sweep`` submits the shards to any
-``concurrent.futures.Executor``: a local ``ProcessPoolExecutor`` by default, or e.g. Dask's
-``client.get_executor()`` on a cluster (see the README, "Monte Carlo sweep").
+``concurrent.futures.Executor``: a local ``ProcessPoolExecutor`` by default, or a Dask
+cluster's (``cluster.run_sweep_on_cluster``, ``ehra sweep --dask-scheduler``).
 
 Metrics per (scenario, controller) lane, as core.metrics defines them for one run: L2 of the
 TRUE angle error [deg] over the whole run, IAE, max |e|, max |u|; detection time (first flag
@@ -155,8 +155,9 @@ def run_sweep(scenarios: int, seed: int, duration_s: float = 20.0, controllers: 
               progress_stream=None) -> SweepResult:
     """Run ``scenarios`` random scenarios of ``seed`` with every controller.
 
-    ``executor``: any concurrent.futures.Executor (e.g. Dask's ``client.get_executor()``); by
-    default a ProcessPoolExecutor with ``workers`` processes (1: in this process).
+    ``executor``: any concurrent.futures.Executor (e.g. Dask's ``client.get_executor()``, see
+    cluster.py; ``workers`` then only sizes the shards); by default a ProcessPoolExecutor with
+    ``workers`` processes (1: in this process).
     """
     base = base or load_rig_config()
     controllers = tuple(controllers or LANE_CONTROLLERS)
