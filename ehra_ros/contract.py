@@ -199,9 +199,9 @@ TOPICS: tuple[Topic, ...] = (
           "the plant waits for them, our other nodes read the plant's (its mode)"),
     Topic(DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', '*', (), QOS_EVENTS, 'event', STAMP_HEADER,
           (('header.stamp', 'sim time of the event [s]'),
-           ('status', 'watchdog, end stops, controller input states, foreign publishers')),
+           ('status', 'watchdog, end stops, controller input states, foreign publishers, the run summary')),
           'watchdog and end-stop events (plant), input validity (controller), a foreign publisher on a loop topic '
-          '(ERROR, any node)'),
+          f'(ERROR, any node), and at the run\'s end the plant\'s `{RUN_SUMMARY_STATUS}` (pace, command latency)'),
 )
 
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
