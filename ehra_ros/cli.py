@@ -31,7 +31,7 @@ L2 = sqrt(mean(e^2)) of the TRUE angle error over the whole run, as the paper de
 The paper's NUIO-based controllers follow the faulty sensor until |f_s_hat| reaches the
 5 deg threshold (~0.62 s after the 4 s onset); that window alone contributes ~0.44 deg, so
 the paper's 0.24-0.49 deg cannot be reached by them under this metric.  flow_ftc (ours,
-not in the paper) uses the NUIO angle all the time.  See README, 'Paper vs ours'."""
+not in the paper) uses the NUIO angle all the time.  See docs/paper_vs_ours.md."""
 
 
 def _run_one(job):
@@ -327,19 +327,19 @@ def cmd_readme(args) -> int:
         print(f'ehra readme: {name} ...', file=sys.stderr, flush=True)
         fresh = sections[name].render()
         if args.update:
-            readme_sections.replace_section(name, fresh)
-            print(f'rewritten: README.md section {name}')
+            document = readme_sections.replace_section(name, fresh)
+            print(f'rewritten: {document.relative_to(readme_sections.ROOT)} section {name}')
             continue
         diff = readme_sections.difference(name, fresh)
         if diff:
             stale.append(name)
             print(diff)
     if stale:
-        print(f'ehra readme: README.md differs from fresh output in {", ".join(stale)}: if the change is meant, '
-              f'run `ehra readme --update {" ".join(stale)}` and commit the README with it', file=sys.stderr)
+        print(f'ehra readme: README.md or docs/ differ from fresh output in {", ".join(stale)}: if the change is '
+              f'meant, run `ehra readme --update {" ".join(stale)}` and commit the pages with it', file=sys.stderr)
         return 1
     if not args.update:
-        print(f'README.md sections up to date: {", ".join(names)}')
+        print(f'README.md and docs/ sections up to date: {", ".join(names)}')
     return 0
 
 
@@ -468,7 +468,7 @@ def build_parser() -> argparse.ArgumentParser:
     isolation.add_argument('--figure', default=None, metavar='PNG',
                            help='write the 600 s angle-error figure of flow_ftc and isolating_ftc here')
     isolation.add_argument('--reports', action='store_true', help='every run\'s isolation report on stderr')
-    isolation.add_argument('--update-readme', action='store_true', help="rewrite the README's isolation section")
+    isolation.add_argument('--update-readme', action='store_true', help="rewrite the isolation section (docs/isolating_ftc.md)")
     isolation.set_defaults(func=cmd_isolation)
     contract_parser = sub.add_parser('contract', help="the graph's topics: type, producer, consumers, stamp, fields")
     contract_parser.add_argument('--update-readme', action='store_true', help="rewrite the README's topic table")
@@ -532,12 +532,12 @@ def build_parser() -> argparse.ArgumentParser:
     reindex.set_defaults(func=cmd_bag_reindex)
     faults = sub.add_parser('faults', help='response of the NUIO and every controller to each sensor-fault class')
     faults.add_argument('--json', action='store_true', help='JSON: the specs used and one entry per run')
-    faults.add_argument('--update-readme', action='store_true', help="rewrite README.md's fault-classes table")
+    faults.add_argument('--update-readme', action='store_true', help="rewrite the fault-classes table (docs/fault_classes.md)")
     faults.add_argument('--workers', type=int, default=None, help='processes (default: cores)')
     faults.set_defaults(func=cmd_faults)
     from .core import robustness
 
-    readme = sub.add_parser('readme', help="check or rewrite README.md's generated sections (numbers from commands)")
+    readme = sub.add_parser('readme', help="check or rewrite the generated sections of README.md and docs/ (numbers from commands)")
     readme.add_argument('names', nargs='*', metavar='SECTION', help='sections (default: the cheap ones; see --list)')
     readme.add_argument('--update', action='store_true', help='rewrite the sections from fresh runs (default: check)')
     readme.add_argument('--slow', action='store_true', help='with no SECTION: the slow sections too (minutes)')
@@ -554,7 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
     robust.add_argument('--no-noise', action='store_true', help='no sensor noise')
     robust.add_argument('--workers', type=int, default=None, help='processes (default: cores)')
     robust.add_argument('--json', action='store_true', help='JSON list of the runs')
-    robust.add_argument('--update-readme', action='store_true', help="rewrite README.md's robustness table")
+    robust.add_argument('--update-readme', action='store_true', help="rewrite the robustness table (docs/flow_ftc.md)")
     robust.set_defaults(func=cmd_robustness)
     from .bench import suite
 

@@ -1,6 +1,7 @@
 """The README's generated sections: every number a command produces is written by that command.
 
-A section is the text between ``<!-- name:start -->`` and ``<!-- name:end -->`` in README.md.
+A section is the text between ``<!-- name:start -->`` and ``<!-- name:end -->`` in README.md or
+one of the pages in docs/ (each section lives in exactly one of them; DOCUMENTS lists them).
 ``ehra readme --update [NAME ...]`` rewrites sections from fresh runs, ``ehra readme --check``
 regenerates them and reports every section whose text differs (test/test_readme.py runs the
 check: the cheap sections in the default suite, the slow ones with EHRA_SLOW_TESTS=1).
@@ -21,7 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-README = Path(__file__).resolve().parents[1] / 'README.md'
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / 'README.md'
 CASES = (1, 2, 3)
 #: The NUIO-based controllers that switch at the threshold (eq 23): the paper's three.
 THRESHOLD_SWITCHING = ('pidc', 'tsmc', 'abtsmc')
@@ -32,27 +34,47 @@ def markers(name: str) -> tuple[str, str]:
     return f'<!-- {name}:start -->', f'<!-- {name}:end -->'
 
 
-def read_section(name: str, readme: Path = README) -> str:
+def documents() -> list[Path]:
+    """The README and the docs/ pages, where generated sections live."""
+    return [README, *sorted((ROOT / 'docs').glob('*.md'))]
+
+
+def document_with(start: str, readme: Path | None = None) -> Path:
+    """``readme`` if given, else the one document holding the marker line ``start``."""
+    if readme is not None:
+        return readme
+    holders = [path for path in documents() if start in path.read_text()]
+    if len(holders) != 1:
+        raise RuntimeError(f'{start} is in {len(holders)} of README.md and docs/*.md (expected exactly one: '
+                           f'{", ".join(str(p.relative_to(ROOT)) for p in holders) or "none"})')
+    return holders[0]
+
+
+def read_section(name: str, readme: Path | None = None) -> str:
     """The body of section ``name`` (without the marker lines)."""
     start, end = markers(name)
+    readme = document_with(start, readme)
     text = readme.read_text()
     if start not in text or end not in text:
         raise RuntimeError(f'{readme} has no {start} ... {end} section')
     return text.split(start, 1)[1].split(end, 1)[0].strip('\n')
 
 
-def replace_between(body: str, start: str, end: str, readme: Path = README) -> None:
-    """Rewrite the part of ``readme`` between the marker lines ``start`` and ``end`` with ``body``."""
+def replace_between(body: str, start: str, end: str, readme: Path | None = None) -> Path:
+    """Rewrite the part of ``readme`` (default: the document holding ``start``) between the
+    marker lines ``start`` and ``end`` with ``body``; returns the document."""
+    readme = document_with(start, readme)
     text = readme.read_text()
     if start not in text or end not in text:
         raise RuntimeError(f'{readme} has no {start} ... {end} section')
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
     readme.write_text(f'{head}{start}\n{body.strip(chr(10))}\n{end}{tail}')
+    return readme
 
 
-def replace_section(name: str, body: str, readme: Path = README) -> None:
-    replace_between(body, *markers(name), readme)
+def replace_section(name: str, body: str, readme: Path | None = None) -> Path:
+    return replace_between(body, *markers(name), readme)
 
 
 # --- the paper table ------------------------------------------------------------------------------
@@ -277,10 +299,12 @@ SECTIONS = {s.name: s for s in (
 )}
 
 
-def difference(name: str, fresh: str, readme: Path = README) -> str:
-    """'' when the README's section ``name`` equals ``fresh``, else a unified diff."""
-    current = read_section(name, readme)
+def difference(name: str, fresh: str, readme: Path | None = None) -> str:
+    """'' when the section ``name`` (in the README or its docs page) equals ``fresh``, else a unified diff."""
+    document = document_with(markers(name)[0], readme)
+    current = read_section(name, document)
     if current == fresh.strip('\n'):
         return ''
+    where = document.relative_to(ROOT) if document.is_relative_to(ROOT) else document
     return '\n'.join(difflib.unified_diff(current.split('\n'), fresh.strip('\n').split('\n'),
-                                          f'README.md ({name})', f'fresh ({name})', lineterm=''))
+                                          f'{where} ({name})', f'fresh ({name})', lineterm=''))

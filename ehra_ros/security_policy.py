@@ -8,7 +8,7 @@ and its parameter services, which the policy allows too.
 
 Enforcing it needs a Fast DDS built with its security plugins (an apt ROS 2 Jazzy install):
 the PyPI wheels our machines use have none (``Enforce`` fails with "doesn't have the security
-libraries"), so there this file is documentation, not protection (README, "SROS2").
+libraries"), so there this file is documentation, not protection (docs/guarantees.md, "SROS2").
 """
 from __future__ import annotations
 

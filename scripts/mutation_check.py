@@ -52,11 +52,14 @@ MUTATIONS = (
              (('ehra_ros/core/observer.py', 'threshold_deg: float = info(5.0,', 'threshold_deg: float = info(4.9,'),
               ('config/fdi.yaml', 'threshold_deg: 5.0 ', 'threshold_deg: 4.9 ')),
              (PAPER_TABLE,)),
-    Mutation('numerics-laminar', 'valve laminar transition 0.1 -> 0.05 MPa (default and plant.yaml)',
+    # Widened, not narrowed: a narrower laminar region raises the stiffness bound above the
+    # 0.1 ms RK4 step, which the config check refuses before any number is computed.
+    Mutation('numerics-laminar', 'valve laminar transition 0.1 -> 0.2 MPa (default and plant.yaml)',
              (('ehra_ros/core/parameters.py', 'valve_laminar_pressure_Pa: float = info(1.0e5,',
-               'valve_laminar_pressure_Pa: float = info(0.5e5,'),
-              ('config/plant.yaml', 'valve_laminar_pressure_Pa: 1.0e+5', 'valve_laminar_pressure_Pa: 5.0e+4')),
-             (PAPER_TABLE,)),
+               'valve_laminar_pressure_Pa: float = info(2.0e5,'),
+              ('config/plant.yaml', 'valve_laminar_pressure_Pa: 1.0e+5', 'valve_laminar_pressure_Pa: 2.0e+5')),
+             # The paper table does not move at its printed digits (operating drops are MPa): the law's pin does.
+             (PAPER_TABLE, 'test/test_plant.py::test_valve_flow_is_laminar_below_the_documented_0_1_MPa_drop')),
 )
 
 
@@ -97,7 +100,7 @@ def main(argv=None) -> int:
             apply(copy, mutation)
             env = dict(os.environ, PYTHONPATH=str(copy), EHRA_CACHE_DIR=str(copy / '.cache'))
             started = time.monotonic()
-            done = subprocess.run([sys.executable, '-m', 'pytest', '-q', '-x', '-p', 'no:cacheprovider',
+            done = subprocess.run([sys.executable, '-m', 'pytest', '-q', '-x', '-rfE', '-p', 'no:cacheprovider',
                                    *mutation.tests], cwd=copy, env=env, capture_output=True, text=True)
             took = time.monotonic() - started
         caught = done.returncode == 1
@@ -105,7 +108,7 @@ def main(argv=None) -> int:
             print(f'{mutation.name}: pytest could not run (exit {done.returncode}):\n{done.stdout[-1500:]}')
             survived.append(mutation.name)
             continue
-        failed = [line for line in done.stdout.splitlines() if line.startswith('FAILED')]
+        failed = [line for line in done.stdout.splitlines() if line.startswith(('FAILED', 'ERROR'))]
         print(f'{mutation.name:20s} {"caught" if caught else "SURVIVED":8s} {took:5.0f} s  {mutation.what}'
               + (f'\n{"":30s}{failed[0][:150]}' if failed else ''), flush=True)
         if not caught:

@@ -59,7 +59,9 @@ def test_subscriber_counts_come_from_the_consumers():
 def test_readme_topic_table_is_the_contract_table():
     readme = (ROOT / 'README.md').read_text()
     assert contract.markdown_table() in readme, 'README topic table differs: run `ehra contract --update-readme`'
-    assert contract.schema_markdown() in readme, 'README announcement schema differs: run `ehra contract --update-readme`'
+    join_protocol = (ROOT / 'docs' / 'join_protocol.md').read_text()
+    assert contract.schema_markdown() in join_protocol, ('docs/join_protocol.md announcement schema differs: run '
+                                                         '`ehra contract --update-readme`')
 
 
 # --- CDR --------------------------------------------------------------------------------------

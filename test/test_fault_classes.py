@@ -351,7 +351,7 @@ def test_study_table_and_readme_section(tmp_path):
     readme.write_text(f'head\n{fault_study.README_START}\nold\n{fault_study.README_END}\ntail\n')
     replace_readme_section(table, fault_study.README_START, fault_study.README_END, readme)
     assert readme.read_text() == f'head\n{fault_study.README_START}\n{table}\n{fault_study.README_END}\ntail\n'
-    assert fault_study.README_START in (ROOT / 'README.md').read_text()
+    assert fault_study.README_START in (ROOT / 'docs' / 'fault_classes.md').read_text()
 
 
 def test_cli_has_the_faults_command():

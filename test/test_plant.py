@@ -47,6 +47,21 @@ def test_positive_command_fills_chamber_1_and_drains_chamber_2(u):
     assert w > 0.0 and q > 0.0   # positive load pressure accelerates q positive
 
 
+def test_valve_flow_is_laminar_below_the_documented_0_1_MPa_drop():
+    """Inside the laminar band (docs/modelling.md: 0.1 MPa) the orifice flow is the C1 cubic
+    k_t u x (5 - x^2/xt^2) / (4 sqrt(xt)), written out here with xt = 0.1 MPa, not read from
+    the parameters: a change of the transition moves this value (the paper table does not
+    see it at its printed digits: the operating drops are MPa)."""
+    transition_Pa, drop_Pa, u = 1.0e5, 0.4e5, 2.0
+    p1 = P.supply_pressure_Pa - drop_Pa
+    _, _, p1_dot, _ = EhraPlant().derivative((0.0, 0.0, p1, p1), u)   # equal pressures: no leakage
+    laminar_flow = P.valve_gain_m3_s_V_sqrtPa * u * drop_Pa * (5.0 - drop_Pa ** 2 / transition_Pa ** 2) / (
+        4.0 * math.sqrt(transition_Pa))
+    assert p1_dot == pytest.approx(P.bulk_modulus_Pa / P.chamber_1_initial_volume_m3 * laminar_flow, rel=1e-12)
+    # ... and below the plain square root there (the laminar cubic is smaller inside the band).
+    assert laminar_flow < P.valve_gain_m3_s_V_sqrtPa * u * math.sqrt(drop_Pa)
+
+
 def test_negative_command_is_the_mirror_image():
     up, down = EhraPlant(), EhraPlant()
     for _ in range(20):

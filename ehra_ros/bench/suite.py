@@ -254,12 +254,13 @@ def markdown_ab(result: dict) -> str:
     return '\n'.join(lines)
 
 
-def update_readme(result: dict, readme: Path = ROOT / 'README.md') -> None:
+def update_readme(result: dict, readme: Path | None = None) -> None:
     replace_readme_section(markdown(result), README_START, README_END, readme)
 
 
-def replace_readme_section(body: str, start: str, end: str, readme: Path = ROOT / 'README.md') -> None:
-    """Rewrite the part of ``readme`` between the marker lines ``start`` and ``end`` with ``body``."""
+def replace_readme_section(body: str, start: str, end: str, readme: Path | None = None) -> None:
+    """Rewrite the part of ``readme`` (default: the README or docs page holding ``start``)
+    between the marker lines ``start`` and ``end`` with ``body``."""
     from ..readme_sections import replace_between
 
     replace_between(body, start, end, readme)
@@ -270,7 +271,7 @@ def add_arguments(parser) -> None:
     parser.add_argument('--repeat', type=int, default=3, help='ring and in-process repetitions')
     parser.add_argument('--graph-repeat', type=int, default=1, help='graph runs of each kind')
     parser.add_argument('--duration', type=float, default=20.0, help='simulated seconds per graph run')
-    parser.add_argument('--update-readme', action='store_true', help="rewrite README.md's bench section")
+    parser.add_argument('--update-readme', action='store_true', help="rewrite the bench section (docs/performance.md)")
     parser.add_argument('--ab', metavar='CHECKOUT', default=None,
                         help='instead: A/B of the graph against another checkout of this repository '
                              '(e.g. `git worktree add ../base main`), runs alternating; --graph-repeat rounds')

@@ -95,7 +95,7 @@ PAPER_RBF_CENTRES_DEG = (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
 
 def literal_paper_choices(config: RigConfig) -> RigConfig:
     """``config`` with the paper's open choices taken literally, as this project took them before
-    issue 13 (README, "Paper vs ours"): the f_a_hat projection bound from |P_L| <= Ps - Pr, the
+    issue 13 (docs/paper_vs_ours.md): the f_a_hat projection bound from |P_L| <= Ps - Pr, the
     paper's diagonal RBF centres with lambda_1 = 0.1, the PID derivative as the backward
     difference of the error, and eq 23 evaluated every sample."""
     backstepping = dataclasses.replace(
