@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""Mutation check, run by hand before stopping: perturb a gain, a law, a metric, a threshold and
-a numerical setting in turn and show that some test fails for each (README, Development).
+"""Mutation check, run by hand before stopping: perturb a gain, a law, a metric, a threshold, a
+numerical setting and a tolerance in turn and show that some test fails for each (docs/development.md).
 
     .venv/bin/python scripts/mutation_check.py [--list] [NAME ...]
 
@@ -60,6 +60,9 @@ MUTATIONS = (
               ('config/plant.yaml', 'valve_laminar_pressure_Pa: 1.0e+5', 'valve_laminar_pressure_Pa: 2.0e+5')),
              # The paper table does not move at its printed digits (operating drops are MPa): the law's pin does.
              (PAPER_TABLE, 'test/test_plant.py::test_valve_flow_is_laminar_below_the_documented_0_1_MPa_drop')),
+    Mutation('tolerance-grid', "the analysis' control-grid tolerance 1 % -> 50 % of a period",
+             (('ehra_ros/bag_analysis.py', 'GRID_TOLERANCE = 0.01', 'GRID_TOLERANCE = 0.5'),),
+             ('test/test_bad_input.py::test_a_stamp_off_the_control_grid_or_a_second_message_for_a_step_is_skipped',)),
 )
 
 

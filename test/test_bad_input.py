@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-from ehra_ros import contract
+from ehra_ros import bag_analysis, contract
 from ehra_ros.bag_analysis import read_bag, run_metrics
 from ehra_ros.cli import main as ehra_main
 from ehra_ros.playback import BagSource, PlaybackError
@@ -151,12 +151,16 @@ def test_a_malformed_message_is_skipped_counted_and_the_bag_analysed(tmp_path, g
 
 def test_a_stamp_off_the_control_grid_or_a_second_message_for_a_step_is_skipped(tmp_path, good_bag):
     bag = tmp_path / 'shifted'
-    # 0.3 periods off the grid: no sample time of this run
+    # The command of step 51 (t = 0.51 s) stamped 0.3 periods after its own step: no sample
+    # time of this run (bag_analysis.GRID_TOLERANCE is 1 % of a period), so it is skipped and
+    # the step takes the previous command.
     _rewrite(good_bag, bag, contract.VALVE_COMMAND,
-             lambda raw: raw[:4] + struct.pack('<iI', 0, 503_000_000) + raw[12:])
+             lambda raw: raw[:4] + struct.pack('<iI', 0, 513_000_000) + raw[12:])
     run = read_bag(bag)
     assert any(f'{contract.VALVE_COMMAND}: 1' in note for note in run.notes), run.notes
     assert run_metrics(run).samples == known.STEPS
+    assert any(f'{bag_analysis.COMMAND}: 1 step(s) without a message took the previous value' in note
+               for note in run.notes), run.notes
 
 
 # ------------------------------------------------------------------ disk full
