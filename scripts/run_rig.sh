@@ -62,7 +62,7 @@ while [ $# -gt 0 ]; do
     esac
 done
 case "$CASE" in 1|2|3) ;; *) die "--case must be 1, 2 or 3, got '$CASE'" ;; esac
-case "$CONTROLLER" in abtsmc|tsmc|pidc|pid|flow_ftc|isolating_ftc) ;; *) die "--controller must be abtsmc, tsmc, pidc, pid, flow_ftc or isolating_ftc, got '$CONTROLLER'" ;; esac
+# --controller is checked by rig_check below against core.controllers.CONTROLLER_TYPES (one list).
 case "$MODE" in lockstep|realtime) ;; *) die "--mode must be lockstep or realtime, got '$MODE'" ;; esac
 is_positive() { [[ "$1" =~ ^[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?$ ]] && awk "BEGIN{exit !($1 > 0)}"; }
 [ -z "$DURATION" ] || is_positive "$DURATION" || die "--duration must be a positive number of seconds, got '$DURATION'"
