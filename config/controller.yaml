@@ -39,6 +39,8 @@
       return_band_sigmas: 5.0
       switch_time_constant_s: 0.05          # bumpless switching
       calibration_time_s: 2.0               # flow-law calibration memory
+      flow_track_error_std_deg: 0.015       # sigma_f: encoder isolated, the flow law weighed against the velocity random walk
+      flow_track_gate_sigmas: 4.0           # ... and dropped once it departs from the velocity integral
     pid:
       proportional_gain_V_rad: 50.0         # kp
       integral_gain_V_rad_s: 10.0           # ki

@@ -98,6 +98,45 @@ def test_no_false_alarm_fault_free_realistic(corner):
     assert result.metrics.l2_error_deg <= 0.01
 
 
+def _with_isolation(config, **changes):
+    isolation = dataclasses.replace(config.controller.isolation, **changes)
+    return dataclasses.replace(config, controller=dataclasses.replace(config.controller, isolation=isolation))
+
+
+def test_eq7_case_realistic_within_a_hundredth_of_a_degree_at_the_former_worst_corner():
+    """Case 2 realistic at J- B+ beta- k_t+ C0- was 0.0122 deg with the angle on the velocity
+    integral alone for the 16 s after the eq-7 isolation (a random walk); weighing the flow law's
+    track, whose error stays bounded, against it brings the run under 0.01 deg (0.0070)."""
+    from ehra_ros.core.robustness import study_config
+
+    config = study_config('case2', 'isolating_ftc', 'J- B+ beta- k_t+ C0-')
+    fused = runner.run(config).metrics.l2_error_deg
+    # Without the flow law (its error assumed huge, so its weight is ~0): the random walk.
+    alone = runner.run(_with_isolation(config, flow_track_error_std_deg=10.0)).metrics.l2_error_deg
+    assert fused <= 0.01 < alone
+
+
+def test_a_leakage_fault_drops_the_flow_law_while_the_encoder_is_isolated():
+    """Case 3's leakage fault from 8 s moves the flow track by ~0.1 deg: the gate drops it (the angle
+    is then the dead reckoning alone), so the run stays where the velocity integral puts it."""
+    from ehra_ros.core.robustness import study_config
+
+    config = study_config('case3', 'isolating_ftc', 'nominal')
+    rig = runner.Rig(config)
+    isolator = rig.controller.inner.isolator
+    dropped_s = None
+    for _ in range(rig.steps):
+        raw = rig.plant.sample()
+        measured, actuator, _truth = rig.injector.step(raw)
+        u = rig.controller.compute(measured, rig.nuio.update(measured), config.scenario.reference(raw.time_s))
+        if dropped_s is None and isolator.mode == POSITION_FAULTY and not isolator.fusing:
+            dropped_s = raw.time_s
+        rig.plant.advance(u, actuator)
+    assert isolator.mode == POSITION_FAULTY and 8.0 < dropped_s < 11.0
+    alone = runner.run(_with_isolation(config, flow_track_error_std_deg=10.0)).metrics.l2_error_deg
+    assert runner.run(config).metrics.l2_error_deg <= alone + 0.0005
+
+
 def test_two_faulty_sensors_are_not_tolerated():
     """The limit the README states: with the encoder AND the velocity sensor faulty the referee can
     only say something is wrong; the angle rests on a faulty source and the error grows."""

@@ -34,9 +34,20 @@ time), names the faulty sensor.  Until then ('detected') the angle is the anchor
 track.  No decision within ``isolation_timeout_s``: the alarm is dropped and the filters
 restart from the current estimate.
 
-After isolation: encoder faulty -> the angle is the anchor plus the integrated velocity
-(dead reckoning, as flow_ftc; the flow law in periods without a velocity reading);
-velocity faulty -> q_flow.  Switching is bumpless: the jump between the old and the new
+After isolation: encoder faulty -> the angle is the dead reckoning (the fused filter's angle
+at the run's start, the lowest-variance angle the healthy encoder left, plus the integrated
+velocity since; the flow law in periods without a velocity reading), blended with the flow
+track from the same anchor: the velocity integral is a random walk (variance sigma_v^2 T t
+after t), the calibrated flow law's integrated error stays bounded (sigma_f: its rate error
+follows the motion, which is periodic, with the k_t error calibrated away), so the flow track
+gets the weight w = var_walk / (var_walk + sigma_f^2), the minimum-variance combination of two
+independent estimates.  A fault that does not clear (eq 7: f_s tends to a constant, but its
+increments carry zeta's sine, ~1 deg/s, so the encoder is of no use even as a relative
+sensor) otherwise leaves the angle on the random walk until the end.  A flow law with a
+persistent error (a leakage fault: case 3's q_L moves the flow track by ~0.1 deg) shows as a
+departure of the flow track from the velocity integral beyond ``flow_track_gate_sigmas``
+stds of their difference; from then to the encoder's return only the dead reckoning counts.
+Velocity faulty -> q_flow.  Switching is bumpless: the jump between the old and the new
 estimate goes into an offset that decays with ``switch_time_constant_s``.  Return: the
 encoder is trusted again once |y1 - angle| stays inside its band (``return_band_sigmas``
 times the encoder noise and the dead reckoning's random walk since the onset) for
@@ -101,6 +112,12 @@ class IsolationParameters:
                                          exclusive_minimum=True)
     calibration_time_s: float = info(2.0, 'memory of the flow-law calibration (RLS forgetting) [s]', 0.0, 1000.0,
                                      exclusive_minimum=True)
+    flow_track_error_std_deg: float = info(0.015, 'sigma_f: std of the calibrated flow law\'s integrated motion '
+                                           'error, assumed bounded (encoder isolated: weighs it against the '
+                                           'velocity random walk) [deg]', 0.0, 10.0, exclusive_minimum=True)
+    flow_track_gate_sigmas: float = info(4.0, 'encoder isolated: the flow law is dropped once it departs from '
+                                         'the velocity integral by this many stds of their difference [std]',
+                                         0.0, 100.0, exclusive_minimum=True)
 
     def __post_init__(self):
         validate(self)
@@ -159,10 +176,11 @@ FLOAT_OPS, ARRAY_OPS = _FloatOps(), _ArrayOps()
 #: The estimator's state (every attribute the sweep saves and restores on invalid lanes) and its start value.
 _STATE = {'started': False, 'fused': 0.0, 'flow_filter': 0.0, 'dead_reckoned': 0.0, 'flow_track': 0.0, 'previous_velocity': math.nan,
           'mode': HEALTHY, 'cusum_upper': 0.0, 'cusum_lower': 0.0, 'anchor_upper': 0.0, 'anchor_lower': 0.0,
+          'fused_anchor_upper': 0.0, 'fused_anchor_lower': 0.0, 'suspect_fused_anchor': 0.0,
           'velocity_upper': 0.0, 'velocity_lower': 0.0, 'flow_upper': 0.0, 'flow_lower': 0.0,
           'start_upper_s': 0.0, 'start_lower_s': 0.0, 'suspect_anchor': 0.0, 'suspect_velocity': 0.0,
           'suspect_flow': 0.0, 'since_s': math.nan, 'alarm_s': math.nan, 'return_start_s': 0.0,
-          'return_anchor': 0.0, 'velocity_track': 0.0, 'settle_steps': 0, 'flow_scale': 1.0, 'flow_scale_variance': 1.0,
+          'return_anchor': 0.0, 'flow_reckoned': 0.0, 'fusing': False, 'fusion_weight': 0.0, 'velocity_track': 0.0, 'settle_steps': 0, 'flow_scale': 1.0, 'flow_scale_variance': 1.0,
           'offset': 0.0, 'estimate': math.nan, 'isolation': HEALTHY, 'alarms': 0, 'first_alarm_s': math.nan,
           'first_isolation': HEALTHY, 'first_isolation_s': math.nan}
 
@@ -182,6 +200,7 @@ class IsolatingEstimator:
         self.forgetting = 1.0 - T / p.calibration_time_s
         self.switch_decay = math.exp(-T / p.switch_time_constant_s)
         self.flow_rate_rad_s = p.flow_uncertainty_rate_deg_s * DEG
+        self.sigma_f = p.flow_track_error_std_deg * DEG
         # Band of the velocity return test: the flow filter's encoder noise and flow-error lag,
         # and the velocity random walk over the hold.
         hold_steps = p.return_hold_s / T
@@ -208,7 +227,8 @@ class IsolatingEstimator:
         has_angle = isfinite(angle)
         pending = ops.logical_not(self.started) & has_angle
         if any_(pending):
-            for name in ('fused', 'flow_filter', 'dead_reckoned', 'estimate', 'anchor_upper', 'anchor_lower'):
+            for name in ('fused', 'flow_filter', 'dead_reckoned', 'flow_reckoned', 'estimate', 'anchor_upper',
+                         'anchor_lower', 'fused_anchor_upper', 'fused_anchor_lower'):
                 setattr(self, name, where(pending, angle, getattr(self, name)))
             self.started = self.started | pending
         started = self.started
@@ -253,11 +273,18 @@ class IsolatingEstimator:
         innovation_scale = where(n >= self.settle_length, 1.0, ops.sqrt(n / (n + 1.0)))
         self.settle_steps = self.settle_steps + where(started & has_angle, 1, 0)
         self.dead_reckoned = self.dead_reckoned + where(started, motion_v, 0.0)
+        self.flow_reckoned = self.flow_reckoned + where(started, motion_f, 0.0)
         self.flow_track = self.flow_track + where(started, motion_f, 0.0)
         self.velocity_track = self.velocity_track + where(has_velocity, velocity_motion, 0.0)
         suspect_before = mode == DETECTED
         self.suspect_velocity = self.suspect_velocity + where(suspect_before, motion_v, 0.0)
         self.suspect_flow = self.suspect_flow + where(suspect_before, motion_f, 0.0)
+        # Encoder isolated: the weight of the flow law against the velocity integral, the variance of the
+        # velocity random walk since the onset against the flow law's bounded error (before this
+        # sample's mode changes, so a lane that stays has no jump).
+        walk = self.sigma_v_step ** 2 * (t - self.since_s) / T
+        walk = where(walk > 0.0, walk, 0.0)
+        self.fusion_weight = where((mode == POSITION_FAULTY) & self.fusing, walk / (walk + self.sigma_f ** 2), 0.0)
         estimate_before = self._selected()    # the estimate before this sample's mode changes
 
         # Detection: two-sided CUSUM on the innovation (healthy lanes with an encoder reading).
@@ -274,11 +301,14 @@ class IsolatingEstimator:
                 value = getattr(self, name + side)
                 setattr(self, name + side, where(restart, 0.0, where(grow, value + motion, value)))
             setattr(self, 'anchor_' + side, where(restart, self.flow_filter, getattr(self, 'anchor_' + side)))
+            setattr(self, 'fused_anchor_' + side, where(restart, self.fused, getattr(self, 'fused_anchor_' + side)))
             setattr(self, f'start_{side}_s', where(restart, t, getattr(self, f'start_{side}_s')))
         alarm = test & ((self.cusum_upper > self.threshold) | (self.cusum_lower > self.threshold))
         if any_(alarm):
             up = self.cusum_upper > self.threshold
             self.suspect_anchor = where(alarm, where(up, self.anchor_upper, self.anchor_lower), self.suspect_anchor)
+            self.suspect_fused_anchor = where(alarm, where(up, self.fused_anchor_upper, self.fused_anchor_lower),
+                                              self.suspect_fused_anchor)
             self.suspect_velocity = where(alarm, where(up, self.velocity_upper, self.velocity_lower),
                                           self.suspect_velocity)
             self.suspect_flow = where(alarm, where(up, self.flow_upper, self.flow_lower), self.suspect_flow)
@@ -302,7 +332,11 @@ class IsolatingEstimator:
             encoder_faulty = suspect & has_angle & (encoder_departure - velocity_departure > margin)
             velocity_faulty = suspect & ops.logical_not(encoder_faulty) & (
                 velocity_departure - encoder_departure > margin)
-            self.dead_reckoned = where(encoder_faulty, self.suspect_anchor + self.suspect_velocity, self.dead_reckoned)
+            self.dead_reckoned = where(encoder_faulty, self.suspect_fused_anchor + self.suspect_velocity,
+                                       self.dead_reckoned)
+            self.flow_reckoned = where(encoder_faulty, self.suspect_fused_anchor + self.suspect_flow,
+                                       self.flow_reckoned)
+            self.fusing = where(encoder_faulty, True, self.fusing)
             mode = where(encoder_faulty, POSITION_FAULTY, where(velocity_faulty, VELOCITY_FAULTY, mode))
             isolated = encoder_faulty | velocity_faulty
             self.return_start_s = where(isolated, t, self.return_start_s)
@@ -314,7 +348,16 @@ class IsolatingEstimator:
         position_faulty = mode == POSITION_FAULTY
         if any_(position_faulty):
             walk = self.sigma_v_step ** 2 * (t - self.since_s) / T
-            band = p.return_band_sigmas * ops.sqrt(self.sigma_p ** 2 + where(walk > 0.0, walk, 0.0))
+            walk = where(walk > 0.0, walk, 0.0)
+            # The gate: flow law and velocity integral share the anchor, so their difference is the
+            # flow law's error less the random walk; beyond its band the flow law has a persistent
+            # error (a leakage fault, a valve fault) and is dropped until the encoder returns.
+            departure = ops.abs(self.flow_reckoned - self.dead_reckoned)
+            drop = position_faulty & self.fusing & (departure > p.flow_track_gate_sigmas * ops.sqrt(
+                walk + self.sigma_f ** 2))
+            self.fusing = where(drop, False, self.fusing)
+            self.fusion_weight = where(drop, 0.0, self.fusion_weight)
+            band = p.return_band_sigmas * ops.sqrt(self.sigma_p ** 2 + walk)
             agree = has_angle & (ops.abs(angle - self.dead_reckoned) < band)
             self.return_start_s = where(position_faulty & ops.logical_not(agree), t, self.return_start_s)
             back = position_faulty & agree & (t - self.return_start_s >= p.return_hold_s)
@@ -349,7 +392,10 @@ class IsolatingEstimator:
     def _selected(self):
         """The estimate of each lane's mode (before the bumpless offset)."""
         mode, where = self.mode, self.ops.where
-        return where(mode == POSITION_FAULTY, self.dead_reckoned,
+        weight = self.fusion_weight
+        reckoned = where(weight > 0.0, self.dead_reckoned + weight * (self.flow_reckoned - self.dead_reckoned),
+                         self.dead_reckoned)
+        return where(mode == POSITION_FAULTY, reckoned,
                      where(mode == VELOCITY_FAULTY, self.flow_filter,
                            where(mode == DETECTED, self.suspect_anchor + self.suspect_flow, self.fused)))
 
@@ -359,8 +405,11 @@ class IsolatingEstimator:
         if not self.ops.any(lanes):
             return mode
         where = self.ops.where
-        for name in ('fused', 'flow_filter', 'dead_reckoned', 'anchor_upper', 'anchor_lower'):
+        for name in ('fused', 'flow_filter', 'dead_reckoned', 'flow_reckoned', 'anchor_upper', 'anchor_lower',
+                     'fused_anchor_upper', 'fused_anchor_lower'):
             setattr(self, name, where(lanes, angle, getattr(self, name)))
+        self.fusing = where(lanes, False, self.fusing)
+        self.fusion_weight = where(lanes, 0.0, self.fusion_weight)
         for name in ('cusum_upper', 'cusum_lower', 'velocity_upper', 'velocity_lower', 'flow_upper', 'flow_lower'):
             setattr(self, name, where(lanes, 0.0, getattr(self, name)))
         self.since_s = where(lanes, math.nan, self.since_s)
@@ -375,8 +424,8 @@ class IsolatingEstimator:
         where = self.ops.where
         motion = where(lanes & self.ops.isfinite(valve_motion_rad), self.flow_scale * valve_motion_rad, 0.0)
         suspect = self.mode == DETECTED
-        for name in ('fused', 'flow_filter', 'dead_reckoned', 'estimate', 'velocity_upper', 'velocity_lower',
-                     'flow_upper', 'flow_lower'):
+        for name in ('fused', 'flow_filter', 'dead_reckoned', 'flow_reckoned', 'estimate', 'velocity_upper',
+                     'velocity_lower', 'flow_upper', 'flow_lower'):
             setattr(self, name, getattr(self, name) + motion)
         self.suspect_flow = self.suspect_flow + where(suspect, motion, 0.0)
         self.suspect_velocity = self.suspect_velocity + where(suspect, motion, 0.0)
