@@ -19,6 +19,8 @@ from ehra_ros import contract  # noqa: E402
 from ehra_ros.bag_analysis import read_bag, run_metrics  # noqa: E402
 from helpers import assert_no_orphans  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.graph]
+
 EXAMPLE = REPO / 'examples' / 'my_pid_controller'
 RUN_RIG = REPO / 'scripts' / 'run_rig.sh'
 DURATION_S = 1.0

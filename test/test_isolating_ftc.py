@@ -210,10 +210,10 @@ def test_sim_duration_option_and_its_bad_value(capsys):
     assert len(err) == 1 and 'duration' in err[0]
 
 
+@pytest.mark.graph
 def test_graph_equals_the_in_process_runner_and_analyze_reports_the_isolation(tmp_path):
     """A lockstep graph run of isolating_ftc with noise, a one-period delay, a velocity bias and a
     position bias: bit for bit as in-process, /ehra/fdi/isolation recorded and analysed."""
-    pytest.importorskip('rclpy', reason='rclpy (ROS 2) is not importable in this Python')
     from ehra_ros import bag_analysis, contract
     from ehra_ros.bag_analysis import read_bag, run_metrics, sensor_isolation_report
     from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id

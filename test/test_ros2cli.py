@@ -42,6 +42,8 @@ if not VENDOR.is_dir():
 
 import yaml  # noqa: E402
 
+pytestmark = [pytest.mark.ros, pytest.mark.graph]   # the rig through ros2 run, inspected by ros2cli
+
 from ehra_ros import contract  # noqa: E402
 from helpers import assert_no_orphans, processes_on_domain  # noqa: E402
 
