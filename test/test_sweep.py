@@ -310,6 +310,22 @@ def test_summary_files_and_cli(base, tmp_path, capsys):
         assert (out / name).stat().st_size > 1000
 
 
+def test_summary_counts_the_runs_that_reached_the_plants_end_stops(base):
+    """The 'end stop' column counts lanes whose true angle reached the plant's vane stops
+    (+-end_stop_angle_rad, where an inelastic stop leaves the angle exactly)."""
+    import dataclasses as dc
+
+    from ehra_ros.sweep.study import SweepResult, run_sweep
+
+    result = run_sweep(1, 3, duration_s=0.05, controllers=('pid',), workers=1, base=base, progress=False)
+    stop = base.plant.end_stop_angle_rad
+    assert result.end_stop_rad == (-stop, stop)
+    on_stop = dict(result.rows[0], min_angle_rad=-stop)
+    counted = dc.replace(result, rows=[result.rows[0], on_stop], scenarios=2)
+    line = next(l for l in summary_table(counted).splitlines() if l.startswith('pid '))
+    assert line.split()[-2:] == ['1', '0'], line    # end stop 1, non-finite 0
+
+
 def test_summary_counts_false_alarms_and_misses(base):
     """summary_table counts from the rows: a fabricated result with known flags."""
     from ehra_ros.sweep.study import SweepResult

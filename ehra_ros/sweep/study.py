@@ -33,7 +33,6 @@ import numpy as np
 from ..core.config import RigConfig, load_rig_config
 from ..core.metrics import controller_rank
 from ..core.nuio_design import NuioDesign, cached_design
-from ..core.plant import MIN_VOLUME_FRACTION
 from ..core.isolation import ISOLATING_CONTROLLERS, expected_sensor
 from .scenarios import NO_SENSOR_FAULT, POSITION_FAULT_CLASSES, SENSOR_FAULT_CLASSES, SweepRanges, generate_scenarios
 from .vectorised import LANE_CONTROLLERS, LaneResults, run_lanes
@@ -216,12 +215,12 @@ def run_sweep(scenarios: int, seed: int, duration_s: float = 20.0, controllers: 
     for shard in sorted(results):
         rows.extend(lane_rows(results[shard], base.fdi.threshold_deg))
     p = base.plant
-    limit = (1.0 - MIN_VOLUME_FRACTION) / p.displacement_m3_rad
     return SweepResult(seed=seed, scenarios=scenarios, duration_s=duration_s, control_period_s=base.control_period_s,
                        controllers=controllers, threshold_deg=base.fdi.threshold_deg, rows=rows, wall_s=wall,
                        cpu_s=sum(r.cpu_s for r in results.values()), workers=1 if executor is None else workers,
                        shards=len(tasks),
-                       end_stop_rad=(-limit * p.chamber_1_initial_volume_m3, limit * p.chamber_2_initial_volume_m3))
+                       # The plant's vane stops (inelastic: a lane that reaches one rests exactly on it).
+                       end_stop_rad=(-p.end_stop_angle_rad, p.end_stop_angle_rad))
 
 
 def _value(x):
