@@ -55,6 +55,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
+from .node_reports import resource_line
+
 try:  # rclpy >= 7.1 (Jazzy) ships the C++ events executor as "experimental".
     from rclpy.experimental.events_executor import EventsExecutor as _EventsExecutor
 except ImportError:  # pragma: no cover - older rclpy
@@ -444,13 +446,12 @@ def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = N
             say(f'[{node.get_name()}] samples not acknowledged within {ACK_TIMEOUT_S} s on '
                 f"{', '.join(unacknowledged)}: a subscriber may not have received them")
         # Peak memory and CPU time, for users and for `ehra bench` (which reads them from the
-        # node logs); nodes that set ``ready_cpu_s`` at the end of their start-up also get
-        # the CPU time spent after it (the stepping, for the graph's nodes).
+        # node logs, ehra_ros.node_reports); nodes that set ``ready_cpu_s`` at the end of their
+        # start-up also get the CPU time spent after it (the stepping, for the graph's nodes).
         usage = resource.getrusage(resource.RUSAGE_SELF)
-        cpu_s = usage.ru_utime + usage.ru_stime
         ready = getattr(node, 'ready_cpu_s', None)
-        after = '' if ready is None else f' ({time.process_time() - ready:.3f} s after start-up)'
-        say(f'[{node.get_name()}] peak RSS {usage.ru_maxrss / 1024.0:.1f} MiB, CPU {cpu_s:.3f} s{after}')
+        say(resource_line(node.get_name(), usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime,
+                          None if ready is None else time.process_time() - ready))
         _bounded_teardown(node, exit_code if exit_code else int(getattr(node, 'exit_code', 0) or 0))
         for sig, handler in previous_handlers.items():
             signal.signal(sig, handler)

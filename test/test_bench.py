@@ -40,3 +40,20 @@ def test_update_readme_replaces_only_the_marked_section(tmp_path):
     text = readme.read_text()
     assert text.startswith('intro\n') and text.endswith('\nafter\n')
     assert 'old figures' not in text and '900 us/period' in text
+
+
+def test_node_report_lines_are_read_back_as_written():
+    """The log lines ehra bench reads (ehra_ros.node_reports): what the nodes write, parsed."""
+    from ehra_ros import node_reports
+
+    log = '\n'.join(['[INFO] [1.0] [plant]: ' + node_reports.run_complete_line(20000, 20.0, 16.25),
+                     '[WARN] [2.0] [plant]: ' + node_reports.watchdog_trips_line(3),
+                     node_reports.resource_line('plant', 81.84, 30.5, 24.125),
+                     node_reports.resource_line('recorder', 96.2, 7.752, None)])
+    assert node_reports.parse_run_complete(log) == node_reports.RunPace(20000, 16.25, 812.5)
+    assert node_reports.parse_watchdog_trips(log) == 3 and node_reports.parse_watchdog_trips('') == 0
+    assert node_reports.parse_resource_lines(log) == {
+        'plant': node_reports.ResourceUsage(81.8, 30.5, 24.125), 'recorder': node_reports.ResourceUsage(96.2, 7.752, None)}
+    # A node log from an earlier version (the format these parsers keep reading).
+    assert node_reports.parse_resource_lines('[fdi] peak RSS 81.1 MiB, CPU 4.626 s (3.922 s after start-up)') == {
+        'fdi': node_reports.ResourceUsage(81.1, 4.626, 3.922)}

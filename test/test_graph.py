@@ -45,18 +45,18 @@ def test_graph_run_exits_cleanly_and_prints_the_summary(case1_graph_run):
 
 
 def test_every_node_log_reports_its_cpu_after_start_up_for_the_bench(case1_graph_run):
-    from ehra_ros.bench.suite import _CPU
+    from ehra_ros import node_reports
 
     bag, _ = case1_graph_run
     logs = {p.stem: p.read_text() for p in Path(f'{bag}.logs').glob('*.log')}
-    cpu = {m.group(1): float(m.group(2)) for text in logs.values() for m in _CPU.finditer(text)}
-    assert set(cpu) == {'plant', 'fault_injector', 'fdi', 'controller', 'recorder'}
+    usage = {name: u for text in logs.values() for name, u in node_reports.parse_resource_lines(text).items()}
+    cpu = {name: u.cpu_after_startup_s for name, u in usage.items()}
+    assert set(cpu) == {'plant', 'fault_injector', 'fdi', 'controller', 'recorder'} and None not in cpu.values()
     # Plausible, not just positive: every node handled >= 5000 messages at tens of us each, and
     # together they cannot have used more than the two cores over the run's wall time (+ the
     # recorder's finalisation and each node's exit after the run, a few seconds).
-    from ehra_ros.bench.suite import _STEP
-
-    (steps, wall_s, _), = _STEP.findall(logs['plant'])
+    pace = node_reports.parse_run_complete(logs['plant'])
+    steps, wall_s = pace.steps, pace.wall_s
     assert int(steps) == 5000
     assert all(seconds > 0.05 for seconds in cpu.values()), cpu
     assert sum(cpu.values()) < 2.0 * (float(wall_s) + 5.0), (cpu, wall_s)

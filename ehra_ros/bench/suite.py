@@ -17,7 +17,6 @@ import json
 import math
 import os
 import platform
-import re
 import statistics
 import subprocess
 import sys
@@ -25,6 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from .. import node_reports
 from ..core.metrics import CONTROLLER_ORDER
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -32,10 +32,6 @@ RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
 #: Issue 12's targets (lockstep 1 kHz): RTF, ratios to the bare ring, CPU of all nodes per period.
 TARGETS = {'graph_rtf_with_recorder': 1.2, 'ratio_with_recorder': 1.5, 'ratio_without_recorder': 1.3,
            'cpu_us_per_period_with_recorder': 1300.0, 'in_process_case_s': 1.0, 'sim_table_s': 15.0}
-_STEP = re.compile(r'run complete: (\d+) steps, t = [\d.e+-]+ s in ([\d.]+) s wall \(([\d.]+) us/step')
-_RSS = re.compile(r'^\[(\w+)\] peak RSS ([\d.]+) MiB', re.M)
-_WATCHDOG_TRIPS = re.compile(r'watchdog tripped (\d+) time')
-_CPU = re.compile(r'^\[(\w+)\] peak RSS .*\(([\d.]+) s after start-up\)', re.M)
 
 
 def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 'abtsmc',
@@ -60,16 +56,16 @@ def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 
                                 cwd=str(checkout))
         total_wall = time.perf_counter() - started
         logs = {p.stem: p.read_text() for p in Path(f'{bag}.logs').glob('*.log')}
-        match = _STEP.search(logs.get('plant', ''))
-        if result.returncode != 0 or match is None:
+        pace = node_reports.parse_run_complete(logs.get('plant', ''))
+        if result.returncode != 0 or pace is None:
             return {'error': f'graph run failed (exit {result.returncode}): {result.stderr[-500:]}'}
-        steps, wall, us_per_step = int(match.group(1)), float(match.group(2)), float(match.group(3))
-        figures = {'steps': steps, 'stepping_wall_s': wall, 'us_per_period': us_per_step,
+        steps, wall = pace.steps, pace.wall_s
+        usage = {name: figures for text in logs.values() for name, figures in node_reports.parse_resource_lines(text).items()}
+        figures = {'steps': steps, 'stepping_wall_s': wall, 'us_per_period': pace.us_per_step,
                    'real_time_factor': duration_s / wall, 'script_wall_s': total_wall,
-                   'peak_rss_MiB': {m.group(1): float(m.group(2)) for text in logs.values()
-                                    for m in _RSS.finditer(text)}}
-        cpu_s = {m.group(1): float(m.group(2)) for text in logs.values() for m in _CPU.finditer(text)}
-        figures['cpu_us_per_period'] = {name: value / steps * 1e6 for name, value in cpu_s.items()}
+                   'peak_rss_MiB': {name: u.peak_rss_MiB for name, u in usage.items()}}
+        figures['cpu_us_per_period'] = {name: u.cpu_after_startup_s / steps * 1e6 for name, u in usage.items()
+                                        if u.cpu_after_startup_s is not None}
         if record:
             from .. import contract
             from ..bag_analysis import read_bag
@@ -77,8 +73,7 @@ def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 
             recorded = read_bag(bag)
             figures['recorded_min_step_count'] = min(recorded.counts.get(t, 0) for t in contract.STEP_TOPICS)
             figures['command_latency_us'] = recorded.command_latency_us
-        trips = _WATCHDOG_TRIPS.search(logs.get('plant', ''))
-        figures['watchdog_trips'] = int(trips.group(1)) if trips else 0
+        figures['watchdog_trips'] = node_reports.parse_watchdog_trips(logs.get('plant', ''))
         return figures
 
 

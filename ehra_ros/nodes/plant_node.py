@@ -55,7 +55,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from .. import contract, messages
+from .. import contract, messages, node_reports
 from ..core.rig import RUN_MODES
 from ..core.parameters import PlantParameters
 from ..core.plant import ActuatorFaults, EhraPlant
@@ -414,9 +414,7 @@ class Plant(Node):
             self.complete = True
             self.waiting_since = None
             wall = time.perf_counter() - self.stepping_since
-            self.get_logger().info(
-                f'run complete: {self.steps} steps, t = {self.plant.time_s:.6g} s in {wall:.3f} s wall '
-                f'({wall / self.steps * 1e6:.1f} us/step, real-time factor {self.plant.time_s / wall:.2f})')
+            self.get_logger().info(node_reports.run_complete_line(self.steps, self.plant.time_s, wall))
             latency = messages.LatencyStats.of(self.command_latencies_s)
             if latency.count:
                 self.get_logger().info(
@@ -430,7 +428,7 @@ class Plant(Node):
                 'command_latency_p99_us': f'{latency.p99_s * 1e6:.1f}',
                 'command_latency_max_us': f'{latency.max_s * 1e6:.1f}'}, name=contract.RUN_SUMMARY_STATUS)
             if self.watchdog_trips:
-                self.get_logger().warning(f'watchdog tripped {self.watchdog_trips} time(s) during the run')
+                self.get_logger().warning(node_reports.watchdog_trips_line(self.watchdog_trips))
             self.finish(0)
 
     def finish(self, code: int) -> None:
