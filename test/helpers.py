@@ -79,7 +79,18 @@ def assert_no_orphans(domain_id: int, timeout_s: float = 5.0) -> None:
     deadline = time.monotonic() + timeout_s
     while processes_on_domain(domain_id) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert processes_on_domain(domain_id) == []
+    left = processes_on_domain(domain_id)
+    assert left == [], f'processes left on domain {domain_id}: {[_describe_process(pid) for pid in left]}'
+
+
+def _describe_process(pid: int) -> str:
+    """'pid (parent ppid, state S): command line' of a live process, for a failure message."""
+    try:
+        stat = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        command = Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace').strip()
+    except (OSError, IndexError):
+        return f'{pid} (gone)'
+    return f'{pid} (parent {stat[1]}, state {stat[0]}): {command[:200]}'
 
 
 def spin_until(executor, condition, timeout_s=20.0):

@@ -313,13 +313,20 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     # 2 ms period: at 1 kHz with the recorder the graph needs more CPU than two cores give, so in
     # realtime the nodes fall behind and commands still queued for the plant can mask a 0.3 s
     # silence (measured: 3 of 50 loaded 1 kHz runs without a trip; 0 of 25 at 2 ms).
-    rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '2',
+    rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3',
               '--mode', 'realtime', '--control-period', '0.002')
     rig.wait_stepping(after_s=0.4)
     controller = node_pid(domain_id, 'controller')
-    os.kill(controller, signal.SIGSTOP)
-    time.sleep(0.3)
-    os.kill(controller, signal.SIGCONT)
+    # A freeze can catch the controller holding a Fast DDS shared-memory port lock, which then
+    # stalls the plant's publication to it as well: no sim time passes, nothing to trip on
+    # (docs/guarantees.md).  So freeze it up to three times, until the plant has tripped.
+    for _ in range(3):
+        os.kill(controller, signal.SIGSTOP)
+        time.sleep(0.3)
+        os.kill(controller, signal.SIGCONT)
+        time.sleep(0.2)
+        if 'watchdog: no valve command' in (rig.logs / 'plant.log').read_text():
+            break
     assert rig.finish() == 0, rig.stderr  # realtime keeps running: the trips are in the bag
     statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']
     plant_log = (rig.logs / 'plant.log').read_text()
@@ -332,11 +339,11 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     assert values['silence'].endswith('s sim time') and 0.05 < silence_s <= 0.05 + 0.002 + 1e-9, values['silence']
     assert values['applied_command_V'] == '0.0'
     recorded = read_bag(rig.bag)
-    assert recorded.counts[contract.RAW_JOINT_STATE] == 1000
+    assert recorded.counts[contract.RAW_JOINT_STATE] == 1500
     assert 'not acknowledged' not in rig.stderr + plant_log  # the trips reached the recorder in time
     # The realtime bag carries the command latency, and the script's summary (ehra analyze) prints it.
     latency = recorded.command_latency_us
-    assert recorded.run_summary['mode'] == 'realtime' and 0 < latency['count'] <= 1000
+    assert recorded.run_summary['mode'] == 'realtime' and 0 < latency['count'] <= 1500
     assert 0 < latency['median'] <= latency['p99'] <= latency['max']
     assert 'command latency (sample published -> command at the plant, realtime): median' in rig.stdout
     # Even around the 0.3 s stall every step message is logged at its sample time (contract 2).
