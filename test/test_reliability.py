@@ -73,53 +73,50 @@ class Rig:
             time.sleep(0.05)
         raise AssertionError('the graph did not start stepping:\n' + self.stderr)
 
-    def wait_sim_time(self, domain_id: int, sim_s: float, timeout_s: float = 60.0) -> None:
-        """Wait until the graph's /clock has reached ``sim_s`` (however slow the machine is)."""
+    @staticmethod
+    def _clock_probe(domain_id: int, name: str, on_clock):
+        """A probe node on ``domain_id`` calling ``on_clock(sim time [s])`` for each /clock;
+        returns (executor, close)."""
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rosgraph_msgs.msg import Clock
 
-        from helpers import spin_until
-
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain_id)
-        node = rclpy.create_node('sim_time_probe', context=context)
+        node = rclpy.create_node(name, context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        latest = [0.0]
-        node.create_subscription(Clock, contract.CLOCK,
-                                 lambda m: latest.__setitem__(0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
-        try:
-            reached = spin_until(executor, lambda: latest[0] >= sim_s or self.process.poll() is not None, timeout_s)
-        finally:
+        node.create_subscription(Clock, contract.CLOCK, lambda m: on_clock(m.clock.sec + m.clock.nanosec * 1e-9), 100)
+
+        def close() -> None:
             executor.shutdown()
             node.destroy_node()
             rclpy.shutdown(context=context)
+        return executor, close
+
+    def wait_sim_time(self, domain_id: int, sim_s: float, timeout_s: float = 60.0) -> None:
+        """Wait until the graph's /clock has reached ``sim_s`` (however slow the machine is)."""
+        from helpers import spin_until
+
+        latest = [0.0]
+        executor, close = self._clock_probe(domain_id, 'sim_time_probe', lambda t: latest.__setitem__(0, t))
+        try:
+            reached = spin_until(executor, lambda: latest[0] >= sim_s or self.process.poll() is not None, timeout_s)
+        finally:
+            close()
         assert reached and latest[0] >= sim_s, f'the graph reached only t = {latest[0]} s:\n{self.stderr}'
 
     def watch_clock(self) -> list[tuple[float, float]]:
         """Start recording (monotonic wall time, /clock sim time) pairs on a thread until
         finish(); returns the list it appends to."""
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rosgraph_msgs.msg import Clock
-
-        context = rclpy.Context()
-        rclpy.init(context=context, domain_id=self.domain_id)
-        node = rclpy.create_node('sim_time_watch', context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
         seen: list[tuple[float, float]] = []
-        node.create_subscription(Clock, contract.CLOCK, lambda m: seen.append(
-            (time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9)), 100)
+        executor, close = self._clock_probe(self.domain_id, 'sim_time_watch', lambda t: seen.append((time.monotonic(), t)))
         self._watching = True
 
         def spin() -> None:
             while self._watching:
                 executor.spin_once(timeout_sec=0.02)
-            executor.shutdown()
-            node.destroy_node()
-            rclpy.shutdown(context=context)
+            close()
         self._watcher = threading.Thread(target=spin, daemon=True)
         self._watcher.start()
         return seen
@@ -415,7 +412,12 @@ def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
     domain_id = pick_free_domain_id()
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
     clock = rig.watch_clock()
-    rig.wait_stepping(after_s=2.5)  # > chunk_flush_period_s (1 s) + the bound below: chunks on disk
+    rig.wait_stepping(after_s=1.1)  # > chunk_flush_period_s (1 s): a chunk on disk
+    # The watch's first /clock may come late (DDS discovery of the probe on a loaded machine):
+    # kill once it has watched for longer than the bound below, so the bound has a reference.
+    deadline = time.monotonic() + 30.0
+    while not (clock and clock[0][0] <= time.monotonic() - 1.3) and time.monotonic() < deadline:
+        time.sleep(0.05)
     os.kill(node_pid(domain_id, 'recorder'), signal.SIGKILL)
     killed_at = time.monotonic()
     assert rig.finish() == 1, rig.stderr
