@@ -192,8 +192,8 @@ def read_bag(path: str | Path) -> RecordedRun:
                 counts[topic] = counts.get(topic, 0) + 1
                 try:
                     if topic == contract.DIAGNOSTICS:
-                        summary = _run_summary(raw, connection.msgtype) if run_summary is None else None
-                        run_summary = summary or run_summary
+                        if run_summary is None:   # the plant publishes one, at the run's end
+                            run_summary = _run_summary(raw, connection.msgtype)
                         continue
                     if topic == contract.RUN_INFO:
                         info = contract.parse_run_info(cdr.decode_string(raw))

@@ -1,7 +1,7 @@
 """The README's generated sections: every number a command produces is written by that command.
 
 A section is the text between ``<!-- name:start -->`` and ``<!-- name:end -->`` in README.md or
-one of the pages in docs/ (each section lives in exactly one of them; DOCUMENTS lists them).
+one of the pages in docs/ (each section lives in exactly one of them; ``documents()`` lists them).
 ``ehra readme --update [NAME ...]`` rewrites sections from fresh runs, ``ehra readme --check``
 regenerates them and reports every section whose text differs (test/test_readme.py runs the
 check: the cheap sections in the default suite, the slow ones with EHRA_SLOW_TESTS=1).
