@@ -22,10 +22,10 @@
       leakage_learning_rate: 1500.0         # Gamma2
       max_leakage_coefficient: 4.5e-10      # Ct bound behind the projection limits (eq 40)
       max_load_pressure_Pa: 2.0e+5          # |P_L| bound behind them (paper's literal: Ps - Pr = 9.9e+6)
-    flow_ftc:                               # ours, not in the paper (core.controllers.FlowFtc)
+    flow_ftc:                               # ours, not in the paper (model.controllers.FlowFtc)
       position_error_gain_per_s: 50.0       # k_p: velocity demand per rad of position error
       position_integral_gain_per_s2: 400.0  # k_i
-    isolation:                              # isolating_ftc's estimator (ours, core.isolation; the law is flow_ftc's)
+    isolation:                              # isolating_ftc's estimator (ours, model.isolation; the law is flow_ftc's)
       position_noise_std_deg: 0.01          # sigma_p the tests assume (the sensor_noise default)
       velocity_noise_std_deg_s: 0.1         # sigma_v
       cusum_reference_sigmas: 1.0           # kappa

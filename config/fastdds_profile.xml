@@ -1,7 +1,7 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!--
   Fast DDS (rmw_fastrtps_cpp) defaults for every ehra_ros process; scripts/ros_env.sh and
-  ehra_ros.dds_env.localhost_ros_env point FASTRTPS_DEFAULT_PROFILES_FILE here unless the
+  ehra_ros.ros.dds_env.localhost_ros_env point FASTRTPS_DEFAULT_PROFILES_FILE here unless the
   user already set a profiles file.  ROS QoS (history, depth, reliability, durability) still
   comes from each node; this file only sets what ROS QoS cannot.
 

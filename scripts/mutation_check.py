@@ -35,33 +35,33 @@ class Mutation:
 
 MUTATIONS = (
     Mutation('gain-k1', 'backstepping k1 15 -> 10 1/s (default and controller.yaml)',
-             (('ehra_ros/core/controllers.py', "position_error_gain_per_s: float = info(15.0,",
+             (('ehra_ros/model/controllers.py', "position_error_gain_per_s: float = info(15.0,",
                "position_error_gain_per_s: float = info(10.0,"),
               ('config/controller.yaml', 'position_error_gain_per_s: 15.0       # k1',
                'position_error_gain_per_s: 10.0       # k1')),
              (PAPER_TABLE,)),
     Mutation('law-leakage-lanes', 'the sweep lanes drop the leakage flow (Ct = 0)',
-             (('ehra_ros/sweep/vectorised.py', 'ct, dist_a, dist_b = self.leakage_coefficient,',
+             (('ehra_ros/sim/sweep/vectorised.py', 'ct, dist_a, dist_b = self.leakage_coefficient,',
                'ct, dist_a, dist_b = 0.0 * self.leakage_coefficient,'),),
              ('test/test_sweep.py::test_vectorised_lanes_equal_scalar_runner',)),
     Mutation('metric-l2', 'L2 computed as the mean |e| instead of the root mean square',
-             (('ehra_ros/core/metrics.py', 'l2_error_deg=float(np.sqrt(np.mean(error_deg ** 2))),',
+             (('ehra_ros/model/metrics.py', 'l2_error_deg=float(np.sqrt(np.mean(error_deg ** 2))),',
                'l2_error_deg=float(np.mean(np.abs(error_deg))),'),),
              (PAPER_TABLE,)),
     Mutation('threshold-chi', 'fault threshold chi 5 -> 4.9 deg (default and fdi.yaml)',
-             (('ehra_ros/core/observer.py', 'threshold_deg: float = info(5.0,', 'threshold_deg: float = info(4.9,'),
+             (('ehra_ros/model/observer.py', 'threshold_deg: float = info(5.0,', 'threshold_deg: float = info(4.9,'),
               ('config/fdi.yaml', 'threshold_deg: 5.0 ', 'threshold_deg: 4.9 ')),
              (PAPER_TABLE,)),
     # Widened, not narrowed: a narrower laminar region raises the stiffness bound above the
     # 0.1 ms RK4 step, which the config check refuses before any number is computed.
     Mutation('numerics-laminar', 'valve laminar transition 0.1 -> 0.2 MPa (default and plant.yaml)',
-             (('ehra_ros/core/parameters.py', 'valve_laminar_pressure_Pa: float = info(1.0e5,',
+             (('ehra_ros/model/parameters.py', 'valve_laminar_pressure_Pa: float = info(1.0e5,',
                'valve_laminar_pressure_Pa: float = info(2.0e5,'),
               ('config/plant.yaml', 'valve_laminar_pressure_Pa: 1.0e+5', 'valve_laminar_pressure_Pa: 2.0e+5')),
              # The paper table does not move at its printed digits (operating drops are MPa): the law's pin does.
              (PAPER_TABLE, 'test/test_plant.py::test_valve_flow_is_laminar_below_the_documented_0_1_MPa_drop')),
     Mutation('tolerance-grid', "the analysis' control-grid tolerance 1 % -> 50 % of a period",
-             (('ehra_ros/bag_analysis.py', 'GRID_TOLERANCE = 0.01', 'GRID_TOLERANCE = 0.5'),),
+             (('ehra_ros/offline/bag_analysis.py', 'GRID_TOLERANCE = 0.01', 'GRID_TOLERANCE = 0.5'),),
              ('test/test_bad_input.py::test_a_stamp_off_the_control_grid_or_a_second_message_for_a_step_is_skipped',)),
 )
 

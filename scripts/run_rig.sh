@@ -62,7 +62,7 @@ while [ $# -gt 0 ]; do
     esac
 done
 case "$CASE" in 1|2|3) ;; *) die "--case must be 1, 2 or 3, got '$CASE'" ;; esac
-# --controller is checked by rig_check below against core.controllers.CONTROLLER_TYPES (one list).
+# --controller is checked by rig_check below against model.controllers.CONTROLLER_TYPES (one list).
 case "$MODE" in lockstep|realtime) ;; *) die "--mode must be lockstep or realtime, got '$MODE'" ;; esac
 is_positive() { [[ "$1" =~ ^[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?$ ]] && awk "BEGIN{exit !($1 > 0)}"; }
 [ -z "$DURATION" ] || is_positive "$DURATION" || die "--duration must be a positive number of seconds, got '$DURATION'"
@@ -102,7 +102,7 @@ CHECK=(--scenario "$SCENARIO" --controller "$CONTROLLER" --mode "$MODE" --config
        --prefix run_rig.sh --print-duration)
 [ -z "$PERIOD" ] || CHECK+=(--control-period "$PERIOD")
 [ -z "$DURATION" ] || CHECK+=(--duration "$DURATION")
-RUN_SECONDS="$("$PY" -m ehra_ros.rig_check "${CHECK[@]}")" || exit 2
+RUN_SECONDS="$("$PY" -m ehra_ros.ros.rig_check "${CHECK[@]}")" || exit 2
 
 export EHRA_NO_VENV=1
 # shellcheck source=ros_env.sh
@@ -216,7 +216,7 @@ stepped() { grep -q 'all nodes ready: stepping' "$LOGS/plant.log" 2>/dev/null; }
 tidy_bag() {  # a run that never stepped leaves no bag behind (only an empty one could exist)
     [ "$RECORD" = 1 ] || return 0
     if ! stepped && [ -d "$BAG" ]; then
-        "$PY" -m ehra_ros.bag_tools remove-if-empty "$BAG" >/dev/null 2>&1
+        "$PY" -m ehra_ros.offline.bag_tools remove-if-empty "$BAG" >/dev/null 2>&1
         [ -d "$BAG" ] || echo "run_rig.sh: the run never started stepping; removed the empty bag $BAG (logs kept in $LOGS)" >&2
     fi
 }
@@ -267,7 +267,7 @@ while alive plant; do
         # before the plant process has exited.
         if [ "$name" = recorder ] && [ "${CODES[recorder]}" = 0 ]; then RECORDER_DONE=1; continue; fi
         FAILED="$name"
-        if [ "${CODES[$name]}" = 7 ]; then  # graph_support.FOREIGN_PUBLISHER_EXIT_CODE
+        if [ "${CODES[$name]}" = 7 ]; then  # ros.graph_io.FOREIGN_PUBLISHER_EXIT_CODE
             echo "run_rig.sh: node '$name' stopped the run: $(grep -m1 -o 'foreign publisher on .*' "$LOGS/$name.log");" \
                  "stopping the others; see $LOGS/$name.log" >&2
         elif [ "$name" = recorder ] && [ "${CODES[recorder]}" = 6 ]; then  # the recorder's WRITE_FAILED_EXIT_CODE
@@ -333,7 +333,7 @@ if [ -f "$BAG/metadata.yaml" ]; then
     $EHRA analyze "$BAG" || STATUS=1
 else
     echo "run_rig.sh: the bag was not closed (the recorder did not finish): recover what was written with" \
-         "'ehra bag reindex $BAG' (or: $PY -m ehra_ros.bag_tools reindex $BAG)" >&2
+         "'ehra bag reindex $BAG' (or: $PY -m ehra_ros.offline.bag_tools reindex $BAG)" >&2
     STATUS=1
 fi
 exit "$STATUS"

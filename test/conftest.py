@@ -27,7 +27,7 @@ def ros_domain_id(monkeypatch) -> int:
     """A fresh ROS_DOMAIN_ID, also exported (with LOCALHOST discovery and our Fast DDS
     profile, as scripts/ros_env.sh sets them) to subprocesses: `pytest` run directly
     behaves as under scripts/test.sh."""
-    from ehra_ros.dds_env import domain_id_in_use, localhost_ros_env
+    from ehra_ros.ros.dds_env import domain_id_in_use, localhost_ros_env
 
     domain_id = _next_domain_id()
     for _ in range(_DOMAIN_ID_COUNT):  # skip ids some other process is using right now
@@ -121,7 +121,7 @@ def case1_abtsmc_graph(tmp_path_factory) -> GraphRun:
     """One recorded 5 s case-1 ABTSMC lockstep graph run (scripts/run_rig.sh), shared by the
     graph, analysis, player and replay tests: covers the 4 s sensor-fault onset and its
     detection.  A failed script fails every test that uses it."""
-    from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
+    from ehra_ros.ros.dds_env import localhost_ros_env, pick_free_domain_id
 
     bag = tmp_path_factory.mktemp('shared_graph') / 'case1_abtsmc'
     result = subprocess.run(['bash', str(REPO / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'abtsmc',
@@ -142,6 +142,6 @@ def paper_runs():
     """The 1 ms paper table's 15 in-process runs {(case, controller): RunResult}, computed once
     per session (as `ehra sim --table` computes them) and shared by every test that reads a
     paper case."""
-    from ehra_ros.readme_sections import paper_table_runs
+    from ehra_ros.cli.readme_sections import paper_table_runs
 
     return paper_table_runs()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehra_ros.core.parameters import DEG
+from ehra_ros.model.parameters import DEG
 
 
 def closed_form_sensor_fault(spec, t):
@@ -117,9 +117,9 @@ class FaultInjectorProbe:
         import rclpy
         from rcl_interfaces.srv import SetParameters
         from rclpy.executors import SingleThreadedExecutor
-        from ehra_ros import contract, messages
-        from ehra_ros.ros_common import STEP_QOS
-        from ehra_ros.topic_tools import import_message_class
+        from ehra_ros.ros import contract, messages
+        from ehra_ros.ros.qos import STEP_QOS
+        from ehra_ros.ros.messages import import_message_class
 
         config = Path(__file__).resolve().parents[1] / 'config'
         self.process = subprocess.Popen(
@@ -152,7 +152,7 @@ class FaultInjectorProbe:
         self._request = SetParameters.Request
 
     def __enter__(self):
-        from ehra_ros import contract
+        from ehra_ros.ros import contract
 
         # both directions discovered: its reader of our raw samples, our reader of its output
         if not spin_until(self.executor, lambda: self.client.service_is_ready()
@@ -179,8 +179,8 @@ class FaultInjectorProbe:
         return future.result().results
 
     def sample(self, values) -> list:
-        from ehra_ros.core.parameters import PlantParameters
-        from ehra_ros.core.plant import SensorSample
+        from ehra_ros.model.parameters import PlantParameters
+        from ehra_ros.model.plant import SensorSample
 
         count = len(self.measured)
         readings = self._messages.encode_readings(SensorSample(*values), PlantParameters().displacement_m3_rad)

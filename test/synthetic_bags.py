@@ -1,5 +1,5 @@
 """Bags with known content, written with the rosbags Writer (MCAP, rosbag2 v9) in contract 2 (the
-messages built with rosbags' own typestore, independent of ehra_ros.cdr)."""
+messages built with rosbags' own typestore, independent of ehra_ros.ros.cdr)."""
 from __future__ import annotations
 
 import json
@@ -11,9 +11,9 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from ehra_ros import contract
-from ehra_ros.bag_analysis import CONTRACT_VERSION_KEY
-from ehra_ros.core.parameters import DEG, PlantParameters
+from ehra_ros.ros import contract
+from ehra_ros.offline.bag_analysis import CONTRACT_VERSION_KEY
+from ehra_ros.model.parameters import DEG, PlantParameters
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 _INFINITE = QosTime(9223372036, 854775807)

@@ -9,16 +9,17 @@ import math
 import numpy as np
 import pytest
 
-from ehra_ros import bag_analysis, contract
-from ehra_ros.bag_analysis import read_bag, run_metrics, step_series
-from ehra_ros.core.metrics import table_order
-from ehra_ros.cli import main as ehra_main
-from ehra_ros.core.config import load_rig_config
-from ehra_ros.core.leakage_truth import true_leakage_fault_rad_s3
-from ehra_ros.core.metrics import RunMetrics, format_table
-from ehra_ros.core.parameters import DEG, PlantParameters
-from ehra_ros.core.plant import ActuatorFaults, EhraPlant
-from ehra_ros.core.runner import run
+from ehra_ros.offline import bag_analysis
+from ehra_ros.ros import contract
+from ehra_ros.offline.bag_analysis import read_bag, run_metrics, step_series
+from ehra_ros.model.metrics import table_order
+from ehra_ros.cli.main import main as ehra_main
+from ehra_ros.model.config import load_rig_config
+from ehra_ros.model.leakage_truth import true_leakage_fault_rad_s3
+from ehra_ros.model.metrics import RunMetrics, format_table
+from ehra_ros.model.parameters import DEG, PlantParameters
+from ehra_ros.model.plant import ActuatorFaults, EhraPlant
+from ehra_ros.sim.runner import run
 
 import synthetic_bags as known
 
@@ -119,7 +120,7 @@ def test_figures_plot_the_bags_signals(known_bags, tmp_path, monkeypatch):
     in the units on its axis (the known run's angle, fault, estimate and error pattern)."""
     from pathlib import Path
 
-    from ehra_ros import figures
+    from ehra_ros.offline import figures
 
     curves, original = {}, figures._finish
 
@@ -147,8 +148,8 @@ def test_figures_plot_the_bags_signals(known_bags, tmp_path, monkeypatch):
 
 
 def test_every_controller_type_has_its_own_figure_colour():
-    from ehra_ros.core.controllers import CONTROLLER_TYPES
-    from ehra_ros.figures import CONTROLLER_COLOURS
+    from ehra_ros.model.controllers import CONTROLLER_TYPES
+    from ehra_ros.offline.figures import CONTROLLER_COLOURS
 
     colours = [CONTROLLER_COLOURS.get(c) for c in CONTROLLER_TYPES]
     assert None not in colours and len(set(colours)) == len(colours), CONTROLLER_COLOURS
@@ -216,7 +217,7 @@ def test_bag_table_equals_the_sim_table_for_the_same_run(case1_abtsmc_graph_bag,
 
 
 def test_figures_from_a_graph_bag(case1_abtsmc_graph_bag, tmp_path):
-    from ehra_ros.figures import write_figures
+    from ehra_ros.offline.figures import write_figures
 
     written = write_figures([read_bag(case1_abtsmc_graph_bag)], tmp_path)
     assert sorted(p.name for p in written) == ['fig3_case1_abtsmc.png', 'fig7_case1_abtsmc.png']

@@ -14,10 +14,11 @@ from pathlib import Path
 import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-from ehra_ros import bag_analysis, contract
-from ehra_ros.bag_analysis import read_bag, run_metrics
-from ehra_ros.cli import main as ehra_main
-from ehra_ros.playback import BagSource, PlaybackError
+from ehra_ros.offline import bag_analysis
+from ehra_ros.ros import contract
+from ehra_ros.offline.bag_analysis import read_bag, run_metrics
+from ehra_ros.cli.main import main as ehra_main
+from ehra_ros.offline.playback import BagSource, PlaybackError
 
 import synthetic_bags as known
 
@@ -165,7 +166,7 @@ def test_a_stamp_off_the_control_grid_or_a_second_message_for_a_step_is_skipped(
 
 # ------------------------------------------------------------------ disk full
 def test_reindex_on_a_full_disk_says_so_and_changes_nothing(tmp_path, good_bag, capsys, monkeypatch):
-    from ehra_ros import bag_writer
+    from ehra_ros.offline import bag_writer
 
     bag = _copy(good_bag, tmp_path, 'killed')
     (bag / 'metadata.yaml').unlink()   # as a SIGKILLed recorder leaves it
@@ -195,7 +196,7 @@ def _unshare_tmpfs_available() -> bool:
 def test_disk_full_during_a_run_names_the_bag_and_the_others_stop_cleanly(tmp_path):
     """The bag (and its logs) on a 300 kB tmpfs in a private mount namespace: the recorder's
     first chunk does not fit."""
-    from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
+    from ehra_ros.ros.dds_env import localhost_ros_env, pick_free_domain_id
 
     mount = tmp_path / 'small_disk'
     mount.mkdir()

@@ -12,11 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehra_ros import bag_analysis, cdr, contract, contract_v1
-from ehra_ros.bag_analysis import read_bag, run_metrics
-from ehra_ros.bag_compat import ContractV1Upgrade
-from ehra_ros.core.config import load_rig_config
-from ehra_ros.core.runner import run
+from ehra_ros.offline import bag_analysis
+from ehra_ros.ros import cdr, contract, contract_v1
+from ehra_ros.offline.bag_analysis import read_bag, run_metrics
+from ehra_ros.offline.bag_compat import ContractV1Upgrade
+from ehra_ros.model.config import load_rig_config
+from ehra_ros.sim.runner import run
 
 V1_BAG = Path(__file__).resolve().parent / 'fixtures' / 'bags' / 'v1_case1_pidc_50steps'
 
@@ -49,7 +50,7 @@ def test_contract_1_bag_analyses_as_the_in_process_runner_computes():
 
 
 def test_cli_analyze_and_figures_on_a_contract_1_bag(tmp_path, capsys):
-    from ehra_ros.cli import main
+    from ehra_ros.cli.main import main
 
     assert main(['analyze', str(V1_BAG), '--figures', str(tmp_path)]) == 0
     assert 'pidc' in capsys.readouterr().out
@@ -77,7 +78,7 @@ def test_contract_1_measured_sample_becomes_the_three_contract_2_readings():
 
 @pytest.mark.ros
 def test_replay_fdi_on_a_contract_1_bag_reproduces_its_fdi_outputs(tmp_path, ros_domain_id, capsys):
-    from ehra_ros.cli import main
+    from ehra_ros.cli.main import main
 
     bag = tmp_path / 'v1'
     shutil.copytree(V1_BAG, bag)

@@ -1,4 +1,4 @@
-"""ehra_ros.bag_writer.BagWriter: the bag it writes is what rosbag2 Jazzy writes, read back by
+"""ehra_ros.offline.bag_writer.BagWriter: the bag it writes is what rosbag2 Jazzy writes, read back by
 rosbags, mcap (CRCs validated), mcap_ros2 (Foxglove's decoder path) and a streaming reader
 after a simulated SIGKILL.  Pure Python, no ROS graph."""
 from __future__ import annotations
@@ -17,8 +17,8 @@ from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_typestore
 
-from ehra_ros.bag_writer import (BagWriter, LIBRARY, METADATA_RECORD_NAME, ROS_DISTRO,
-                                 _resolve_chunk_flush, qos_profiles_yaml)
+from ehra_ros.offline.bag_writer import (BagWriter, LIBRARY, METADATA_RECORD_NAME, ROS_DISTRO,
+                                         _resolve_chunk_flush, qos_profiles_yaml)
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -365,7 +365,7 @@ def test_killed_writer_leaves_the_flushed_messages_readable(tmp_path):
     assert torn_messages == written and error is not None  # the torn chunk is dropped, cleanly
 
     # ehra bag reindex reads it the same way.
-    from ehra_ros.bag_tools import read_unclosed_mcap
+    from ehra_ros.offline.bag_tools import read_unclosed_mcap
     _, unclosed_channels, unclosed, truncated = read_unclosed_mcap(torn)
     assert [(unclosed_channels[cid].topic, t, d) for cid, t, d in unclosed] == written
     assert truncated > 0
@@ -480,7 +480,7 @@ def test_chunk_flush_resolution():
 
 
 def test_no_early_chunk_flush_sets_the_warning_flag(tmp_path, monkeypatch):
-    import ehra_ros.bag_writer as bag_writer
+    import ehra_ros.offline.bag_writer as bag_writer
 
     monkeypatch.setattr(bag_writer, '_resolve_chunk_flush', lambda writer, stream: None)
     with pytest.warns(RuntimeWarning, match='chunk'):

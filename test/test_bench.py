@@ -43,8 +43,8 @@ def test_update_readme_replaces_only_the_marked_section(tmp_path):
 
 
 def test_node_report_lines_are_read_back_as_written():
-    """The log lines ehra bench reads (ehra_ros.node_reports): what the nodes write, parsed."""
-    from ehra_ros import node_reports
+    """The log lines ehra bench reads (ehra_ros.ros.node_reports): what the nodes write, parsed."""
+    from ehra_ros.ros import node_reports
 
     log = '\n'.join(['[INFO] [1.0] [plant]: ' + node_reports.run_complete_line(20000, 20.0, 16.25),
                      '[WARN] [2.0] [plant]: ' + node_reports.watchdog_trips_line(3),

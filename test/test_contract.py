@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from ehra_ros import cdr, contract, messages
-from ehra_ros.core.plant import SensorSample
+from ehra_ros.ros import cdr, contract, messages
+from ehra_ros.model.plant import SensorSample
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 T = STORE.types
@@ -187,7 +187,7 @@ def test_layout_codec_refuses_another_layout():
 
 
 def test_no_module_writes_a_topic_name_by_hand():
-    """Topic names live in ehra_ros.contract (and the old ones in contract_v1) only."""
+    """Topic names live in ehra_ros.ros.contract (and the old ones in contract_v1) only."""
     pattern = re.compile(r"""['"]/ehra/[a-z_/]+['"]""")
     allowed = {'contract.py', 'contract_v1.py'}
     offenders = [f'{p.relative_to(ROOT)}:{n + 1}' for p in (ROOT / 'ehra_ros').rglob('*.py') if p.name not in allowed

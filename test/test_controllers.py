@@ -6,15 +6,15 @@ import math
 import numpy as np
 import pytest
 
-from ehra_ros.core import runner
-from ehra_ros.core.config import controller_config_from, load_rig_config
-from ehra_ros.core.controllers import (CONTROLLER_TYPES, BacksteppingParameters, BacksteppingTsmc,
-                                       ControllerConfig, Pid, PidParameters, make_controller)
-from ehra_ros.core.faults import FaultInjector, InjectorOutput, TrueFaults
-from ehra_ros.core.observer import FdiOutput
-from ehra_ros.core.parameters import DEG, ConfigError, PlantParameters
-from ehra_ros.core.plant import SensorSample
-from ehra_ros.core.scenario import SensorNanSpec
+from ehra_ros.sim import runner
+from ehra_ros.model.config import controller_config_from, load_rig_config
+from ehra_ros.model.controllers import (CONTROLLER_TYPES, BacksteppingParameters, BacksteppingTsmc,
+                                        ControllerConfig, Pid, PidParameters, make_controller)
+from ehra_ros.model.faults import FaultInjector, InjectorOutput, TrueFaults
+from ehra_ros.model.observer import FdiOutput
+from ehra_ros.model.parameters import DEG, ConfigError, PlantParameters
+from ehra_ros.model.plant import SensorSample
+from ehra_ros.model.scenario import SensorNanSpec
 
 PERIOD = 1e-3
 SATURATION = PlantParameters().valve_saturation_V

@@ -24,10 +24,10 @@ import pytest
 
 pytestmark = [pytest.mark.ros, pytest.mark.graph]
 
-from ehra_ros import contract  # noqa: E402
-from ehra_ros.bag_analysis import COMMAND, complete_steps, read_bag, run_metrics  # noqa: E402
-from ehra_ros.core.config import load_rig_config  # noqa: E402
-from ehra_ros.core.runner import run  # noqa: E402
+from ehra_ros.ros import contract  # noqa: E402
+from ehra_ros.offline.bag_analysis import COMMAND, complete_steps, read_bag, run_metrics  # noqa: E402
+from ehra_ros.model.config import load_rig_config  # noqa: E402
+from ehra_ros.sim.runner import run  # noqa: E402
 from helpers import assert_no_orphans  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -119,7 +119,7 @@ def in_process_metrics(controller: str, fdi=None):
     config = dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=DURATION_S))
     if fdi is None:
         return run(config).metrics
-    from ehra_ros.core import runner
+    from ehra_ros.sim import runner
 
     class Rig(runner.Rig):
         def __init__(self, config):
@@ -142,7 +142,7 @@ class ResidualFdi:
         self.estimate, self.velocity = None, math.nan
 
     def update(self, sample):
-        from ehra_ros.core.observer import FdiOutput
+        from ehra_ros.model.observer import FdiOutput
 
         if self.estimate is None:
             self.estimate = sample.angle_rad

@@ -15,8 +15,8 @@ import pytest
 
 from test_ros2cli import CLI_TIMEOUT_S, REPO, VENDOR, VENV, _clean_env, _run, _tail, _works  # noqa: F401 (skips)
 
-from ehra_ros import contract  # noqa: E402
-from ehra_ros.bag_analysis import read_bag, run_metrics  # noqa: E402
+from ehra_ros.ros import contract  # noqa: E402
+from ehra_ros.offline.bag_analysis import read_bag, run_metrics  # noqa: E402
 from helpers import assert_no_orphans  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.graph]

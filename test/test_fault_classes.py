@@ -12,18 +12,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehra_ros.core import fault_study
-from ehra_ros.core.config import load_rig_config, resolve_scenario
-from ehra_ros.core.controllers import CONTROLLER_TYPES
-from ehra_ros.core.faults import (NOISE_DRAWS_PER_STEP, FaultInjector, drift_offset_rad, is_missing, missing_sample,
-                                  noise_generator)
-from ehra_ros.core.parameters import DEG, MPA, ConfigError
-from ehra_ros.core.plant import SensorSample
-from ehra_ros.core.runner import run
-from ehra_ros.core.scenario import (FAULT_SECTIONS, PositionBiasSpec, PositionDriftSpec, PositionNoiseBurstSpec,
-                                    PositionStuckSpec, PressureBiasSpec, Scenario, SensorDropoutSpec,
-                                    SensorFaultSpec, SensorNoiseSpec, SineReference, load_scenario,
-                                    scenario_from_dict)
+from ehra_ros.sim import fault_study
+from ehra_ros.model.config import load_rig_config, resolve_scenario
+from ehra_ros.model.controllers import CONTROLLER_TYPES
+from ehra_ros.model.faults import (NOISE_DRAWS_PER_STEP, FaultInjector, drift_offset_rad, is_missing, missing_sample,
+                                   noise_generator)
+from ehra_ros.model.parameters import DEG, MPA, ConfigError
+from ehra_ros.model.plant import SensorSample
+from ehra_ros.sim.runner import run
+from ehra_ros.model.scenario import (FAULT_SECTIONS, PositionBiasSpec, PositionDriftSpec, PositionNoiseBurstSpec,
+                                     PositionStuckSpec, PressureBiasSpec, Scenario, SensorDropoutSpec,
+                                     SensorFaultSpec, SensorNoiseSpec, SineReference, load_scenario,
+                                     scenario_from_dict)
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config'
@@ -238,7 +238,7 @@ def test_bad_fault_class_field_gives_one_line_naming_file_and_field(tmp_path, se
 
 
 def test_rig_check_rejects_a_bad_fault_class_field_before_anything_starts(tmp_path, capsys):
-    from ehra_ros.rig_check import main as rig_check
+    from ehra_ros.ros.rig_check import main as rig_check
 
     path = tmp_path / 'bad_rig.yaml'
     path.write_text(GOOD + 'pressure_bias: {channel: chamber_1, bias_MPa: 1000.0}\n')
@@ -355,7 +355,7 @@ def test_study_table_and_readme_section(tmp_path):
 
 
 def test_cli_has_the_faults_command():
-    from ehra_ros.cli import build_parser
+    from ehra_ros.cli.main import build_parser
 
     args = build_parser().parse_args(['faults', '--json', '--update-readme'])
     assert args.json and args.update_readme and args.func.__name__ == 'cmd_faults'
@@ -390,7 +390,7 @@ def test_new_sections_are_retuned_live_in_the_node(ros_domain_id):
         expected = FaultInjector(scenario(position_bias=PositionBiasSpec(onset_s=3.5, bias_deg=2.0),
                                           sensor_noise=SensorNoiseSpec(seed=9))).step(
             SensorSample(4.0, 0.1, 0.2, 5.0e6, 5.1e6)).measured
-        assert noisy_sample == list(expected)                                    # same core injector, same bits
+        assert noisy_sample == list(expected)                                    # same model injector, same bits
 
 
 GRAPH_SCENARIO = """\
@@ -405,9 +405,10 @@ sensor_dropout: {onset_s: 2.0, duration_s: 0.05}
 
 @pytest.mark.graph
 def test_lockstep_graph_with_noise_bias_and_dropout_equals_the_in_process_runner(tmp_path):
-    from ehra_ros import bag_analysis, contract
-    from ehra_ros.bag_analysis import read_bag
-    from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
+    from ehra_ros.offline import bag_analysis
+    from ehra_ros.ros import contract
+    from ehra_ros.offline.bag_analysis import read_bag
+    from ehra_ros.ros.dds_env import localhost_ros_env, pick_free_domain_id
 
     scenario_file = tmp_path / 'graph_fault_classes.yaml'
     scenario_file.write_text(GRAPH_SCENARIO)
@@ -427,7 +428,7 @@ def test_lockstep_graph_with_noise_bias_and_dropout_equals_the_in_process_runner
     assert np.array_equal(measured[:, 1], reference.trace['measured_angle_rad'], equal_nan=True)
     dropped = np.all(np.isnan(measured[:, 1:]), axis=1)
     assert dropped.sum() == 50 and not np.isnan(measured[~dropped]).any()
-    # Every channel of every measured sample equals the core injector's on the recorded raw samples.
+    # Every channel of every measured sample equals the model injector's on the recorded raw samples.
     injector = FaultInjector(reference.config.scenario)
     replayed = np.array([list(injector.step(SensorSample(*row)).measured)
                          for row in recorded.series[bag_analysis.TRUTH][:, :5].tolist()])

@@ -4,12 +4,12 @@ from dataclasses import replace
 
 import pytest
 
-from ehra_ros.core.config import config_dir, resolve_scenario
-from ehra_ros.core.faults import FaultInjector, SensorFault, disturbance_gains, leakage_coefficient
-from ehra_ros.core.parameters import DEG, ConfigError
-from ehra_ros.core.plant import ActuatorFaults, SensorSample
-from ehra_ros.core.scenario import (DisturbanceSpec, LeakageSpec, Scenario, SensorFaultSpec, SensorNanSpec,
-                                    SineReference, load_scenario, scenario_from_dict)
+from ehra_ros.model.config import config_dir, resolve_scenario
+from ehra_ros.model.faults import FaultInjector, SensorFault, disturbance_gains, leakage_coefficient
+from ehra_ros.model.parameters import DEG, ConfigError
+from ehra_ros.model.plant import ActuatorFaults, SensorSample
+from ehra_ros.model.scenario import (DisturbanceSpec, LeakageSpec, Scenario, SensorFaultSpec, SensorNanSpec,
+                                     SineReference, load_scenario, scenario_from_dict)
 from helpers import closed_form_sensor_fault  # noqa: E402
 
 PERIOD = 1e-3
@@ -239,7 +239,7 @@ def test_sensor_fault_first_queried_long_after_onset_matches_the_closed_form():
 
 
 def test_faults_whose_onset_is_after_the_run_are_named():
-    from ehra_ros.core.scenario import FAULT_SECTIONS, faults_after_the_run
+    from ehra_ros.model.scenario import FAULT_SECTIONS, faults_after_the_run
 
     case3 = load_scenario(resolve_scenario('case3'))  # sensor fault 4 s, disturbance 2 s, leakage 8 s
     specs = {name: getattr(case3, name) for name in FAULT_SECTIONS}
@@ -250,7 +250,7 @@ def test_faults_whose_onset_is_after_the_run_are_named():
 
 
 def test_signed_quantities_may_be_negative_and_periodic_terms_take_a_phase():
-    from ehra_ros.core.scenario import SineReference
+    from ehra_ros.model.scenario import SineReference
 
     reference = SineReference(amplitude_deg=-10.0, offset_deg=-5.0, phase_deg=90.0, frequency_hz=0.5)
     q, q_dot, q_ddot, q_dddot = reference(0.0)

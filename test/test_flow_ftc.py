@@ -9,12 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehra_ros.core import robustness, runner, stability
-from ehra_ros.core.config import load_rig_config
-from ehra_ros.core.controllers import ControllerConfig, FlowFtcParameters, make_controller
-from ehra_ros.core.observer import FdiOutput
-from ehra_ros.core.parameters import ConfigError
-from ehra_ros.core.plant import SensorSample
+from ehra_ros.sim import robustness, runner
+from ehra_ros.model import stability
+from ehra_ros.model.config import load_rig_config
+from ehra_ros.model.controllers import ControllerConfig, FlowFtcParameters, make_controller
+from ehra_ros.model.observer import FdiOutput
+from ehra_ros.model.parameters import ConfigError
+from ehra_ros.model.plant import SensorSample
 from helpers import delayed_config_with_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +45,7 @@ def test_backstepping_runs_away_with_the_valve_gain_underestimated_by_20_percent
     """The README's robustness finding: with k_t -20 % in the controller's model (noise and a
     one-period delay as in the study) the TSMC and ABTSMC leave the reference within ~0.2 s
     and saturate the valve; at the nominal model, under the same conditions, they track."""
-    from ehra_ros.core.parameters import DEG
+    from ehra_ros.model.parameters import DEG
 
     def first_second(corner):
         config = robustness.study_config('case1', controller, corner)
@@ -152,9 +153,9 @@ def test_study_rejects_bad_conditions_instead_of_reporting_divergence():
 @pytest.mark.graph
 def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
     """A lockstep graph run of flow_ftc with sensor noise and a one-period delay, bit for bit."""
-    from ehra_ros.bag_analysis import read_bag, run_metrics
-    from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
-    from ehra_ros import bag_analysis
+    from ehra_ros.offline.bag_analysis import read_bag, run_metrics
+    from ehra_ros.ros.dds_env import localhost_ros_env, pick_free_domain_id
+    from ehra_ros.offline import bag_analysis
 
     config_dir, scenario_file = delayed_config_with_scenario(tmp_path, ROOT, 'case3', 'case3_noisy', duration_s=5.0,
                                                              sensor_noise={'seed': 7})
@@ -177,7 +178,7 @@ def _dropout_run(monkeypatch=None):
     scenario = config.scenario.to_dict()
     scenario.pop('sensor_fault')
     scenario['sensor_dropout'] = {'onset_s': 4.0, 'duration_s': 0.1}
-    from ehra_ros.core.scenario import scenario_from_dict
+    from ehra_ros.model.scenario import scenario_from_dict
 
     return runner.run(dataclasses.replace(config, scenario=scenario_from_dict(scenario)))
 
@@ -185,7 +186,7 @@ def _dropout_run(monkeypatch=None):
 def test_motion_during_a_dropout_is_accounted_for(monkeypatch):
     """The NUIO holds through a dropout; flow_ftc adds the motion of the applied command."""
     accounted = _dropout_run().metrics
-    from ehra_ros.core.controllers import FlowFtc
+    from ehra_ros.model.controllers import FlowFtc
 
     monkeypatch.setattr(FlowFtc, 'missed_sample', lambda self, command: None)
     ignored = _dropout_run().metrics
@@ -194,7 +195,7 @@ def test_motion_during_a_dropout_is_accounted_for(monkeypatch):
 
 
 def _run_case3(controller: str, angle_nan: bool, duration_s: float = 8.0):
-    from ehra_ros.core.scenario import SensorNanSpec
+    from ehra_ros.model.scenario import SensorNanSpec
 
     config = load_rig_config('case3', controller)
     scenario = dataclasses.replace(config.scenario, duration_s=duration_s, sensor_nan=SensorNanSpec(

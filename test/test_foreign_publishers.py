@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehra_ros import cdr, contract, messages
-from ehra_ros.core.parameters import DEG
+from ehra_ros.ros import cdr, contract, messages
+from ehra_ros.model.parameters import DEG
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.ros, pytest.mark.graph]
@@ -29,7 +29,7 @@ class RogueNode:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
 
-        from ehra_ros.ros_common import QOS_BY_NAME
+        from ehra_ros.ros.qos import QOS_BY_NAME
 
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
@@ -77,7 +77,7 @@ def RogueReadings(domain_id: int) -> RogueNode:
 
 
 def _run(tmp_path: Path, domain_id: int, *args: str):
-    from ehra_ros.dds_env import localhost_ros_env
+    from ehra_ros.ros.dds_env import localhost_ros_env
 
     bag = tmp_path / 'bag'
     result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'pidc',
@@ -89,7 +89,7 @@ def _run(tmp_path: Path, domain_id: int, *args: str):
 def _lockstep_run_beside(make_rogue, tmp_path: Path):
     """(bag, run_rig.sh result, its stderr lines naming a foreign publisher) of a 2 s lockstep run
     with the rogue ``make_rogue(domain_id)`` on its domain; the run must fail (status 1)."""
-    from ehra_ros.dds_env import pick_free_domain_id
+    from ehra_ros.ros.dds_env import pick_free_domain_id
 
     domain_id = pick_free_domain_id()
     rogue = make_rogue(domain_id)
@@ -127,7 +127,7 @@ def test_lockstep_stops_on_a_foreign_command_publisher_with_status_7_and_one_lin
     if (bag / 'metadata.yaml').exists():   # a run that stepped: the ERROR is in the bag
         errors = _foreign_errors(bag)
         assert errors and errors[0][1]['topic'] == contract.VALVE_COMMAND and '/rogue' in errors[0][1]['foreign_nodes']
-        from ehra_ros.bag_analysis import read_bag
+        from ehra_ros.offline.bag_analysis import read_bag
 
         angle = read_bag(bag).series['truth'][:, 1]
         assert np.nanmax(np.abs(angle)) < 15 * DEG   # never driven by the rogue
@@ -135,8 +135,8 @@ def test_lockstep_stops_on_a_foreign_command_publisher_with_status_7_and_one_lin
 
 def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
     """Before: the rogue's commands were applied (the newest stamp) and kept the watchdog quiet."""
-    from ehra_ros.bag_analysis import read_bag
-    from ehra_ros.dds_env import pick_free_domain_id
+    from ehra_ros.offline.bag_analysis import read_bag
+    from ehra_ros.ros.dds_env import pick_free_domain_id
 
     domain_id = pick_free_domain_id()
     rogue = RogueController(domain_id)
@@ -173,7 +173,7 @@ def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path
     import os
     import signal
 
-    from ehra_ros.dds_env import pick_free_domain_id
+    from ehra_ros.ros.dds_env import pick_free_domain_id
     from test_reliability import Rig, _diagnostics, node_pid
 
     domain_id = pick_free_domain_id()

@@ -14,10 +14,11 @@ import pytest
 
 pytestmark = [pytest.mark.ros, pytest.mark.graph]
 
-from ehra_ros import bag_analysis, contract  # noqa: E402
-from ehra_ros.bag_analysis import read_bag, run_metrics  # noqa: E402
-from ehra_ros.core.config import load_rig_config  # noqa: E402
-from ehra_ros.core.runner import run  # noqa: E402
+from ehra_ros.offline import bag_analysis
+from ehra_ros.ros import contract  # noqa: E402
+from ehra_ros.offline.bag_analysis import read_bag, run_metrics  # noqa: E402
+from ehra_ros.model.config import load_rig_config  # noqa: E402
+from ehra_ros.sim.runner import run  # noqa: E402
 from helpers import assert_no_orphans  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +46,7 @@ def test_graph_run_exits_cleanly_and_prints_the_summary(case1_graph_run):
 
 
 def test_every_node_log_reports_its_cpu_after_start_up_for_the_bench(case1_graph_run):
-    from ehra_ros import node_reports
+    from ehra_ros.ros import node_reports
 
     bag, _ = case1_graph_run
     logs = {p.stem: p.read_text() for p in Path(f'{bag}.logs').glob('*.log')}

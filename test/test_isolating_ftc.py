@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ehra_ros.core import isolation_study, runner
-from ehra_ros.core.config import load_rig_config
-from ehra_ros.core.isolation import (DETECTED, HEALTHY, POSITION_FAULTY, VELOCITY_FAULTY, IsolatingEstimator,
-                                     IsolationParameters, isolation_report)
-from ehra_ros.core.parameters import DEG
+from ehra_ros.sim import isolation_study, runner
+from ehra_ros.model.config import load_rig_config
+from ehra_ros.model.isolation import (DETECTED, HEALTHY, POSITION_FAULTY, VELOCITY_FAULTY, IsolatingEstimator,
+                                      IsolationParameters, isolation_report)
+from ehra_ros.model.parameters import DEG
 from helpers import delayed_config_with_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def test_a_fault_that_clears_hands_back_to_the_encoder_without_a_bump():
     config = isolation_study.run_config('case1', 'isolating_ftc', 'nominal', 'position_bias', 8.0)
     scenario = config.scenario.to_dict()
     scenario['position_bias'].update(onset_s=2.0, duration_s=1.0)
-    from ehra_ros.core.scenario import scenario_from_dict
+    from ehra_ros.model.scenario import scenario_from_dict
 
     result = runner.run(dataclasses.replace(config, scenario=scenario_from_dict(scenario)))
     codes, t, u = result.trace['sensor_isolation'], result.trace['time_s'], result.trace['command_V']
@@ -107,7 +107,7 @@ def test_eq7_case_realistic_within_a_hundredth_of_a_degree_at_the_former_worst_c
     """Case 2 realistic at J- B+ beta- k_t+ C0- was 0.0122 deg with the angle on the velocity
     integral alone for the 16 s after the eq-7 isolation (a random walk); weighing the flow law's
     track, whose error stays bounded, against it brings the run under 0.01 deg (0.0070)."""
-    from ehra_ros.core.robustness import study_config
+    from ehra_ros.sim.robustness import study_config
 
     config = study_config('case2', 'isolating_ftc', 'J- B+ beta- k_t+ C0-')
     fused = runner.run(config).metrics.l2_error_deg
@@ -119,7 +119,7 @@ def test_eq7_case_realistic_within_a_hundredth_of_a_degree_at_the_former_worst_c
 def test_a_leakage_fault_drops_the_flow_law_while_the_encoder_is_isolated():
     """Case 3's leakage fault from 8 s moves the flow track by ~0.1 deg: the gate drops it (the angle
     is then the dead reckoning alone), so the run stays where the velocity integral puts it."""
-    from ehra_ros.core.robustness import study_config
+    from ehra_ros.sim.robustness import study_config
 
     config = study_config('case3', 'isolating_ftc', 'nominal')
     rig = runner.Rig(config)
@@ -144,7 +144,7 @@ def test_two_faulty_sensors_are_not_tolerated():
     scenario = config.scenario.to_dict()
     scenario['velocity_bias'].update(bias_deg_s=2.0)
     scenario['position_bias'] = {'onset_s': 5.0, 'duration_s': 5.0, 'bias_deg': 8.0}
-    from ehra_ros.core.scenario import scenario_from_dict
+    from ehra_ros.model.scenario import scenario_from_dict
 
     result = runner.run(dataclasses.replace(config, scenario=scenario_from_dict(scenario)))
     assert result.metrics.l2_error_deg > 0.05
@@ -203,7 +203,7 @@ def test_isolation_report_counts_latency_rightness_and_false_alarms():
 
 
 def test_sim_duration_option_and_its_bad_value(capsys):
-    from ehra_ros.cli import main
+    from ehra_ros.cli.main import main
 
     assert main(['sim', '--case', '1', '--controller', 'isolating_ftc', '--duration', '-1']) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -214,9 +214,10 @@ def test_sim_duration_option_and_its_bad_value(capsys):
 def test_graph_equals_the_in_process_runner_and_analyze_reports_the_isolation(tmp_path):
     """A lockstep graph run of isolating_ftc with noise, a one-period delay, a velocity bias and a
     position bias: bit for bit as in-process, /ehra/fdi/isolation recorded and analysed."""
-    from ehra_ros import bag_analysis, contract
-    from ehra_ros.bag_analysis import read_bag, run_metrics, sensor_isolation_report
-    from ehra_ros.dds_env import localhost_ros_env, pick_free_domain_id
+    from ehra_ros.offline import bag_analysis
+    from ehra_ros.ros import contract
+    from ehra_ros.offline.bag_analysis import read_bag, run_metrics, sensor_isolation_report
+    from ehra_ros.ros.dds_env import localhost_ros_env, pick_free_domain_id
 
     config_dir, scenario_file = delayed_config_with_scenario(
         tmp_path, ROOT, 'case1', 'case1_two_faults', duration_s=4.0, sensor_fault=None, sensor_noise={'seed': 7},

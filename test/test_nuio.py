@@ -6,16 +6,16 @@ import os
 import numpy as np
 import pytest
 
-from ehra_ros.core import nuio_design
-from ehra_ros.core.config import load_rig_config
-from ehra_ros.core.nuio_design import (C_MATRIX, F_MATRIX, PAPER_L, PAPER_Q, NuioDesign, NuioDesignParameters,
-                                       ObserverDesignError, cached_design, decoupling_matrices, design_nuio,
-                                       paper_lmi_status)
-from ehra_ros.core.observer import FdiParameters, Nuio
-from ehra_ros.core.parameters import DEG, ConfigError, PlantParameters
-from ehra_ros.core.plant import SensorSample
-from ehra_ros.core.runner import run
-from ehra_ros.core.scenario import scenario_from_dict
+from ehra_ros.model import nuio_design
+from ehra_ros.model.config import load_rig_config
+from ehra_ros.model.nuio_design import (C_MATRIX, F_MATRIX, PAPER_L, PAPER_Q, NuioDesign, NuioDesignParameters,
+                                        ObserverDesignError, cached_design, decoupling_matrices, design_nuio,
+                                        paper_lmi_status)
+from ehra_ros.model.observer import FdiParameters, Nuio
+from ehra_ros.model.parameters import DEG, ConfigError, PlantParameters
+from ehra_ros.model.plant import SensorSample
+from ehra_ros.sim.runner import run
+from ehra_ros.model.scenario import scenario_from_dict
 from helpers import closed_form_sensor_fault  # noqa: E402
 
 NUIO_CONTROLLERS = ('pidc', 'tsmc', 'abtsmc')

@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehra_ros.core.config import (config_dir, controller_config_from, dataclass_defaults, load_rig_config,
-                                  read_flat, section)
-from ehra_ros.core.controllers import BacksteppingParameters, ControllerConfig, FlowFtcParameters, PidParameters
-from ehra_ros.core.isolation import IsolationParameters
-from ehra_ros.core.metrics import PAPER_L2_DEG
-from ehra_ros.core.nuio_design import NuioDesignParameters
-from ehra_ros.core.observer import FdiParameters
-from ehra_ros.core.parameters import DEG, PlantParameters
-from ehra_ros.core.runner import run
-from ehra_ros.core.scenario import scenario_from_dict
+from ehra_ros.model.config import (config_dir, controller_config_from, dataclass_defaults, load_rig_config,
+                                   read_flat, section)
+from ehra_ros.model.controllers import BacksteppingParameters, ControllerConfig, FlowFtcParameters, PidParameters
+from ehra_ros.model.isolation import IsolationParameters
+from ehra_ros.model.metrics import PAPER_L2_DEG
+from ehra_ros.model.nuio_design import NuioDesignParameters
+from ehra_ros.model.observer import FdiParameters
+from ehra_ros.model.parameters import DEG, PlantParameters
+from ehra_ros.sim.runner import run
+from ehra_ros.model.scenario import scenario_from_dict
 from helpers import closed_form_sensor_fault  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]

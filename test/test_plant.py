@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from ehra_ros.core.parameters import ConfigError, PlantParameters
-from ehra_ros.core.plant import (NO_FAULTS, RK4_STABILITY_LIMIT, ActuatorFaults, EhraPlant, check_step,
-                                 regularized_sqrt, stiffness_bound_per_s)
+from ehra_ros.model.parameters import ConfigError, PlantParameters
+from ehra_ros.model.plant import (NO_FAULTS, RK4_STABILITY_LIMIT, ActuatorFaults, EhraPlant, check_step,
+                                  regularized_sqrt, stiffness_bound_per_s)
 
 P = PlantParameters()
 MID = 0.5 * (P.supply_pressure_Pa + P.return_pressure_Pa)

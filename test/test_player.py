@@ -12,9 +12,10 @@ import pytest
 
 pytestmark = [pytest.mark.ros]
 
-from ehra_ros import bag_analysis, contract  # noqa: E402
-from ehra_ros.bag_analysis import read_bag  # noqa: E402
-from ehra_ros.playback import PlaybackError, parse_remaps, wall_offset_s  # noqa: E402
+from ehra_ros.offline import bag_analysis
+from ehra_ros.ros import contract  # noqa: E402
+from ehra_ros.offline.bag_analysis import read_bag  # noqa: E402
+from ehra_ros.offline.playback import PlaybackError, parse_remaps, wall_offset_s  # noqa: E402
 
 import synthetic_bags  # noqa: E402
 
@@ -143,7 +144,7 @@ def test_playback_helpers():
 
 def test_fdi_replay_reproduces_the_recorded_flag_and_estimate(case1_abtsmc_graph_bag, tmp_path, capsys):
     """Recorded measured sensors -> fresh fdi with the recorded parameters -> new bag: identical outputs."""
-    from ehra_ros.cli import main as ehra_main
+    from ehra_ros.cli.main import main as ehra_main
 
     out = tmp_path / 'fdi_replay'
     assert ehra_main(['replay-fdi', str(case1_abtsmc_graph_bag), str(out)]) == 0, capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""The README's numbers are the output of the commands that produce them (ehra_ros.readme_sections).
+"""The README's numbers are the output of the commands that produce them (ehra_ros.cli.readme_sections).
 
 Every generated section is regenerated and compared with README.md character for character: a
 change of a gain, a law or a metric that moves a printed digit fails here, and the README and
@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from ehra_ros import readme_sections
-from ehra_ros.readme_sections import SECTIONS, difference
+from ehra_ros.cli import readme_sections
+from ehra_ros.cli.readme_sections import SECTIONS, difference
 
 REPO = Path(__file__).resolve().parents[1]
 CHEAP = [s.name for s in SECTIONS.values() if s.cost == 'cheap']

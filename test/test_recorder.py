@@ -17,7 +17,7 @@ from rclpy.qos import QoSProfile  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Bool, Float64MultiArray, String  # noqa: E402
 
-from ehra_ros.ros_common import LATCHED_QOS  # noqa: E402
+from ehra_ros.ros.qos import LATCHED_QOS  # noqa: E402
 
 ARRAY_TOPIC = '/ehra/test/array'
 FLAG_TOPIC = '/ehra/test/flag'

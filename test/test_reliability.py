@@ -19,9 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehra_ros import bag_analysis, contract
-from ehra_ros.bag_analysis import BagError, read_bag
-from ehra_ros.dds_env import domain_port_range, localhost_ros_env, pick_free_domain_id
+from ehra_ros.offline import bag_analysis
+from ehra_ros.ros import contract
+from ehra_ros.offline.bag_analysis import BagError, read_bag
+from ehra_ros.ros.dds_env import domain_port_range, localhost_ros_env, pick_free_domain_id
 from helpers import assert_no_orphans, processes_on_domain  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -149,8 +150,8 @@ def run_rig(bag: Path, *args: str, domain_id: int | None = None, timeout_s: floa
 
 
 def in_process(scenario: str, controller: str, duration_s: float):
-    from ehra_ros.core.config import load_rig_config
-    from ehra_ros.core.runner import run
+    from ehra_ros.model.config import load_rig_config
+    from ehra_ros.sim.runner import run
 
     config = load_rig_config(scenario, controller)
     config = dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=duration_s))
@@ -213,7 +214,7 @@ def test_bad_input_is_one_error_line_and_writes_nothing(tmp_path, case, named):
         args += ['--controller', 'lqr']
     elif case == 'unknown_controller_in_file':
         # The file's type is overridden by --controller, so check the core path directly too.
-        from ehra_ros.rig_check import main as rig_check
+        from ehra_ros.ros.rig_check import main as rig_check
 
         directory = _config_copy(tmp_path, 'controller.yaml', 'controller_type: abtsmc', 'controller_type: lqr')
         assert rig_check(['--scenario', 'case1', '--config-dir', str(directory)]) == 2
@@ -235,7 +236,7 @@ def test_bad_input_is_one_error_line_and_writes_nothing(tmp_path, case, named):
 
 
 def test_analyze_of_a_missing_bag_is_a_clear_error(tmp_path, capsys):
-    from ehra_ros.cli import main
+    from ehra_ros.cli.main import main
 
     assert main(['analyze', str(tmp_path / 'nothing_here')]) == 1
     err = capsys.readouterr().err.strip().splitlines()
@@ -407,7 +408,7 @@ def test_signal_to_a_node_stops_the_run_cleanly(tmp_path, node, sig):
 
 @pytest.mark.graph
 def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
-    from ehra_ros.bag_tools import reindex_bag
+    from ehra_ros.offline.bag_tools import reindex_bag
 
     domain_id = pick_free_domain_id()
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3')
@@ -446,7 +447,7 @@ def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
           f'{reached_before[-1]:.3f} s 1.2 s before the kill and at {clock[-1][1] if clock else float("nan"):.3f} s at the end')
     reference = in_process('case1', 'pid', 3.0)
     assert np.array_equal(truth[:, 1], reference.trace['true_angle_rad'][:n])
-    from ehra_ros.cli import main
+    from ehra_ros.cli.main import main
 
     assert main(['analyze', str(rig.bag)]) == 0
     assert 'NOT closed cleanly' in capsys.readouterr().err
@@ -660,7 +661,7 @@ def test_soak_runs_no_hang_no_orphans_no_leaked_shm_identical_results(tmp_path):
                          timeout_s=60.0)
         assert result.returncode == 0, (index, result.stderr[-2000:])
         assert 'did not stop on SIGINT' not in result.stderr, result.stderr
-        # ... nor a node that exited by the teardown bound (ros_common.TEARDOWN_TIMEOUT_S): 0 hangs.
+        # ... nor a node that exited by the teardown bound (life_cycle.TEARDOWN_TIMEOUT_S): 0 hangs.
         bounded = [log.name for log in Path(f'{bag}.logs').glob('*.log') if 'DDS teardown did not return' in log.read_text()]
         assert bounded == [], (index, bounded)
         print(f'soak run {index}: {time.monotonic() - started:.1f} s')

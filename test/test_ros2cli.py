@@ -18,7 +18,7 @@ One realtime run of the graph (RUN_DURATION_S at CONTROL_PERIOD_S, on a ROS_DOMA
 in DOMAIN_IDS) is shared by the module: once it steps, the ``cli`` fixture makes all the ``ros2``
 calls (at once) and each test checks one of their outputs; the last test waits for the run's
 end.  The topic names, types and fields checked come from
-ehra_ros.contract.  Every ``ros2`` call has a timeout and uses ``--no-daemon`` (``topic hz``
+ehra_ros.ros.contract.  Every ``ros2`` call has a timeout and uses ``--no-daemon`` (``topic hz``
 never uses the daemon); the daemon is stopped anyway at the end and no process may be left on
 the domain.
 """
@@ -44,7 +44,7 @@ import yaml  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.graph]   # the rig through ros2 run, inspected by ros2cli
 
-from ehra_ros import contract  # noqa: E402
+from ehra_ros.ros import contract  # noqa: E402
 from helpers import assert_no_orphans, processes_on_domain  # noqa: E402
 
 VENV = REPO / '.venv'
@@ -163,7 +163,7 @@ def ament_prefix(tmp_path_factory) -> AmentPrefix:
 
 # --- the run -----------------------------------------------------------------------------
 def _free_domain_id() -> int:
-    from ehra_ros.dds_env import bound_udp_ports, domain_id_in_use
+    from ehra_ros.ros.dds_env import bound_udp_ports, domain_id_in_use
 
     ports = bound_udp_ports()
     start = os.getpid() % len(DOMAIN_IDS)
@@ -218,7 +218,7 @@ def _stop_daemon(env) -> None:
 
 @pytest.fixture(scope='module')
 def rig(ament_prefix, tmp_path_factory):
-    from ehra_ros.dds_env import localhost_ros_env
+    from ehra_ros.ros.dds_env import localhost_ros_env
 
     domain_id = _free_domain_id()
     env = localhost_ros_env(domain_id, base=ament_prefix.env)

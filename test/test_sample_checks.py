@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehra_ros import cdr, contract, messages
-from ehra_ros.core.config import load_rig_config
-from ehra_ros.core.controllers import CONTROLLER_TYPES, make_controller
-from ehra_ros.core.observer import FdiOutput
-from ehra_ros.core.parameters import DEG, PlantParameters
-from ehra_ros.core.plant import EhraPlant, SensorSample
+from ehra_ros.ros import cdr, contract, messages
+from ehra_ros.model.config import load_rig_config
+from ehra_ros.model.controllers import CONTROLLER_TYPES, make_controller
+from ehra_ros.model.observer import FdiOutput
+from ehra_ros.model.parameters import DEG, PlantParameters
+from ehra_ros.model.plant import EhraPlant, SensorSample
 
 import synthetic_bags as known
 
@@ -108,7 +108,7 @@ def test_a_runaway_hits_the_end_stop_and_stays_there():
 
 
 def test_the_vectorised_plant_has_the_same_end_stops():
-    from ehra_ros.sweep.vectorised import LanePlant
+    from ehra_ros.sim.sweep.vectorised import LanePlant
 
     period = 1e-3
     lanes = LanePlant(PlantParameters(), period, 3, slice(0, 0), slice(0, 0))
@@ -124,7 +124,7 @@ def test_the_vectorised_plant_has_the_same_end_stops():
 
 
 def test_the_analysis_reports_end_stop_contacts(tmp_path):
-    from ehra_ros.bag_analysis import read_bag, run_metrics
+    from ehra_ros.offline.bag_analysis import read_bag, run_metrics
 
     stop_rad = 8 * DEG   # the known run's true angle (10 deg sine + 1 deg) crosses it twice a period
     bag = known.write_known_run(tmp_path / 'stops', 'pidc', plant=PlantParameters(end_stop_angle_rad=stop_rad))

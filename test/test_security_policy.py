@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ElementTree
 
-from ehra_ros import contract
-from ehra_ros.cli import main as ehra_main
-from ehra_ros.security_policy import NODE_COMMON_PUBLISH, NODE_COMMON_SUBSCRIBE, NODES, policy_xml
+from ehra_ros.ros import contract
+from ehra_ros.cli.main import main as ehra_main
+from ehra_ros.ros.security_policy import NODE_COMMON_PUBLISH, NODE_COMMON_SUBSCRIBE, NODES, policy_xml
 
 
 def _allowed(root, node: str, rule: str) -> set[str]:

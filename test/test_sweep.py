@@ -9,16 +9,16 @@ import math
 import numpy as np
 import pytest
 
-from ehra_ros.core.config import load_rig_config
-from ehra_ros.core.controllers import CONTROLLER_TYPES
-from ehra_ros.core.nuio_design import cached_design
-from ehra_ros.core.runner import TRACE_FIELDS, map_runs, run
-from ehra_ros.core.metrics import compute_metrics
-from ehra_ros.sweep.scenarios import (MISMATCHED_MODEL_FIELDS, NO_SENSOR_FAULT, POSITION_FAULT_CLASSES,
-                                     SENSOR_FAULT_CLASSES, SweepRanges,
-                                     generate_scenarios)
-from ehra_ros.sweep.study import lane_rows, run_shard, run_sweep, summary_table, ShardTask
-from ehra_ros.sweep.vectorised import LANE_CONTROLLERS, run_lanes
+from ehra_ros.model.config import load_rig_config
+from ehra_ros.model.controllers import CONTROLLER_TYPES
+from ehra_ros.model.nuio_design import cached_design
+from ehra_ros.sim.runner import TRACE_FIELDS, map_runs, run
+from ehra_ros.model.metrics import compute_metrics
+from ehra_ros.sim.sweep.scenarios import (MISMATCHED_MODEL_FIELDS, NO_SENSOR_FAULT, POSITION_FAULT_CLASSES,
+                                          SENSOR_FAULT_CLASSES, SweepRanges,
+                                          generate_scenarios)
+from ehra_ros.sim.sweep.study import lane_rows, run_shard, run_sweep, summary_table, ShardTask
+from ehra_ros.sim.sweep.vectorised import LANE_CONTROLLERS, run_lanes
 
 #: Per trace field: |scalar - lane| <= TOLERANCE * (the field's largest |scalar| value over the run),
 #: sample by sample (the README's claim is 1.2e-11 over a 20 s sweep; these 3 s runs measure ~1e-16).
@@ -88,7 +88,7 @@ def _check_equal(scenarios, base, design, controllers):
                 difference = _max_relative_difference(scalar.trace[name], lanes.trace[name][:, s, c])
                 assert difference <= TOLERANCE, (sc.index, controller, name, difference)
                 worst = max(worst, difference)
-            # core.metrics with the onset of the scenario's sensor-side fault (the runner knows eq 7 only).
+            # model.metrics with the onset of the scenario's sensor-side fault (the runner knows eq 7 only).
             tr = scalar.trace
             m = compute_metrics(time_s=tr['time_s'], true_angle_rad=tr['true_angle_rad'],
                                 reference_rad=tr['reference_rad'], command_V=tr['command_V'],
@@ -143,13 +143,13 @@ def test_vectorised_equals_scalar_with_computation_delay(base, design):
 @pytest.mark.parametrize('layout', ['grid', 'diagonal'])
 def test_backstepping_lanes_compute_the_scalar_bits(base, layout, lanes):
     """One step of the ABTSMC / TSMC from the same inputs and weights: the same bits, not just
-    1e-9 (core.numerics).  A closed loop that runs away (ABTSMC with a computation delay on
+    1e-9 (model.numerics).  A closed loop that runs away (ABTSMC with a computation delay on
     scenario 6 of seed 8) amplified the last-bit differences of np.exp / np.power against
     math.exp / ** and of numpy's pairwise sum over a single lane's 25 RBF terms to 5e-4."""
-    from ehra_ros.core.controllers import BacksteppingTsmc
-    from ehra_ros.core.observer import FdiOutput
-    from ehra_ros.core.plant import SensorSample
-    from ehra_ros.sweep.vectorised import BacksteppingLanes
+    from ehra_ros.model.controllers import BacksteppingTsmc
+    from ehra_ros.model.observer import FdiOutput
+    from ehra_ros.model.plant import SensorSample
+    from ehra_ros.sim.sweep.vectorised import BacksteppingLanes
 
     gains = base.controller.backstepping
     if layout == 'diagonal':
@@ -179,8 +179,8 @@ def test_backstepping_lanes_compute_the_scalar_bits(base, layout, lanes):
 
 
 def test_leakage_coefficient_lanes_compute_the_scalar_bits(base):
-    from ehra_ros.core.faults import leakage_coefficient
-    from ehra_ros.sweep.vectorised import ScenarioFaults
+    from ehra_ros.model.faults import leakage_coefficient
+    from ehra_ros.sim.sweep.vectorised import ScenarioFaults
 
     drawn = [sc for sc in generate_scenarios(SEED, range(60), 2.0, base) if sc.scenario.leakage is not None][:8]
     faults = ScenarioFaults(drawn, base.control_period_s)
@@ -193,7 +193,7 @@ def test_leakage_coefficient_lanes_compute_the_scalar_bits(base):
 def test_vectorised_equals_scalar_with_nan_read_outs(base, design):
     """sensor_nan (not drawn by the generator, supported by the injector): one channel NaN
     for 30 ms, velocity, chamber 2 pressure and the angle in three scenarios."""
-    from ehra_ros.core.scenario import SensorNanSpec
+    from ehra_ros.model.scenario import SensorNanSpec
 
     channels = ('velocity', 'chamber_2_pressure', 'angle')
     picked = _pick_varied(base, SEED, 1.5, count=3)
@@ -220,7 +220,7 @@ def test_vectorised_equals_scalar_with_nan_read_outs(base, design):
 def test_vectorised_equals_scalar_when_the_run_starts_on_nan_read_outs(base, design):
     """Invalid samples from step 0 in one lane only: the controllers' first-sample states
     (PID's previous error, flow_ftc's q_dot_0) must wait for that lane's first valid one."""
-    from ehra_ros.core.scenario import SensorNanSpec
+    from ehra_ros.model.scenario import SensorNanSpec
 
     picked = _pick_varied(base, SEED, 1.0, count=2)
     scenarios = [dataclasses.replace(picked[0], scenario=dataclasses.replace(
@@ -289,7 +289,7 @@ def test_lane_rows_fdi_bookkeeping(base, design):
 
 
 def test_summary_files_and_cli(base, tmp_path, capsys):
-    from ehra_ros.cli import main
+    from ehra_ros.cli.main import main
 
     out = tmp_path / 'sweep'
     status = main(['sweep', '--scenarios', '4', '--seed', '2', '--duration', '0.2', '--workers', '1',
@@ -315,7 +315,7 @@ def test_summary_counts_the_runs_that_reached_the_plants_end_stops(base):
     (+-end_stop_angle_rad, where an inelastic stop leaves the angle exactly)."""
     import dataclasses as dc
 
-    from ehra_ros.sweep.study import SweepResult, run_sweep
+    from ehra_ros.sim.sweep.study import run_sweep
 
     result = run_sweep(1, 3, duration_s=0.05, controllers=('pid',), workers=1, base=base, progress=False)
     stop = base.plant.end_stop_angle_rad
@@ -328,7 +328,7 @@ def test_summary_counts_the_runs_that_reached_the_plants_end_stops(base):
 
 def test_summary_counts_false_alarms_and_misses(base):
     """summary_table counts from the rows: a fabricated result with known flags."""
-    from ehra_ros.sweep.study import SweepResult
+    from ehra_ros.sim.sweep.study import SweepResult
 
     def row(controller, fault_free, onset, detection, crossing):
         return dict(controller=controller, fault_free=fault_free,

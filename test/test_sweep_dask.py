@@ -12,12 +12,12 @@ import time
 
 import pytest
 
-from ehra_ros.cli import main
-from ehra_ros.core.controllers import CONTROLLER_TYPES
-from ehra_ros.sweep.cluster import (DASK_EXTRA_HINT, ClusterError, check_workers, run_sweep_on_cluster,
-                                   shard_code_identity)
-from ehra_ros.sweep.scenarios import SweepRanges
-from ehra_ros.sweep.study import write_results
+from ehra_ros.cli.main import main
+from ehra_ros.model.controllers import CONTROLLER_TYPES
+from ehra_ros.sim.sweep.cluster import (DASK_EXTRA_HINT, ClusterError, check_workers, run_sweep_on_cluster,
+                                        shard_code_identity)
+from ehra_ros.sim.sweep.scenarios import SweepRanges
+from ehra_ros.sim.sweep.study import write_results
 
 #: Small enough that the whole file takes seconds: 6 scenarios x every controller x 0.3 s, 2 shards.
 SWEEP_ARGS = ['sweep', '--scenarios', '6', '--seed', '3', '--duration', '0.3', '--no-plots', '--no-progress']
@@ -160,7 +160,7 @@ def test_without_dask_the_error_names_the_extra(monkeypatch, capsys):
 
 
 def test_the_sweep_imports_dask_only_for_a_cluster():
-    probe = ('import sys, ehra_ros.cli, ehra_ros.sweep.study, ehra_ros.sweep.cluster; '
+    probe = ('import sys, ehra_ros.cli, ehra_ros.sim.sweep.study, ehra_ros.sim.sweep.cluster; '
              'print(sorted(m for m in sys.modules if m.split(".")[0] in ("dask", "distributed")))')
     imported = subprocess.run([sys.executable, '-c', probe], capture_output=True, text=True, check=True)
     assert imported.stdout.strip() == '[]'

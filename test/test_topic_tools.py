@@ -11,7 +11,7 @@ import yaml
 
 pytestmark = [pytest.mark.ros]
 
-from ehra_ros.topic_tools import RateWindow, message_to_dict, to_yaml_text  # noqa: E402
+from ehra_ros.cli.topic_tools import RateWindow, message_to_dict, to_yaml_text  # noqa: E402
 from helpers import wait_for_output_line  # noqa: E402
 
 WALL_RATE_HZ = 100.0
@@ -128,7 +128,7 @@ def test_yaml_text_and_rate_window_without_ros_traffic():
 
 
 def test_sim_time_of_receipt_goes_by_reception_stamps_not_callback_order():
-    from ehra_ros.topic_tools import SimTimeOfReceipt
+    from ehra_ros.cli.topic_tools import SimTimeOfReceipt
 
     stamper = SimTimeOfReceipt()
     stamper.add_message(5)                        # received before any /clock: no sim time
@@ -153,7 +153,7 @@ def test_hz_is_not_fooled_by_callbacks_run_late(publisher, monkeypatch):
     """
     import io
 
-    from ehra_ros import topic_tools
+    from ehra_ros.cli import topic_tools
 
     spin_for = topic_tools._Session.spin_for
     delayed = []
@@ -173,7 +173,7 @@ def test_hz_is_not_fooled_by_callbacks_run_late(publisher, monkeypatch):
 
 
 def test_sim_time_of_receipt_is_bounded_when_clock_stops():
-    from ehra_ros.topic_tools import SimTimeOfReceipt
+    from ehra_ros.cli.topic_tools import SimTimeOfReceipt
 
     stamper = SimTimeOfReceipt()
     stamper.add_clock(0, 0.0)

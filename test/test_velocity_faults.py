@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from ehra_ros.core.faults import FaultInjector, noise_generator
-from ehra_ros.core.parameters import DEG, ConfigError
-from ehra_ros.core.plant import SensorSample
-from ehra_ros.core.scenario import (FAULT_SECTIONS, VELOCITY_FAULT_SECTIONS, Scenario, SensorNoiseSpec,
-                                    SineReference, VelocityBiasSpec, VelocityDropoutSpec, VelocityNoiseBurstSpec,
-                                    VelocityScaleSpec, VelocityStuckSpec, scenario_from_dict)
+from ehra_ros.model.faults import FaultInjector, noise_generator
+from ehra_ros.model.parameters import DEG, ConfigError
+from ehra_ros.model.plant import SensorSample
+from ehra_ros.model.scenario import (FAULT_SECTIONS, VELOCITY_FAULT_SECTIONS, Scenario, SensorNoiseSpec,
+                                     SineReference, VelocityBiasSpec, VelocityDropoutSpec, VelocityNoiseBurstSpec,
+                                     VelocityScaleSpec, VelocityStuckSpec, scenario_from_dict)
 
 PERIOD = 1e-3
 

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from ehra_ros.core import yaml_files
-from ehra_ros.core.config import load_rig_config
-from ehra_ros.core.parameters import ConfigError
-from ehra_ros.core.scenario import load_scenario
-from ehra_ros.core.yaml_files import load_yaml, read_parameter_file
+from ehra_ros.model import yaml_files
+from ehra_ros.model.config import load_rig_config
+from ehra_ros.model.parameters import ConfigError
+from ehra_ros.model.scenario import load_scenario
+from ehra_ros.model.yaml_files import load_yaml, read_parameter_file
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config'

@@ -1,4 +1,4 @@
-# Example of the sensor-fault classes (ehra_ros.core.scenario, applied by ehra_ros.core.faults).
+# Example of the sensor-fault classes (ehra_ros.model.scenario, applied by ehra_ros.model.faults).
 # Every fault section is optional; windows are [onset_s, onset_s + duration_s).  Angles in deg,
 # pressures in MPa, times in s.  Run it: scripts/run_rig.sh --scenario fault_classes_example
 name: fault_classes_example

@@ -12,7 +12,7 @@ Usage::
     python -m ehra_ros.bench.ring [--n-procs 4] [--cycles 5000] [--executor events|default]
 
 prints one JSON object; ``run_ring()`` does the same from Python. Each process
-spins the way :func:`ehra_ros.ros_common.run_node` does (a ``spin_once``
+spins the way :func:`ehra_ros.ros.life_cycle.run_node` does (a ``spin_once``
 loop with a timeout). Plain ``EventsExecutor.spin()`` /
 ``spin_until_future_complete()`` are not used: with rclpy 7.1.6 they do not
 return once their stop condition is met (measured: they busy-loop).
@@ -31,7 +31,7 @@ import sys
 import time
 from typing import Optional
 
-from ehra_ros.dds_env import localhost_ros_env
+from ehra_ros.ros.dds_env import localhost_ros_env
 
 TOPIC_PREFIX = '/ehra_bench/ring_'
 #: Value sent around the ring to make every worker exit.
@@ -47,7 +47,8 @@ def _worker(index: int, n_procs: int, cycles: int, warmup: int, block: int, exec
     from rclpy.signals import SignalHandlerOptions
     from std_msgs.msg import Float64
 
-    from ehra_ros.ros_common import STEP_QOS, make_executor
+    from ehra_ros.ros.life_cycle import make_executor
+    from ehra_ros.ros.qos import STEP_QOS
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f'ring_{index}')

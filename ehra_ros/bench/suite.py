@@ -24,8 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from .. import node_reports
-from ..core.metrics import CONTROLLER_ORDER
+from ..ros import node_reports
+from ..model.metrics import CONTROLLER_ORDER
 
 ROOT = Path(__file__).resolve().parents[2]
 RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
@@ -41,7 +41,7 @@ def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 
 
     ``checkout``: another working tree of this repository (an A/B baseline): its run_rig.sh
     runs, and its nodes import its own ehra_ros (PYTHONPATH), with this venv's packages."""
-    from ..dds_env import localhost_ros_env
+    from ..ros.dds_env import localhost_ros_env
 
     env = localhost_ros_env()
     if Path(checkout).resolve() != ROOT:
@@ -67,8 +67,8 @@ def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 
         figures['cpu_us_per_period'] = {name: u.cpu_after_startup_s / steps * 1e6 for name, u in usage.items()
                                         if u.cpu_after_startup_s is not None}
         if record:
-            from .. import contract
-            from ..bag_analysis import read_bag
+            from ..ros import contract
+            from ..offline.bag_analysis import read_bag
 
             recorded = read_bag(bag)
             figures['recorded_min_step_count'] = min(recorded.counts.get(t, 0) for t in contract.STEP_TOPICS)
@@ -78,7 +78,7 @@ def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 
 
 
 def in_process_seconds(control_period_s: float, case: str = 'case3', controller: str = 'abtsmc') -> float:
-    from ..core.runner import run_case
+    from ..sim.runner import run_case
 
     started = time.perf_counter()
     run_case(case, controller, control_period_s)
@@ -93,7 +93,7 @@ def sim_table_seconds() -> float:
 
 def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, ring_cycles: int = 5000,
               progress=print) -> dict:
-    from ..core.config import load_rig_config   # here: the cli imports this module to build its parser
+    from ..model.config import load_rig_config   # here: the cli imports this module to build its parser
     from .ring import run_ring
 
     ring_events, ring_cpu, ring_default, with_rec, without_rec = [], [], [], [], []
@@ -117,7 +117,7 @@ def run_suite(repeat: int = 3, graph_repeat: int = 1, duration_s: float = 20.0, 
         errors = [r['error'] for r in runs if 'error' in r]
         if errors:
             raise RuntimeError(errors[0])
-    from ..core.nuio_design import NuioDesignParameters, cached_design
+    from ..model.nuio_design import NuioDesignParameters, cached_design
 
     cached_design(NuioDesignParameters())
     progress('[bench] in-process runs')
@@ -256,7 +256,7 @@ def update_readme(result: dict, readme: Path | None = None) -> None:
 def replace_readme_section(body: str, start: str, end: str, readme: Path | None = None) -> None:
     """Rewrite the part of ``readme`` (default: the README or docs page holding ``start``)
     between the marker lines ``start`` and ``end`` with ``body``."""
-    from ..readme_sections import replace_between
+    from ..cli.readme_sections import replace_between
 
     replace_between(body, start, end, readme)
 

@@ -1,1 +1,1 @@
-"""Thin rclpy nodes around ehra_ros.core (one node class per file)."""
+"""Thin rclpy nodes around ehra_ros.model (one node class per file)."""

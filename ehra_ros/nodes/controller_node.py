@@ -1,8 +1,8 @@
-"""controller node: ABTSMC (default), TSMC, PIDC, PID, flow_ftc or isolating_ftc from ehra_ros.core.controllers.
+"""controller node: ABTSMC (default), TSMC, PIDC, PID, flow_ftc or isolating_ftc from ehra_ros.model.controllers.
 
 Pairs each measured sample (its three reading messages) with the reference of the same
 stamp, the FDI's estimated angle of the same stamp and the fault flag published right after
-that estimate (ehra_ros.contract, ehra_ros.messages), forms x_bar_1 of eq 23 and publishes
+that estimate (ehra_ros.ros.contract, ehra_ros.ros.messages), forms x_bar_1 of eq 23 and publishes
 the valve command [V] stamped with the sample's time (sensor_msgs/JointState, effort) and
 its internal estimates, and the sensor isolation of its own FDI (isolating_ftc; 0 and NaN for
 the others) on /ehra/fdi/isolation.  q_d and dq_d come from the reference message; the higher
@@ -21,15 +21,18 @@ import sys
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
-from .. import cdr, contract, messages
-from ..core.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, FlowFtcParameters, \
+from ..ros import cdr, contract, messages
+from ..model.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, FlowFtcParameters, \
     PidParameters, make_controller
-from ..core.isolation import IsolationParameters
-from ..core.observer import FdiOutput
-from ..core.parameters import PlantParameters
-from ..core.plant import SensorSample
-from ..ros_common import ParameterSpec, declare_parameters, run_node
-from .graph_support import Announcer, GraphIo, dataclass_specs, declare_dataclass, declare_rig_parameters
+from ..model.isolation import IsolationParameters
+from ..model.observer import FdiOutput
+from ..model.parameters import PlantParameters
+from ..model.plant import SensorSample
+from ..ros.life_cycle import run_node
+from ..ros.parameters import ParameterSpec, declare_parameters
+from ..ros.announcement import Announcer
+from ..ros.graph_io import GraphIo
+from ..ros.parameters import dataclass_specs, declare_dataclass, declare_rig_parameters
 
 
 class Controller(Node):

@@ -2,13 +2,13 @@
 
 raw readings -> (+ position-sensor fault eq 7, the sensor-fault classes, noise, NaN read-outs,
 dropouts) -> measured readings of the same types and stamp (a transparent proxy: the three
-reading messages of a sample are paired by stamp, see ehra_ros.messages), and per sample
+reading messages of a sample are paired by stamp, see ehra_ros.ros.messages), and per sample
 the leakage coefficient (eq 46) and
 disturbance gains (eq 45) that the plant holds over the next period.  Every fault section
-of ehra_ros.core.scenario.FAULT_SECTIONS has the parameters '<section>.enabled' and
+of ehra_ros.model.scenario.FAULT_SECTIONS has the parameters '<section>.enabled' and
 '<section>.<field>', their defaults from the scenario file; changing them at run time (ros2
 param set) switches or retunes that fault from the next sample on.  A dropout sample is
-published as the 'no new sample' marker (all channels NaN, see ehra_ros.core.faults), so
+published as the 'no new sample' marker (all channels NaN, see ehra_ros.model.faults), so
 lockstep advances through it.  The measured JointState's effort is A (P1 - P2) of the
 measured pressures (A = displacement_m3_rad, as in config/plant.yaml), and each
 FluidPressure's variance is that of the run's pressure noise (0 without sensor_noise).
@@ -20,13 +20,15 @@ import sys
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from .. import contract, messages
-from ..core.faults import FaultInjector
-from ..core.parameters import ConfigError, PlantParameters
-from ..core.scenario import FAULT_SECTIONS, check_fault_spec, faults_after_the_run
-from ..ros_common import ParameterSpec, declare_parameters, run_node
-from .graph_support import Announcer, GraphIo, dataclass_from_parameters, dataclass_specs, \
-    declare_rig_parameters
+from ..ros import contract, messages
+from ..model.faults import FaultInjector
+from ..model.parameters import ConfigError, PlantParameters
+from ..model.scenario import FAULT_SECTIONS, check_fault_spec, faults_after_the_run
+from ..ros.life_cycle import run_node
+from ..ros.parameters import ParameterSpec, declare_parameters
+from ..ros.announcement import Announcer
+from ..ros.graph_io import GraphIo
+from ..ros.parameters import dataclass_from_parameters, dataclass_specs, declare_rig_parameters
 
 
 class FaultInjectorNode(Node):

@@ -4,7 +4,7 @@ Per measured sample (its three reading messages paired by stamp) it publishes th
 angle x_hat_1 [rad] (sensor_msgs/JointState stamped with the sample time), then the fault
 flag |f_s_hat| >= chi (std_msgs/Bool) and the sensor-fault estimate f_s_hat [rad]
 (std_msgs/Float64), in that order: the headerless two belong to the estimated angle
-published just before them (ehra_ros.contract).  The LMI design is read from the cache
+published just before them (ehra_ros.ros.contract).  The LMI design is read from the cache
 (solved with cvxpy on the first run only).
 """
 from __future__ import annotations
@@ -12,12 +12,14 @@ from __future__ import annotations
 import sys
 
 from rclpy.node import Node
-from .. import cdr, contract, messages
-from ..core.nuio_design import NuioDesignParameters, cached_design
-from ..core.observer import FdiParameters, Nuio
-from ..core.parameters import PlantParameters
-from ..ros_common import run_node
-from .graph_support import Announcer, GraphIo, declare_dataclass, declare_rig_parameters
+from ..ros import cdr, contract, messages
+from ..model.nuio_design import NuioDesignParameters, cached_design
+from ..model.observer import FdiParameters, Nuio
+from ..model.parameters import PlantParameters
+from ..ros.life_cycle import run_node
+from ..ros.announcement import Announcer
+from ..ros.graph_io import GraphIo
+from ..ros.parameters import declare_dataclass, declare_rig_parameters
 
 
 class Fdi(Node):

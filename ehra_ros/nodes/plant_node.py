@@ -4,7 +4,7 @@ Publishes the raw sensor readings of each sample (sensor_msgs, stamped with the 
 time) and the reference, and /clock every ``clock_period_s`` of sim time (the samples carry
 their own stamps, so nobody needs /clock per step; each message costs every node with
 use_sim_time a callback) and at the end of the run; subscribes to the valve command and the actuator-side
-faults (ehra_ros.contract has the topics).
+faults (ehra_ros.ros.contract has the topics).
 
 lockstep (default): sample k is published, and the plant advances to k + 1 only when it
     holds the command and the actuator faults stamped with sample k's time (paired by
@@ -30,7 +30,7 @@ Watchdog (fail safe and loud):
     fault_injector: actuator faults), or, if some node's outputs have no publisher left in
     the ROS graph, that node (the root cause upstream).
 
-Inputs (graph_support.GraphIo): only the graph's own publisher's samples are used (a
+Inputs (ros.graph_io.GraphIo): only the graph's own publisher's samples are used (a
 foreign publisher on the command or fault topic: ERROR on /diagnostics; lockstep stops with
 status 7, realtime drops its samples), and only those answering the published sample
 (stamps); a command that is not finite or beyond the valve saturation is applied as 0 V.
@@ -55,12 +55,17 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from .. import contract, messages, node_reports
-from ..core.rig import RUN_MODES
-from ..core.parameters import PlantParameters
-from ..core.plant import ActuatorFaults, EhraPlant
-from ..ros_common import LATCHED_READER_QOS, ParameterSpec, declare_parameters, request_shutdown, run_node
-from .graph_support import Announcer, GraphIo, declare_dataclass, declare_rig_parameters, steady_clock
+from ..ros import contract, messages, node_reports
+from ..model.rig import RUN_MODES
+from ..model.parameters import PlantParameters
+from ..model.plant import ActuatorFaults, EhraPlant
+from ..ros.life_cycle import request_shutdown, run_node
+from ..ros.parameters import ParameterSpec, declare_parameters
+from ..ros.qos import LATCHED_READER_QOS
+from ..ros.announcement import Announcer
+from ..ros.graph_io import GraphIo
+from ..ros.life_cycle import steady_clock
+from ..ros.parameters import declare_dataclass, declare_rig_parameters
 
 MODES = RUN_MODES
 

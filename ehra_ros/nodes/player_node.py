@@ -30,7 +30,7 @@ Parameters
                                     lockstep_topic: one topic, the same as a one-entry list
     upgrade_contract_v1 (bool, false) a bag of contract 1 (before sensor_msgs): publish its
                                     measured sensors as the three contract-2 reading messages
-                                    (ehra_ros.bag_compat), so today's fdi and controller read them
+                                    (ehra_ros.offline.bag_compat), so today's fdi and controller read them
     exit_linger_s (float, 1.0)      at the end, wait up to this long for reliable subscribers
                                     to acknowledge everything, then exit 0
 
@@ -63,12 +63,14 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from .. import contract
-from ..bag_compat import ContractV1Upgrade
-from ..cdr import CdrError
-from ..playback import BagSource, PlaybackError, parse_remaps, wall_offset_s
-from ..ros_common import LATCHED_QOS, ParameterSpec, declare_parameters, request_shutdown, run_node
-from ..topic_tools import import_message_class
+from ..ros import contract
+from ..offline.bag_compat import ContractV1Upgrade
+from ..ros.cdr import CdrError
+from ..offline.playback import BagSource, PlaybackError, parse_remaps, wall_offset_s
+from ..ros.life_cycle import request_shutdown, run_node
+from ..ros.parameters import ParameterSpec, declare_parameters
+from ..ros.qos import LATCHED_QOS
+from ..ros.messages import import_message_class
 
 PARAMETERS = (
     ParameterSpec('bag_path', '', 'bag directory to play (required)'),
@@ -99,7 +101,7 @@ PARAMETERS = (
 #: Playback timer period [s] (wall time); every due message is published at each tick.
 TICK_PERIOD_S = 0.0005
 #: Keep-last depth of volatile publishers: a slow subscriber loses nothing.  As the graph's
-#: step topics (ros_common.STEP_QOS): a recorder that lags a replay by up to 10 000 messages
+#: step topics (qos.STEP_QOS): a recorder that lags a replay by up to 10 000 messages
 #: of a topic (the replay of a contract-2 bag carries ~15 messages per step) still gets all.
 VOLATILE_DEPTH = 10000
 

@@ -10,7 +10,7 @@ into one rosbag2 bag (MCAP storage, format version 9), written with rosbags.
   publishers' profiles with every field DDS discovery does not carry (history,
   depth) or leaves unknown filled in, so the metadata never says ``unknown``.
 * Log time (``use_sim_time`` true): the message's **sample time**, read by the stamp
-  rule the contract table gives its topic (ehra_ros.contract): ``header.stamp``
+  rule the contract table gives its topic (ehra_ros.ros.contract): ``header.stamp``
   for the sensor_msgs types, the first field of the Float64MultiArray topics, the
   clock of ``/clock``, and for the FDI's headerless flag and f_s_hat the stamp of the
   estimated angle they follow (the k-th of each with the k-th estimate: such a
@@ -33,7 +33,7 @@ into one rosbag2 bag (MCAP storage, format version 9), written with rosbags.
   (messages already in the DDS reader caches are taken and written, so none is
   lost to a missed executor event), then the writer is closed, which writes the
   MCAP summary and ``metadata.yaml``; per-topic counts are logged.
-* The bag is written by ehra_ros.bag_writer.BagWriter as rosbag2 (Jazzy) writes
+* The bag is written by ehra_ros.offline.bag_writer.BagWriter as rosbag2 (Jazzy) writes
   it: MCAP profile ros2, the type hash per channel, the ``rosbag2`` metadata record
   with ros_distro jazzy, CRCs and ``metadata.yaml`` v9.
 * Crash safety: the MCAP writer keeps the current chunk in memory until it
@@ -42,7 +42,7 @@ into one rosbag2 bag (MCAP storage, format version 9), written with rosbags.
   this node closes the pending chunk and flushes the file, so a killed
   recorder leaves a file readable (by a streaming MCAP reader) up to the last
   flushed chunk. ``metadata.yaml`` only exists after a clean finalize;
-  ``ehra bag reindex BAG`` (ehra_ros.bag_tools) rebuilds a complete bag from it.
+  ``ehra bag reindex BAG`` (ehra_ros.offline.bag_tools) rebuilds a complete bag from it.
 
 Run: ``ros2 run ehra_ros recorder --ros-args -p use_sim_time:=true -p run_label:=demo``
 or ``python -m ehra_ros.nodes.recorder_node --ros-args -p bag_path:=/tmp/bag``.
@@ -66,11 +66,12 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
                                 QosTime)
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from ehra_ros import cdr, contract, messages
-from ehra_ros.bag_analysis import FOREIGN_PUBLISHERS_KEY
-from ehra_ros.bag_writer import BagWriter
-from ehra_ros.ros_common import ParameterSpec, declare_parameters, request_shutdown, run_node
-from ehra_ros.topic_tools import import_message_class
+from ehra_ros.ros import cdr, contract, messages
+from ehra_ros.offline.bag_analysis import FOREIGN_PUBLISHERS_KEY
+from ehra_ros.offline.bag_writer import BagWriter
+from ehra_ros.ros.life_cycle import request_shutdown, run_node
+from ehra_ros.ros.parameters import ParameterSpec, declare_parameters
+from ehra_ros.ros.messages import import_message_class
 
 CLOCK_TOPIC = contract.CLOCK
 #: 'after:' topics: messages waiting for their companion's stamp before they are written at
@@ -84,7 +85,7 @@ _INFINITE_NS = 2**63 - 1
 #: rosgraph_msgs/Clock in CDR: 4-byte encapsulation header, int32 sec, uint32 nanosec.
 _CLOCK_LITTLE_ENDIAN = struct.Struct('<iI')
 _CLOCK_BIG_ENDIAN = struct.Struct('>iI')
-#: Topics of the loop (one producer each, ehra_ros.contract) and /clock: their publishers are
+#: Topics of the loop (one producer each, ehra_ros.ros.contract) and /clock: their publishers are
 #: noted at every discovery poll; metadata.yaml custom data keys for them.
 LOOP_TOPICS = frozenset(t.name for t in contract.TOPICS if t.producer != '*')
 PUBLISHERS_KEY = 'ehra.publishers'

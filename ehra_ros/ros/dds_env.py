@@ -1,0 +1,100 @@
+"""DDS environment helpers that do not need rclpy.
+
+Every process of ours that touches DDS must run with
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (no traffic leaves loopback) and a
+``ROS_DOMAIN_ID`` of its own run, so parallel runs/tests cannot cross-talk.
+``scripts/ros_env.sh`` is the shell counterpart of this module.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from pathlib import Path
+from typing import Iterable, Optional
+
+#: RTPS well-known port formula (DDSI-RTPS 2.x, Fast DDS defaults):
+#: port = PB + DG * domain_id + offset, PB = 7400, DG = 250; every port a
+#: domain can use lies in [PB + DG*id, PB + DG*(id+1)).
+RTPS_PORT_BASE = 7400
+RTPS_DOMAIN_GAIN = 250
+
+#: Fast DDS profiles file in config/ (see the file for why).
+FASTDDS_PROFILE_NAME = 'fastdds_profile.xml'
+
+#: Domain ids we hand out: 1..100 (0 is everybody's default, avoid it).
+DOMAIN_ID_MIN = 1
+DOMAIN_ID_MAX = 100
+
+
+def domain_port_range(domain_id: int) -> range:
+    """UDP ports that participants of ``domain_id`` bind."""
+    first = RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * domain_id
+    return range(first, first + RTPS_DOMAIN_GAIN)
+
+
+def bound_udp_ports() -> set:
+    """Local UDP ports currently bound on this machine (from /proc/net/udp{,6})."""
+    ports = set()
+    for table in ('/proc/net/udp', '/proc/net/udp6'):
+        try:
+            with open(table, encoding='ascii') as handle:
+                next(handle)  # header
+                for line in handle:
+                    local_address = line.split()[1]  # "0100007F:1CE8"
+                    ports.add(int(local_address.rsplit(':', 1)[1], 16))
+        except (OSError, StopIteration, IndexError, ValueError):
+            continue
+    return ports
+
+
+def domain_id_in_use(domain_id: int, bound_ports: Optional[Iterable[int]] = None) -> bool:
+    """True if some process already has a DDS participant on ``domain_id``."""
+    ports = bound_udp_ports() if bound_ports is None else set(bound_ports)
+    return any(port in ports for port in domain_port_range(domain_id))
+
+
+def pick_free_domain_id(rng: Optional[random.Random] = None,
+                        exclude: Iterable[int] = ()) -> int:
+    """A random domain id in 1..100 with no bound DDS port (best effort)."""
+    rng = rng or random.Random()
+    ports = bound_udp_ports()
+    excluded = set(exclude)
+    candidates = [d for d in range(DOMAIN_ID_MIN, DOMAIN_ID_MAX + 1) if d not in excluded]
+    rng.shuffle(candidates)
+    for domain_id in candidates:
+        if not domain_id_in_use(domain_id, ports):
+            return domain_id
+    return candidates[0]  # everything busy: collisions are still unlikely to matter
+
+
+def localhost_ros_env(domain_id: Optional[int] = None, base: Optional[dict] = None) -> dict:
+    """A copy of ``base`` (default ``os.environ``) set up for a loopback-only run.
+
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is forced to LOCALHOST; ``ROS_DOMAIN_ID``
+    is ``domain_id`` if given, else kept if already set, else picked free;
+    ``FASTRTPS_DEFAULT_PROFILES_FILE`` is :func:`fastdds_profile_path` unless a Fast DDS
+    profiles file is already set.
+    """
+    env = dict(os.environ if base is None else base)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    if not env.get('FASTRTPS_DEFAULT_PROFILES_FILE') and not env.get('FASTDDS_DEFAULT_PROFILES_FILE'):
+        profile = fastdds_profile_path()
+        if profile is not None:
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    elif not env.get('ROS_DOMAIN_ID'):
+        env['ROS_DOMAIN_ID'] = str(pick_free_domain_id())
+    return env
+
+
+def fastdds_profile_path() -> Optional[Path]:
+    """config/fastdds_profile.xml (Fast DDS writer defaults: 100 ms heartbeat), if found."""
+    from ..model.config import config_dir
+
+    try:
+        path = config_dir() / FASTDDS_PROFILE_NAME
+    except Exception:  # noqa: BLE001 - no config directory: Fast DDS defaults
+        return None
+    return path if path.is_file() else None

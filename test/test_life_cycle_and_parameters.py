@@ -1,0 +1,208 @@
+"""ehra_ros.ros.parameters (declaration, validation), ehra_ros.ros.life_cycle (run_node, executors)."""
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+
+import pytest
+
+import rclpy  # noqa: E402 (a required dependency: conftest fails the run if it is missing)
+
+pytestmark = pytest.mark.ros
+
+from rclpy.parameter import Parameter  # noqa: E402
+
+from ehra_ros.ros.life_cycle import make_executor
+from ehra_ros.ros.parameters import ParameterError, ParameterSpec, declare_parameters
+from ehra_ros.ros.qos import LATCHED_QOS
+from helpers import wait_for_output_line  # noqa: E402
+
+SPECS = (
+    ParameterSpec('gain', 1.5, 'controller gain [-]', min=0.0, max=10.0),
+    ParameterSpec('steps', 100, 'number of steps [-]', min=1, max=1000),
+    ParameterSpec('label', 'run', 'run label'),
+    ParameterSpec('enabled', True, 'switch'),
+)
+
+
+@pytest.fixture
+def context(ros_domain_id):
+    ros_context = rclpy.Context()
+    rclpy.init(context=ros_context, domain_id=ros_domain_id)
+    yield ros_context
+    rclpy.try_shutdown(context=ros_context)
+
+
+def make_node(context, **overrides):
+    return rclpy.create_node(
+        'param_test', context=context,
+        parameter_overrides=[Parameter(name, value=value) for name, value in overrides.items()])
+
+
+def test_defaults_and_descriptors(context):
+    node = make_node(context)
+    assert declare_parameters(node, SPECS) == {
+        'gain': 1.5, 'steps': 100, 'label': 'run', 'enabled': True}
+    descriptor = node.describe_parameter('gain')
+    assert descriptor.description == 'controller gain [-]'
+    assert descriptor.floating_point_range[0].to_value == 10.0
+    assert node.describe_parameter('steps').integer_range[0].from_value == 1
+    node.destroy_node()
+
+
+def test_integer_override_of_float_parameter_is_accepted(context):
+    node = make_node(context, gain=3)
+    assert declare_parameters(node, SPECS)['gain'] == 3.0
+    node.destroy_node()
+
+
+@pytest.mark.parametrize('name, value, allowed', [
+    ('gain', 11.0, 'float in [0.0, 10.0]'),
+    ('steps', 0, 'int in [1, 1000]'),
+    ('gain', 'fast', 'float in [0.0, 10.0]'),
+    ('label', 3, 'any str'),
+])
+def test_bad_override_raises_one_clear_message(context, name, value, allowed):
+    node = make_node(context, **{name: value})
+    with pytest.raises(ParameterError) as error:
+        declare_parameters(node, SPECS)
+    message = str(error.value)
+    assert "node 'param_test'" in message
+    assert f"parameter '{name}' = {value!r}" in message
+    assert allowed in message
+    node.destroy_node()
+
+
+def test_make_executor_kinds(context):
+    from rclpy.executors import SingleThreadedExecutor
+    assert isinstance(make_executor('default', context=context), SingleThreadedExecutor)
+    assert make_executor('auto', context=context) is not None
+    with pytest.raises(ValueError):
+        make_executor('fastest')
+    assert LATCHED_QOS.durability.name == 'TRANSIENT_LOCAL'
+
+
+NODE_SCRIPT = textwrap.dedent('''
+    import sys
+    from rclpy.node import Node
+    from std_msgs.msg import String
+    from ehra_ros.ros.life_cycle import request_shutdown, run_node
+    from ehra_ros.ros.parameters import ParameterSpec, declare_parameters
+
+    class Probe(Node):
+        NODE_NAME = 'probe'
+
+        def __init__(self):
+            super().__init__(self.NODE_NAME)
+            self.params = declare_parameters(self, [
+                ParameterSpec('stop_after_s', 0.0, 'self-stop after [s], 0 = never', min=0.0),
+                ParameterSpec('exit_code_on_stop', 0, 'exit code of a self-stop', min=0, max=9)])
+            if self.params['stop_after_s'] > 0:
+                self.create_timer(self.params['stop_after_s'], self.stop)
+            self.create_timer(0.05, lambda: print('SPINNING', flush=True))
+            publisher = self.create_publisher(String, '/probe/chatter', 10)  # reliable
+            self.create_timer(0.05, lambda: publisher.publish(String(data='hello')))
+
+        def stop(self):
+            request_shutdown(self, self.params['exit_code_on_stop'])
+
+        def finalize(self):
+            print('FINALIZED', flush=True)
+
+    sys.exit(run_node(Probe))
+''')
+
+
+def run_probe(*parameters, stop_signal=None):
+    command = [sys.executable, '-c', NODE_SCRIPT, '--ros-args']
+    for parameter in parameters:
+        command += ['-p', parameter]
+    with tempfile.TemporaryFile('w+') as stdout_file:      # polled: a silent probe cannot hang the test
+        process = subprocess.Popen(command, stdout=stdout_file, stderr=subprocess.PIPE, text=True,
+                                   env=dict(os.environ))
+        if stop_signal is not None:
+            deadline = time.monotonic() + 10
+            while 'SPINNING' not in _read_all(stdout_file) and time.monotonic() < deadline:
+                time.sleep(0.02)
+            process.send_signal(stop_signal)
+        _, stderr = process.communicate(timeout=15)
+        return process.returncode, _read_all(stdout_file), stderr
+
+
+def _read_all(stream) -> str:
+    stream.seek(0)
+    return stream.read()
+
+
+@pytest.mark.parametrize('stop_signal', [signal.SIGINT, signal.SIGTERM])
+def test_run_node_signal_finalizes_once(ros_domain_id, stop_signal):
+    code, stdout, stderr = run_probe(stop_signal=stop_signal)
+    assert code == 0, stderr
+    assert stdout.count('FINALIZED') == 1
+    assert 'Traceback' not in stderr
+
+
+def test_run_node_self_requested_stop_uses_exit_code(ros_domain_id):
+    code, stdout, stderr = run_probe('stop_after_s:=0.2', 'exit_code_on_stop:=3')
+    assert code == 3, stderr
+    assert stdout.count('FINALIZED') == 1
+
+
+def test_run_node_parameter_error_exit_2(ros_domain_id):
+    code, stdout, stderr = run_probe('exit_code_on_stop:=42')
+    assert code == 2
+    assert stderr.strip() == ("probe: error: node 'probe': parameter 'exit_code_on_stop' = 42 "
+                              'is invalid; allowed: int in [0, 9]')
+    assert 'FINALIZED' not in stdout
+
+
+LISTENER_SCRIPT = textwrap.dedent('''
+    import rclpy
+    from std_msgs.msg import String
+    rclpy.init()
+    node = rclpy.create_node('listener')
+    node.create_subscription(String, '/probe/chatter', lambda msg: print('RECEIVED', flush=True), 10)
+    rclpy.spin(node)
+''')
+
+
+def test_samples_a_frozen_subscriber_never_acknowledged_are_reported_at_exit(ros_domain_id):
+    """A node whose reliable samples are unacknowledged when it exits says so (data may be lost)."""
+    probe = subprocess.Popen([sys.executable, '-c', NODE_SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, env=dict(os.environ))
+    listener = subprocess.Popen([sys.executable, '-c', LISTENER_SCRIPT], stdout=subprocess.PIPE, text=True,
+                                env=dict(os.environ))
+    try:
+        assert wait_for_output_line(listener.stdout, 'RECEIVED', 20.0), 'the listener received nothing'
+        listener.send_signal(signal.SIGSTOP)  # matched, alive, and never acknowledging again
+        time.sleep(0.2)
+        probe.send_signal(signal.SIGINT)
+        _, stderr = probe.communicate(timeout=15)
+    finally:
+        listener.kill()
+        listener.wait()
+        probe.kill()
+    assert probe.returncode == 0, stderr
+    assert '[probe] samples not acknowledged within 2.0 s on /probe/chatter' in stderr
+
+
+def test_fastdds_profile_is_used_and_parses(ros_domain_id):
+    from ehra_ros.ros.dds_env import fastdds_profile_path, localhost_ros_env
+
+    env = localhost_ros_env(ros_domain_id, base={k: v for k, v in os.environ.items()
+                                                 if 'PROFILES_FILE' not in k})
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(fastdds_profile_path())
+
+    def fastdds_output(profile: str) -> str:  # Fast DDS prints its XML parser errors on stdout
+        run = subprocess.run([sys.executable, '-c', NODE_SCRIPT, '--ros-args', '-p', 'stop_after_s:=0.2'],
+                             env={**env, 'FASTRTPS_DEFAULT_PROFILES_FILE': profile}, capture_output=True,
+                             text=True, timeout=30)
+        assert run.returncode == 0, run.stderr
+        return run.stdout + run.stderr
+
+    assert 'XMLPARSER' not in fastdds_output(env['FASTRTPS_DEFAULT_PROFILES_FILE'])
+    assert 'XMLPARSER' in fastdds_output(os.devnull)  # the check can see a profile Fast DDS rejects
