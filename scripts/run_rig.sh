@@ -82,7 +82,10 @@ if command -v ros2 >/dev/null 2>&1 && PREFIX="$(ros2 pkg prefix ehra_ros 2>/dev/
     node_cmd() { echo ros2 run ehra_ros "$1"; }
     PY=python3
 else
-    bash "$ROOT/scripts/setup_venv.sh" >&2 || die "could not set up the venv (.venv)"
+    # scripts/test.sh has just checked the venv (EHRA_VENV_READY=1): the check costs ~1 s per run.
+    if [ "${EHRA_VENV_READY:-}" != 1 ] || [ ! -x "$ROOT/.venv/bin/python" ]; then
+        bash "$ROOT/scripts/setup_venv.sh" >&2 || die "could not set up the venv (.venv)"
+    fi
     CONFIG="$ROOT/config"
     node_cmd() { echo "$ROOT/.venv/bin/$1"; }
     PY="$ROOT/.venv/bin/python"

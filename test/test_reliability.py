@@ -614,7 +614,7 @@ def test_three_graphs_on_three_domains_match_the_runner_and_stay_on_loopback(tmp
     finally:
         if capture is not None:
             capture.close()
-    assert codes == [0, 0, 0], [rig.stderr[-2000:] for rig in rigs]
+    assert codes == [0, 0, 0], [rig.stderr[-2000:] + '\n--- stdout:\n' + (rig.stdout or '')[-2000:] for rig in rigs]
     reference = in_process('case1', 'pid', 2.0)
     for rig in rigs:
         recorded = read_bag(rig.bag)
