@@ -66,17 +66,13 @@ from ..ros.announcement import Announcer
 from ..ros.graph_io import GraphIo
 from ..ros.life_cycle import steady_clock
 from ..ros.parameters import declare_dataclass, declare_rig_parameters
+from ..ros.startup import STARTUP_FAILED_EXIT_CODE, StartupGate
+from ..ros.watchdog import (WATCHDOG_EXIT_CODE, WATCHDOG_STATUS_NAME, LockstepWatchdog, RealtimeWatchdog,
+                            missing_inputs, silent_nodes, trip_report)
 
 MODES = RUN_MODES
 
-#: Exit status of a lockstep run stopped by the watchdog.
-WATCHDOG_EXIT_CODE = 5
-WATCHDOG_STATUS_NAME = 'ehra/plant/watchdog'
 END_STOP_STATUS_NAME = 'ehra/plant/end_stop'
-
-#: Which node publishes the step inputs of the loop, in graph order (upstream first).
-NODE_OUTPUTS = tuple((node, tuple(t.name for t in contract.published_by(node) if t.consumers))
-                     for node in contract.SIMULATION_NODES)
 #: Samples whose publish time is kept for the command latency (realtime: a late command).
 LATENCY_WINDOW = 1000
 
@@ -109,11 +105,8 @@ class Plant(Node):
         self.reference = self.rig.scenario.reference
         self.steps = round(self.rig.scenario.duration_s / period)
         self.exit_code = None
-        self.watchdog_wall_s = settings['watchdog_wall_s']
-        self.watchdog_sim_s = settings['watchdog_sim_s']
-        self.waiting_since = None          # lockstep: monotonic time sample k was published
-        self.last_command_sim_s = 0.0      # realtime: sim time of the last command received
-        self.watchdog_tripped = False
+        self.lockstep_watchdog = LockstepWatchdog(settings['watchdog_wall_s'])
+        self.realtime_watchdog = RealtimeWatchdog(settings['watchdog_sim_s'])
         self.watchdog_trips = 0
         self.complete = False
         self.io = GraphIo(self, self.rig, 'plant')
@@ -140,18 +133,13 @@ class Plant(Node):
         self.io.subscribe(contract.VALVE_COMMAND, self.on_command)
         self.io.subscribe(contract.ACTUATOR_FAULTS, self.on_actuator_faults)
 
-        self.announced = {}      # role -> its (valid) announcement
-        self.rejected = []       # run info texts that are no announcement of a role (foreign)
-        self.external = [n for n in settings['external_nodes'] if n]
-        unknown = [n for n in self.external if n not in contract.EXTERNAL_ROLES]
-        if unknown:
-            raise ValueError(f'parameter external_nodes = {unknown}: allowed {", ".join(contract.EXTERNAL_ROLES)}')
+        self.startup = StartupGate([n for n in settings['external_nodes'] if n], period, self.rig.recording,
+                                   time.monotonic() + settings['startup_timeout_s'])
         self.create_subscription(String, contract.RUN_INFO, self.on_run_info, LATCHED_READER_QOS)
         # Every node runs with use_sim_time (the plant included), so /clock is matched when
         # all of them and the recorder subscribe to it.
         self.own_requirements = self.io.requirements()
         self.started = False
-        self._start_wall_deadline = time.monotonic() + settings['startup_timeout_s']
         self.start_timer = self.create_timer(0.02, self.try_start, clock=steady_clock())
         self.real_time_factor = settings['real_time_factor']
         self.announcer = Announcer(self, self.rig, [], {'plant': params, 'mode': self.mode,
@@ -162,43 +150,25 @@ class Plant(Node):
 
     # --- start-up -------------------------------------------------------------------
     def on_run_info(self, msg: String) -> None:
-        """Validate an announcement (contract.validate_announcement); an invalid one of a role
-        the plant waits for ends the start-up at once with one line naming the problem."""
-        info, errors = contract.read_announcement(msg.data, self.rig.control_period_s)
-        role = info.get('node') if info is not None else None
-        if not errors:
-            previous = self.announced.get(role)
-            if previous is not None and previous['name'] != info['name'] and role in contract.SIMULATION_NODES:
-                self.get_logger().error(f"two nodes announced the role {role}: '{previous['name']}' and "
-                                        f"'{info['name']}' (external {role}: start the rig with --external {role})")
-            self.announced[role] = info
-            if role in self.external:
-                self.get_logger().info(f"external {role} joined: '{info['name']}'")
-            return
-        if self.started or role not in contract.SIMULATION_NODES:
-            self.rejected.append(msg.data[:80])
-            self.get_logger().warning(f'ignoring a run info that is no valid announcement ({"; ".join(errors)}): '
-                                      f'{msg.data[:80]!r}')
-            return
-        if self.exit_code is None:
-            self.get_logger().error(f'start-up failed: the {self.role_text(role)} announced itself on '
-                                    f'{contract.RUN_INFO} with an invalid announcement: {"; ".join(errors)} '
-                                    f'(schema: `ehra contract --schema`)')
-            self.finish(3)
-
-    def role_text(self, role: str) -> str:
-        return f'external {role}' if role in self.external else role
+        """An announcement of the join protocol (ros.startup.StartupGate says what it means)."""
+        log = self.get_logger()
+        for event in self.startup.on_run_info(msg.data, self.started):
+            if event.fail and self.exit_code is not None:
+                continue
+            {'info': log.info, 'warning': log.warning, 'error': log.error}[event.level](event.text)
+            if event.fail:
+                self.finish(STARTUP_FAILED_EXIT_CODE)
 
     def try_start(self) -> None:
         if self.started or self.exit_code is not None:
             return
-        missing = [n for n in contract.SIMULATION_NODES if n not in self.announced]
         unmatched = [(pub.topic_name, pub.get_subscription_count(), need)
                      for pub, need in self.own_requirements if pub.get_subscription_count() < need]
-        if missing or unmatched:
-            if time.monotonic() > self._start_wall_deadline:
-                self.get_logger().error('start-up timed out: ' + self.waiting_text(missing, unmatched))
-                self.finish(3)
+        state, line = self.startup.check(time.monotonic(), unmatched)
+        if state == 'timeout':
+            self.get_logger().error(line)
+            self.finish(STARTUP_FAILED_EXIT_CODE)
+        if state != 'start':
             return
         self.started = True
         self.start_timer.cancel()
@@ -207,33 +177,13 @@ class Plant(Node):
         self.get_logger().info('all nodes ready: stepping')
         if self.mode == 'lockstep':
             self.publish_sample()
-            if self.watchdog_wall_s > 0:
-                self.watchdog_timer = self.create_timer(min(0.05, self.watchdog_wall_s / 4), self.lockstep_watchdog,
-                                                        clock=steady_clock())
+            if self.lockstep_watchdog.enabled:
+                self.watchdog_timer = self.create_timer(self.lockstep_watchdog.poll_period_s,
+                                                        self.check_lockstep_inputs, clock=steady_clock())
         else:
             period = self.rig.control_period_s / self.real_time_factor
             self.publish_sample()
             self.step_timer = self.create_timer(period, self.realtime_step, clock=steady_clock())
-
-    def waiting_text(self, missing: list[str], unmatched: list[tuple]) -> str:
-        parts = []
-        external = [n for n in missing if n in self.external]
-        ours = [n for n in missing if n not in self.external]
-        if external:
-            parts.append(f'no announcement on {contract.RUN_INFO} from the ' +
-                         ', '.join(self.role_text(n) for n in external) +
-                         (f' (and from {", ".join(ours)}, which announce once it subscribed to their outputs)'
-                          if ours else ''))
-        elif ours:
-            parts.append(f'no announcement on {contract.RUN_INFO} from the {", ".join(ours)}')
-        for name, count, need in unmatched:
-            entry = contract.topic(name)
-            consumers = ['every node (use_sim_time)'] if entry.consumed_by_all else list(entry.consumers)
-            parts.append(f'{name} has {count} of {need} subscribers ({", ".join(consumers)}'
-                         f'{", recorder" if self.rig.recording else ""})')
-        if self.rejected:
-            parts.append(f'{len(self.rejected)} run info message(s) ignored, e.g. {self.rejected[0]!r}')
-        return '; '.join(parts)
 
     # --- stepping -------------------------------------------------------------------
     def publish_sample(self) -> None:
@@ -255,7 +205,7 @@ class Plant(Node):
         if running:
             reference = self.reference(t)
             self.reference_pub.publish(messages.encode_joint_position(t, reference[0], reference[1]))
-            self.waiting_since = time.monotonic()
+            self.lockstep_watchdog.sample_published(time.monotonic())
 
     def answers_current_sample(self, name: str, stamp: int) -> bool:
         """An input must answer the sample the plant published last: in lockstep stamped with
@@ -286,7 +236,7 @@ class Plant(Node):
             self.lockstep_input('command', stamp, command_V)
         elif stamp > self.latest_command_stamp:
             self.latest_command_V, self.latest_command_stamp = command_V, stamp
-            self.last_command_sim_s = self.plant.time_s
+            self.realtime_watchdog.command_received(self.plant.time_s)
 
     def on_actuator_faults(self, raw: bytes) -> None:
         time_s, leakage, viscous, coulomb = self.faults_codec.decode(raw)
@@ -317,65 +267,42 @@ class Plant(Node):
             self.get_logger().warning(f'inputs stamped t = {stamp * 1e-9:.9g} s while waiting for '
                                       f't = {expected * 1e-9:.9g} s: not used')
             return
-        self.last_command_sim_s = self.plant.time_s
         self.latest_faults = inputs['faults']
         self.step(inputs['command'], inputs['faults'])
 
     def realtime_step(self) -> None:
         if self.exit_code is not None:
             return
-        silence_s = self.plant.time_s - self.last_command_sim_s
-        if self.watchdog_sim_s > 0 and silence_s > self.watchdog_sim_s + 1e-12:
-            if not self.watchdog_tripped:
-                self.trip_watchdog(f'{silence_s:.4g} s sim time', ['valve command'])
-            command_V = 0.0  # valve centred while the command stream is silent
-        else:
-            if self.watchdog_tripped:
-                self.watchdog_tripped = False
-                self.get_logger().warning(f'watchdog: valve commands resumed at t = {self.plant.time_s:.6g} s')
-                self.publish_diagnostic(DiagnosticStatus.OK, 'valve commands resumed', {
-                    'sample_time_s': repr(self.plant.time_s), 'mode': self.mode})
-            command_V = self.latest_command_V
+        state, silence_s = self.realtime_watchdog.check(self.plant.time_s)
+        if state == 'trip':
+            self.trip_watchdog(f'{silence_s:.4g} s sim time', ['valve command'])
+        elif state == 'resumed':
+            self.get_logger().warning(f'watchdog: valve commands resumed at t = {self.plant.time_s:.6g} s')
+            self.publish_diagnostic(DiagnosticStatus.OK, 'valve commands resumed', {
+                'sample_time_s': repr(self.plant.time_s), 'mode': self.mode})
+        # The valve is centred while the command stream is silent.
+        command_V = 0.0 if self.realtime_watchdog.tripped else self.latest_command_V
         self.step(command_V, self.latest_faults)
 
     # --- watchdog -------------------------------------------------------------------
-    def lockstep_watchdog(self) -> None:
-        if self.exit_code is not None or self.waiting_since is None:
+    def check_lockstep_inputs(self) -> None:
+        if self.exit_code is not None:
             return
-        silence_s = time.monotonic() - self.waiting_since
-        if silence_s <= self.watchdog_wall_s:
+        silence_s = self.lockstep_watchdog.silence_s(time.monotonic())
+        if silence_s is None:
             return
-        waiting = self.inputs.pending.get(messages.stamp_ns(self.plant.time_s), {})
-        missing = [name for name, part in (('valve command', 'command'), ('actuator faults', 'faults'))
-                   if part not in waiting]
-        self.trip_watchdog(f'{silence_s:.3f} s wall time', missing)
+        received = self.inputs.pending.get(messages.stamp_ns(self.plant.time_s), {})
+        self.trip_watchdog(f'{silence_s:.3f} s wall time', missing_inputs(received))
         self.finish(WATCHDOG_EXIT_CODE)
 
-    def silent_nodes(self, missing_inputs) -> tuple[list[str], list[str]]:
-        """(nodes whose outputs have no publisher left in the graph, owners of the missing inputs)."""
-        gone = [node for node, outputs in NODE_OUTPUTS
-                if any(self.count_publishers(topic) == 0 for topic in outputs)]
-        owners = {'valve command': 'controller', 'actuator faults': 'fault_injector'}
-        direct = [owners[name] for name in missing_inputs]
-        return gone, direct
-
-    def trip_watchdog(self, silence: str, missing_inputs) -> None:
+    def trip_watchdog(self, silence: str, missing: list[str]) -> None:
         """Centre the valve, log and publish the ERROR diagnostic."""
-        self.watchdog_tripped = True
         self.watchdog_trips += 1
         self.latest_command_V = 0.0
-        gone, direct = self.silent_nodes(missing_inputs)
-        silent = gone or direct or ['?']
-        t = self.plant.time_s
-        message = (f"watchdog: no {' and no '.join(missing_inputs) or 'input'} for {silence} "
-                   f"(waiting at t = {t:.6g} s); silent node: {', '.join(silent)}; valve centred (0 V)")
-        if gone:
-            message += f"; no publisher left in the graph for the outputs of {', '.join(gone)}"
+        gone, direct = silent_nodes(missing, self.count_publishers)
+        message, values = trip_report(silence, missing, gone, direct, self.plant.time_s, self.mode)
         self.get_logger().error(message)
-        self.publish_diagnostic(DiagnosticStatus.ERROR, message, {
-            'silent_node': ','.join(silent), 'missing_inputs': ','.join(missing_inputs),
-            'nodes_without_publishers': ','.join(gone), 'sample_time_s': repr(t),
-            'applied_command_V': '0.0', 'mode': self.mode, 'silence': silence})
+        self.publish_diagnostic(DiagnosticStatus.ERROR, message, values)
 
     def report_end_stop(self) -> None:
         """WARN on /diagnostics when the vane runs onto an end stop, OK when it leaves it."""
@@ -417,7 +344,7 @@ class Plant(Node):
         self.publish_sample()
         if self.plant.step_index >= self.steps:
             self.complete = True
-            self.waiting_since = None
+            self.lockstep_watchdog.run_ended()
             wall = time.perf_counter() - self.stepping_since
             self.get_logger().info(node_reports.run_complete_line(self.steps, self.plant.time_s, wall))
             latency = messages.LatencyStats.of(self.command_latencies_s)

@@ -67,7 +67,7 @@ from ..ros import contract
 from ..offline.bag_compat import ContractV1Upgrade
 from ..ros.cdr import CdrError
 from ..offline.playback import BagSource, PlaybackError, parse_remaps, wall_offset_s
-from ..ros.life_cycle import request_shutdown, run_node
+from ..ros.life_cycle import request_shutdown, run_node, wait_for_acknowledgements
 from ..ros.parameters import ParameterSpec, declare_parameters
 from ..ros.qos import LATCHED_QOS
 from ..ros.messages import import_message_class
@@ -333,12 +333,7 @@ class Player(Node):
         if self.play_timer is not None:
             self.play_timer.cancel()
         if code == 0 and self.exit_linger_s > 0:
-            deadline = time.monotonic() + self.exit_linger_s
-            for publisher in self.publishers_by_topic.values():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                publisher.wait_for_all_acked(_duration(remaining))
+            wait_for_acknowledgements(self, self.exit_linger_s)
         request_shutdown(self, code)
 
     def finalize(self) -> None:
@@ -349,12 +344,6 @@ def _deserialize_string(raw: bytes) -> str:
     from rclpy.serialization import deserialize_message
 
     return deserialize_message(raw, String).data
-
-
-def _duration(seconds: float):
-    from rclpy.duration import Duration
-
-    return Duration(nanoseconds=int(seconds * 1e9))
 
 
 def main(args=None):
