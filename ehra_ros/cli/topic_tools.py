@@ -18,16 +18,14 @@ exist for the pip-wheel venv, which ships rclpy without ros2cli.
 from __future__ import annotations
 
 import math
-import struct
 import sys
 import time
 from collections import deque
 from typing import Callable, TextIO
 
+from ..ros import cdr
 from ..ros.messages import import_message_class
 
-#: rosgraph_msgs/Clock in CDR after the 4-byte encapsulation header: int32 sec, uint32 nanosec.
-_CLOCK_LE, _CLOCK_BE = struct.Struct('<iI'), struct.Struct('>iI')
 
 
 class TopicToolError(RuntimeError):
@@ -307,13 +305,12 @@ def topic_hz(topic: str, window: int = 1000, clock: str = 'wall', duration_s: fl
             from rosgraph_msgs.msg import Clock as ClockMsg
 
             def on_clock(raw: bytes, info: dict) -> None:
-                layout = _CLOCK_LE if raw[1] == 1 else _CLOCK_BE
-                seconds, nanoseconds = layout.unpack_from(raw, 4)
+                clock_s = cdr.leading_stamp_ns(raw) * 1e-9
                 if topic == '/clock':
-                    rates.add(seconds + nanoseconds * 1e-9)
+                    rates.add(clock_s)
                     received[0] += 1
                 else:
-                    sim_times.add_clock(reception_stamp_ns(info), seconds + nanoseconds * 1e-9)
+                    sim_times.add_clock(reception_stamp_ns(info), clock_s)
 
             _, clock_profiles = _wait_for_publishers(session, '/clock', timeout_s)
             session.node.create_subscription(ClockMsg, '/clock', on_clock, compatible_qos(clock_profiles, 1000),

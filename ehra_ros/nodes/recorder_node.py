@@ -52,7 +52,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import struct
 import sys
 import time
 from pathlib import Path
@@ -83,8 +82,6 @@ FOLLOWER_STAMPS_KEPT = 100_000
 _INFINITE_QOS_TIME = QosTime(9223372036, 854775807)
 _INFINITE_NS = 2**63 - 1
 #: rosgraph_msgs/Clock in CDR: 4-byte encapsulation header, int32 sec, uint32 nanosec.
-_CLOCK_LITTLE_ENDIAN = struct.Struct('<iI')
-_CLOCK_BIG_ENDIAN = struct.Struct('>iI')
 #: Topics of the loop (one producer each, ehra_ros.ros.contract) and /clock: their publishers are
 #: noted at every discovery poll; metadata.yaml custom data keys for them.
 LOOP_TOPICS = frozenset(t.name for t in contract.TOPICS if t.producer != '*')
@@ -416,9 +413,7 @@ class Recorder(Node):
         counts = self.message_counts
 
         def on_clock(raw: bytes) -> None:
-            layout = _CLOCK_LITTLE_ENDIAN if raw[1] == 1 else _CLOCK_BIG_ENDIAN
-            seconds, nanoseconds = layout.unpack_from(raw, 4)
-            clock_ns = seconds * 1_000_000_000 + nanoseconds
+            clock_ns = cdr.leading_stamp_ns(raw)
             self._latest_clock_ns = clock_ns
             if not self._clock_received:  # the run starts: CPU after this is the recording's (`ehra bench`)
                 self.ready_cpu_s = time.process_time()
@@ -486,6 +481,8 @@ class Recorder(Node):
             callback = subscription.callback
             for _ in range(1_000_000):
                 try:
+                    # rclpy has no public take(): the executor's own call on the subscription's
+                    # (public) handle, so the last messages are written before the bag closes.
                     with subscription.handle:
                         taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
                 except Exception as error:  # noqa: BLE001 - context gone: nothing more to take

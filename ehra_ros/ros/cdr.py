@@ -207,6 +207,17 @@ class _Reader:
         return self._take('d', 8, 8)[0]
 
 
+_STAMP_LE, _STAMP_BE = struct.Struct('<iI'), struct.Struct('>iI')
+
+
+def leading_stamp_ns(raw: bytes) -> int:
+    """header.stamp (or a Clock's clock) [ns] straight from the bytes, either byte order, without
+    the checks of :func:`read_stamp_ns` (the per-message path of the recorder and `ehra topic hz`,
+    on messages of a known type)."""
+    seconds, nanoseconds = (_STAMP_LE if raw[1] == 1 else _STAMP_BE).unpack_from(raw, 4)
+    return seconds * 1_000_000_000 + nanoseconds
+
+
 def read_stamp_ns(raw: bytes) -> int:
     """header.stamp (or a Clock's clock) [ns]: the first field of every stamped type."""
     return _Reader(raw).stamp_ns()

@@ -115,24 +115,31 @@ def _value_is_valid(spec: ParameterSpec, value: Any) -> bool:
     return True
 
 
-def _widen_integer_override(node: Node, spec: ParameterSpec) -> None:
-    """Turn an integer override of a float parameter (``-p x:=5``) into 5.0.
+def _overrides(node: Node) -> dict:
+    """The node's parameter overrides (``--ros-args -p``/``--params-file``), name -> Parameter.
 
-    rclpy would otherwise reject it with InvalidParameterTypeException.
-    ``Node._parameter_overrides`` is the (private, but stable since Foxy)
-    dict rclpy reads overrides from at declare time.
+    rclpy has no public getter: ``Node._parameter_overrides`` is the (private, but stable since
+    Foxy) dict it reads overrides from at declare time.  This is the one place that touches it:
+    an integer override of a float parameter must be widened before ``declare_parameter`` sees
+    it, and a rejected value must be named in our one-line error.
     """
     overrides = getattr(node, '_parameter_overrides', None)
-    if spec.value_type is not float or not isinstance(overrides, dict):
+    return overrides if isinstance(overrides, dict) else {}
+
+
+def _widen_integer_override(node: Node, spec: ParameterSpec) -> None:
+    """Turn an integer override of a float parameter (``-p x:=5``) into 5.0 (rclpy would
+    otherwise reject it with InvalidParameterTypeException)."""
+    if spec.value_type is not float:
         return
+    overrides = _overrides(node)
     override = overrides.get(spec.name)
     if override is not None and override.type_ == Parameter.Type.INTEGER:
         overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE, float(override.value))
 
 
 def _override_value(node: Node, name: str) -> Any:
-    overrides = getattr(node, '_parameter_overrides', None) or {}
-    override = overrides.get(name)
+    override = _overrides(node).get(name)
     return None if override is None else override.value
 
 
