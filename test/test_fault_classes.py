@@ -355,10 +355,11 @@ def test_study_table_and_readme_section(tmp_path):
 
 
 def test_cli_has_the_faults_command():
+    from ehra_ros.cli import faults
     from ehra_ros.cli.main import build_parser
 
     args = build_parser().parse_args(['faults', '--json', '--update-readme'])
-    assert args.json and args.update_readme and args.func.__name__ == 'cmd_faults'
+    assert args.json and args.update_readme and args.func is faults.run
 
 
 # --- ROS: live retuning in the node, and a lockstep graph run ------------------------------------

@@ -27,7 +27,6 @@ from ..ros import cdr
 from ..ros.messages import import_message_class
 
 
-
 class TopicToolError(RuntimeError):
     """The topic does not exist, has no usable type, or nothing arrived in time."""
 

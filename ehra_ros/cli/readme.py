@@ -1,0 +1,48 @@
+"""`ehra readme`: check or rewrite the generated sections of README.md and docs/ (numbers from commands)."""
+from __future__ import annotations
+
+import sys
+
+
+def add_parser(sub) -> None:
+    readme = sub.add_parser('readme', help="check or rewrite the generated sections of README.md and docs/ (numbers from commands)")
+    readme.add_argument('names', nargs='*', metavar='SECTION', help='sections (default: the cheap ones; see --list)')
+    readme.add_argument('--update', action='store_true', help='rewrite the sections from fresh runs (default: check)')
+    readme.add_argument('--slow', action='store_true', help='with no SECTION: the slow sections too (minutes)')
+    readme.add_argument('--list', action='store_true', help='list the sections, their cost and their command')
+    readme.set_defaults(func=run)
+
+
+def run(args) -> int:
+    """Check (default) or rewrite the README's generated sections."""
+    from . import readme_sections
+
+    sections = readme_sections.SECTIONS
+    if args.list:
+        for section in sections.values():
+            print(f'{section.name:22s} {section.cost:6s} {section.command}')
+        return 0
+    unknown = [name for name in args.names if name not in sections]
+    if unknown:
+        print(f'ehra readme: error: unknown section(s) {unknown}; known: {list(sections)}', file=sys.stderr)
+        return 2
+    names = args.names or [s.name for s in sections.values() if s.cost == 'cheap' or args.slow]
+    stale = []
+    for name in names:
+        print(f'ehra readme: {name} ...', file=sys.stderr, flush=True)
+        fresh = sections[name].render()
+        if args.update:
+            document = readme_sections.replace_section(name, fresh)
+            print(f'rewritten: {document.relative_to(readme_sections.ROOT)} section {name}')
+            continue
+        diff = readme_sections.difference(name, fresh)
+        if diff:
+            stale.append(name)
+            print(diff)
+    if stale:
+        print(f'ehra readme: README.md or docs/ differ from fresh output in {", ".join(stale)}: if the change is '
+              f'meant, run `ehra readme --update {" ".join(stale)}` and commit the pages with it', file=sys.stderr)
+        return 1
+    if not args.update:
+        print(f'README.md and docs/ sections up to date: {", ".join(names)}')
+    return 0

@@ -1,0 +1,44 @@
+"""`ehra robustness`: every controller under sensor noise, a computation delay and +-20 % model error (in-process)."""
+from __future__ import annotations
+
+import json
+import sys
+
+from ..model.controllers import CONTROLLER_TYPES
+
+
+def add_parser(sub) -> None:
+    from ..sim import robustness
+
+    robust = sub.add_parser('robustness', help='every controller under sensor noise, a computation delay and '
+                            '+-20%% model error (in-process)')
+    robust.add_argument('--cases', nargs='+', default=list(robustness.CASES), choices=robustness.CASES)
+    robust.add_argument('--controllers', nargs='+', default=list(CONTROLLER_TYPES), choices=CONTROLLER_TYPES)
+    robust.add_argument('--corners', nargs='+', default=list(robustness.CORNERS), choices=list(robustness.CORNERS))
+    robust.add_argument('--fraction', type=float, default=0.2, help='relative model error at a corner (0.2 = 20%%)')
+    robust.add_argument('--delay', type=int, default=1, help='computation delay [control periods]')
+    robust.add_argument('--seed', type=int, default=1, help='seed of the sensor noise')
+    robust.add_argument('--no-noise', action='store_true', help='no sensor noise')
+    robust.add_argument('--workers', type=int, default=None, help='processes (default: cores)')
+    robust.add_argument('--json', action='store_true', help='JSON list of the runs')
+    robust.add_argument('--update-readme', action='store_true', help="rewrite the robustness table (docs/flow_ftc.md)")
+    robust.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from dataclasses import asdict
+
+    from ..bench.suite import replace_readme_section
+    from ..sim import robustness
+
+    conditions = robustness.StudyConditions(fraction=args.fraction, delay_steps=args.delay,
+                                            noise_seed=None if args.no_noise else args.seed)
+    progress = None if args.json else (
+        lambda done, total: print(f'\rrobustness: {done}/{total} runs', end='' if done < total else '\n',
+                                  file=sys.stderr, flush=True))
+    rows = robustness.run_study(args.cases, args.controllers, args.corners, conditions, args.workers, progress)
+    table = robustness.format_markdown(rows)
+    print(json.dumps([asdict(r) for r in rows], indent=1, default=str) if args.json else table)
+    if args.update_readme:
+        replace_readme_section(table, robustness.README_START, robustness.README_END)
+    return 0
