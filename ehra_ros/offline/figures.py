@@ -79,16 +79,34 @@ def _finish(fig, path: Path) -> Path:
     return path
 
 
+class _Derived:
+    """Each run's step series and metrics, computed once for all the figures of one call."""
+
+    def __init__(self):
+        self._series, self._metrics = {}, {}
+
+    def series(self, run: RecordedRun):
+        if id(run) not in self._series:
+            self._series[id(run)] = (run, step_series(run))      # the run kept: its id stays unique
+        return self._series[id(run)][1]
+
+    def metrics(self, run: RecordedRun):
+        if id(run) not in self._metrics:
+            self._metrics[id(run)] = (run, run_metrics(run))
+        return self._metrics[id(run)][1]
+
+
 def _title_of(run: RecordedRun) -> str:
     return f'{run.scenario.get("name", "?")}, {CONTROLLER_LABELS.get(run.controller_type, run.controller_type)}'
 
 
-def figure_3(run: RecordedRun, path: Path) -> Path:
+def figure_3(run: RecordedRun, path: Path, derived: _Derived | None = None) -> Path:
     """Fig. 3: fault estimation (a), fault flag (b), estimated vs true vs measured angle (c)."""
-    s = step_series(run)
+    derived = derived or _Derived()
+    s = derived.series(run)
     if s.fault_estimate_rad is None or s.fault_flag is None or s.estimated_angle_rad is None:
         raise BagError(f'bag {run.path} lacks the fdi topics needed for Fig. 3')
-    metrics = run_metrics(run)
+    metrics = derived.metrics(run)
     onsets = {k: v for k, v in fault_onsets_s(run).items() if k == 'sensor_fault'}
     threshold = detection_threshold_deg(run)
     plt = pyplot()
@@ -127,8 +145,9 @@ def figure_3(run: RecordedRun, path: Path) -> Path:
     return _finish(fig, path)
 
 
-def figure_tracking(runs: list[RecordedRun], path: Path) -> Path:
+def figure_tracking(runs: list[RecordedRun], path: Path, derived: _Derived | None = None) -> Path:
     """Figs. 4-6: tracking (a), error (b, c = zoom without PID) and valve command (d) overlaid."""
+    derived = derived or _Derived()
     runs = sorted(runs, key=lambda r: controller_rank(r.controller_type))
     cases = {r.scenario.get('name') for r in runs}
     if len(cases) != 1:
@@ -141,8 +160,8 @@ def figure_tracking(runs: list[RecordedRun], path: Path) -> Path:
     reference_drawn = False
     others = iter(EXTERNAL_COLOURS * len(runs))
     for run in runs:
-        s = step_series(run)
-        metrics = run_metrics(run)
+        s = derived.series(run)
+        metrics = derived.metrics(run)
         kind = run.controller_type
         colour = CONTROLLER_COLOURS.get(kind) or next(others)  # an external node's label: one colour in all panels
         label = f'{CONTROLLER_LABELS.get(kind, kind)} (L2 = {metrics.l2_error_deg:.2f} deg)'
@@ -163,7 +182,7 @@ def figure_tracking(runs: list[RecordedRun], path: Path) -> Path:
             ax_d.plot(t, moving_mean(s.command_V, COMMAND_MEAN_WINDOW_S, run.control_period_s), color=colour,
                       linewidth=1.3, zorder=3 if kind == 'abtsmc' else 2, label=CONTROLLER_LABELS.get(kind, kind))
     onsets = fault_onsets_s(runs[0])
-    detections = [run_metrics(r).detection_time_s for r in runs if r.controller_type != 'pid']
+    detections = [derived.metrics(r).detection_time_s for r in runs if r.controller_type != 'pid']
     detection = min((d for d in detections if d is not None), default=None)
     _mark_events(fig, (ax_a, ax_b, ax_c, ax_d), onsets, detection)
     if zoom_limit_deg > 0:
@@ -189,9 +208,10 @@ def figure_tracking(runs: list[RecordedRun], path: Path) -> Path:
     return _finish(fig, path)
 
 
-def figure_7(run: RecordedRun, path: Path) -> Path:
+def figure_7(run: RecordedRun, path: Path, derived: _Derived | None = None) -> Path:
     """Fig. 7: disturbance d vs d_hat (a) and leakage fault f_a (eq 9) vs f_a_hat (b)."""
-    s = step_series(run)
+    derived = derived or _Derived()
+    s = derived.series(run)
     if s.disturbance_estimate_rad_s2 is None or s.true_disturbance_rad_s2 is None:
         raise BagError(f'bag {run.path} lacks the controller state or the truth faults needed for Fig. 7')
     plant_info = run.run_info.get('plant', {}).get('plant')
@@ -213,7 +233,7 @@ def figure_7(run: RecordedRun, path: Path) -> Path:
     ax_b.set_ylabel(r'leakage fault [rad/s$^3$]')
     ax_b.set_xlabel('time [s]')
     ax_b.set_title('(b) internal leakage fault estimation')
-    _mark_events(fig, (ax_a, ax_b), onsets, _detection_or_none(run))
+    _mark_events(fig, (ax_a, ax_b), onsets, _detection_or_none(run, derived))
     for ax in (ax_a, ax_b):
         ax.grid(True, alpha=0.3)
         ax.legend(loc='upper left', fontsize=9)
@@ -222,9 +242,9 @@ def figure_7(run: RecordedRun, path: Path) -> Path:
     return _finish(fig, path)
 
 
-def _detection_or_none(run: RecordedRun) -> float | None:
+def _detection_or_none(run: RecordedRun, derived: _Derived) -> float | None:
     try:
-        return run_metrics(run).detection_time_s
+        return derived.metrics(run).detection_time_s
     except BagError:
         return None
 
@@ -237,22 +257,23 @@ def write_figures(runs: list[RecordedRun], directory: str | Path) -> list[Path]:
     the Figs. 4-6 overlay.
     """
     directory = Path(directory)
+    derived = _Derived()
     written, stems = [], set()
     for run in runs:
         stem = f'{run.scenario.get("name", "run")}_{run.controller_type}'
         if stem in stems:  # two bags of the same case and controller: keep both
             stem = f'{stem}_{run.path.name}'
         stems.add(stem)
-        written.append(figure_3(run, directory / f'fig3_{stem}.png'))
+        written.append(figure_3(run, directory / f'fig3_{stem}.png', derived))
         if _has_controller_estimates(run):
-            written.append(figure_7(run, directory / f'fig7_{stem}.png'))
+            written.append(figure_7(run, directory / f'fig7_{stem}.png', derived))
     by_case: dict[str, list[RecordedRun]] = {}
     for run in runs:
         by_case.setdefault(str(run.scenario.get('name', '?')), []).append(run)
     for case, group in sorted(by_case.items()):
         if len({r.controller_type for r in group}) >= 2:
-            number = PAPER_FIGURE_OF_CASE.get(run_metrics(group[0]).case, '4-6')
-            written.append(figure_tracking(group, directory / f'fig{number}_{case}_controllers.png'))
+            number = PAPER_FIGURE_OF_CASE.get(derived.metrics(group[0]).case, '4-6')
+            written.append(figure_tracking(group, directory / f'fig{number}_{case}_controllers.png', derived))
     return written
 
 
