@@ -48,22 +48,50 @@ def bound_udp_ports() -> set:
     return ports
 
 
-def domain_id_in_use(domain_id: int, bound_ports: Optional[Iterable[int]] = None) -> bool:
-    """True if some process already has a DDS participant on ``domain_id``."""
+def domain_ids_in_environments() -> set:
+    """The ROS_DOMAIN_IDs in the environment of the other processes we may read (/proc): a run
+    that has chosen its domain but not bound its ports yet (a script between its choice and
+    its first node, a test runner with a session domain), so a second run does not take it."""
+    taken = set()
+    me = os.getpid()
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit() or int(entry.name) == me:
+            continue
+        try:
+            environ = (entry / 'environ').read_bytes()
+        except OSError:
+            continue
+        start = environ.find(b'ROS_DOMAIN_ID=')
+        if start < 0 or (start > 0 and environ[start - 1] != 0):
+            continue
+        value = environ[start + len(b'ROS_DOMAIN_ID='):].split(b'\0', 1)[0]
+        if value.isdigit():
+            taken.add(int(value))
+    return taken
+
+
+def domain_id_in_use(domain_id: int, bound_ports: Optional[Iterable[int]] = None,
+                     environments: Optional[set] = None) -> bool:
+    """True if some process already has a DDS participant on ``domain_id`` (a bound port), or
+    another process's environment names it (``domain_ids_in_environments``)."""
     ports = bound_udp_ports() if bound_ports is None else set(bound_ports)
-    return any(port in ports for port in domain_port_range(domain_id))
+    if any(port in ports for port in domain_port_range(domain_id)):
+        return True
+    return domain_id in (domain_ids_in_environments() if environments is None else environments)
 
 
 def pick_free_domain_id(rng: Optional[random.Random] = None,
                         exclude: Iterable[int] = ()) -> int:
-    """A random domain id in 1..100 with no bound DDS port (best effort)."""
+    """A random domain id in 1..100 with no bound DDS port and in no other process's environment
+    (best effort: another process may still take it after the check)."""
     rng = rng or random.Random()
     ports = bound_udp_ports()
+    environments = domain_ids_in_environments()
     excluded = set(exclude)
     candidates = [d for d in range(DOMAIN_ID_MIN, DOMAIN_ID_MAX + 1) if d not in excluded]
     rng.shuffle(candidates)
     for domain_id in candidates:
-        if not domain_id_in_use(domain_id, ports):
+        if not domain_id_in_use(domain_id, ports, environments):
             return domain_id
     return candidates[0]  # everything busy: collisions are still unlikely to matter
 
