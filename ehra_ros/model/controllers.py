@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .hydraulics import valve_root_sum
 from .numerics import ordered_sum, power
 from .isolation import HEALTHY, IsolatingEstimator, IsolationParameters
 from .observer import FdiOutput
@@ -231,14 +232,9 @@ class BacksteppingTsmc:
     def valve_input_gain(self, opening: bool, p1: float, p2: float, v1: float, v2: float) -> float:
         """g(x1) of eq 8 [rad/s^3 per V]; pressure drops floored at the laminar transition."""
         m = self.model
-        floor = m.valve_laminar_pressure_Pa
-        if opening:
-            drop_1, drop_2 = m.supply_pressure_Pa - p1, p2 - m.return_pressure_Pa
-        else:
-            drop_1, drop_2 = p1 - m.return_pressure_Pa, m.supply_pressure_Pa - p2
-        r1, r2 = math.sqrt(max(drop_1, floor)), math.sqrt(max(drop_2, floor))
         return m.bulk_modulus_Pa * m.valve_gain_m3_s_V_sqrtPa * m.displacement_m3_rad / m.inertia_kg_m2 * (
-            r1 / v1 + r2 / v2)
+            valve_root_sum(opening, p1, p2, v1, v2, m.supply_pressure_Pa, m.return_pressure_Pa,
+                           m.valve_laminar_pressure_Pa))
 
 
 class Pid:
@@ -360,12 +356,8 @@ class FlowFtc:
     def root_drop(self, opening: bool, p1: float, p2: float, v1: float, v2: float) -> float:
         """R [Pa^0.5]: the valve's flow per (k_t u), both chambers weighted by 1/V (eq 8)."""
         m = self.model
-        if opening:
-            drop_1, drop_2 = m.supply_pressure_Pa - p1, p2 - m.return_pressure_Pa
-        else:
-            drop_1, drop_2 = p1 - m.return_pressure_Pa, m.supply_pressure_Pa - p2
-        floor = m.valve_laminar_pressure_Pa
-        return (math.sqrt(max(drop_1, floor)) / v1 + math.sqrt(max(drop_2, floor)) / v2) / (1.0 / v1 + 1.0 / v2)
+        return valve_root_sum(opening, p1, p2, v1, v2, m.supply_pressure_Pa, m.return_pressure_Pa,
+                              m.valve_laminar_pressure_Pa) / (1.0 / v1 + 1.0 / v2)
 
     def missed_sample(self, applied_command_V: float) -> None:
         """A period without a valid sample, with this command applied [V]: add its motion."""

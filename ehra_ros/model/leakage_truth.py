@@ -14,6 +14,7 @@ from dataclasses import fields
 
 import numpy as np
 
+from .hydraulics import regularized_sqrt
 from .parameters import PlantParameters
 from .plant import MIN_VOLUME_FRACTION
 
@@ -22,13 +23,6 @@ def plant_parameters_from_run_info(values: dict) -> PlantParameters:
     """PlantParameters from the dict a plant node announces (run_info['plant']['plant'])."""
     known = {f.name for f in fields(PlantParameters)}
     return PlantParameters(**{k: v for k, v in values.items() if k in known})
-
-
-def regularized_sqrt_array(x: np.ndarray, transition: float) -> np.ndarray:
-    """sqrt(|x|) sgn(x), replaced below |x| < transition by the plant's C1 cubic."""
-    x = np.asarray(x, dtype=float)
-    cubic = x * (5.0 - x * x / (transition * transition)) / (4.0 * np.sqrt(transition))
-    return np.where(np.abs(x) >= transition, np.sign(x) * np.sqrt(np.abs(x)), cubic)
 
 
 def true_leakage_fault_rad_s3(params: PlantParameters, angle_rad, chamber_1_pressure_Pa, chamber_2_pressure_Pa,
@@ -40,6 +34,6 @@ def true_leakage_fault_rad_s3(params: PlantParameters, angle_rad, chamber_1_pres
     v1 = np.maximum(v01 + area * q, MIN_VOLUME_FRACTION * v01)
     v2 = np.maximum(v02 - area * q, MIN_VOLUME_FRACTION * v02)
     load_Pa = np.asarray(chamber_1_pressure_Pa, dtype=float) - np.asarray(chamber_2_pressure_Pa, dtype=float)
-    leakage_flow = np.asarray(leakage_coefficient_m4_sqrtN_s, dtype=float) * regularized_sqrt_array(
+    leakage_flow = np.asarray(leakage_coefficient_m4_sqrtN_s, dtype=float) * regularized_sqrt(
         load_Pa, params.leakage_laminar_pressure_Pa)
     return -params.bulk_modulus_Pa * area / params.inertia_kg_m2 * (1.0 / v1 + 1.0 / v2) * leakage_flow

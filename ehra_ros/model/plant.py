@@ -16,7 +16,7 @@ grows (test_volume_2_decreases_with_angle).
 Numerical integration: the pressure dynamics are stiff (beta_e / V ~ 1e13 Pa/m^3) and
 sqrt(|dP|) has an infinite slope at dP = 0, so the Jacobian is unbounded there.  We
 replace sqrt by a laminar, C1-continuous odd cubic below a transition pressure
-(``regularized_sqrt``), which bounds the slope at 1.25 / sqrt(dP_t) and keeps the signed
+(``model.hydraulics.regularized_sqrt``), which bounds the slope at 1.25 / sqrt(dP_t) and keeps the signed
 flow physical (flow reverses when the pressure drop does, instead of a complex root).
 Fixed-step classical RK4 then integrates each control period in ``integration_step_s``
 sub-steps (default 1e-4 s, the paper's sample time); ``stiffness_bound_per_s`` gives a
@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .hydraulics import laminar_root, regularized_sqrt, valve_drop_fold  # regularized_sqrt: also imported from here
 from .parameters import ConfigError, PlantParameters
 
 RK4_STABILITY_LIMIT = 2.5  # h * |lambda| allowed, below RK4's real-axis limit 2.785
@@ -64,19 +65,6 @@ class ActuatorFaults(NamedTuple):
 
 
 NO_FAULTS = ActuatorFaults()
-
-
-def regularized_sqrt(x: float, transition: float) -> float:
-    """sign(x) sqrt(|x|), replaced below |x| < transition by a C1 odd cubic (laminar flow).
-
-    The cubic x (5 - x^2/xt^2) / (4 sqrt(xt)) matches value and slope at |x| = xt and
-    has slope 1.25 / sqrt(xt) at 0, so the flow Jacobian stays bounded.
-    """
-    if x >= transition:
-        return math.sqrt(x)
-    if x <= -transition:
-        return -math.sqrt(-x)
-    return x * (5.0 - x * x / (transition * transition)) / (4.0 * math.sqrt(transition))
 
 
 def stiffness_bound_per_s(p: PlantParameters, leakage_coefficient: float = 0.0,
@@ -188,7 +176,6 @@ def _make_derivative(p: PlantParameters, u: float, faults: ActuatorFaults):
     v01, v02 = p.chamber_1_initial_volume_m3, p.chamber_2_initial_volume_m3
     v1_min, v2_min = MIN_VOLUME_FRACTION * v01, MIN_VOLUME_FRACTION * v02
     beta = p.bulk_modulus_Pa
-    ps, pr = p.supply_pressure_Pa, p.return_pressure_Pa
     valve_flow_gain = p.valve_gain_m3_s_V_sqrtPa * u
     lam = p.valve_laminar_pressure_Pa
     lam_leak = p.leakage_laminar_pressure_Pa
@@ -198,15 +185,9 @@ def _make_derivative(p: PlantParameters, u: float, faults: ActuatorFaults):
     b_over_j = p.viscous_friction_N_m_s_rad * inv_j
     dist_a, dist_b = faults.disturbance_viscous_gain, faults.disturbance_coulomb
     sqrt = math.sqrt
-    opening = u >= 0.0
-
-    def rsqrt(x, xt):
-        # regularized_sqrt inlined (called 2-3 times per evaluation).
-        if x >= xt:
-            return sqrt(x)
-        if x <= -xt:
-            return -sqrt(-x)
-        return x * (5.0 - x * x / (xt * xt)) / (4.0 * sqrt(xt))
+    rsqrt, cubic = regularized_sqrt, laminar_root
+    # The valve direction is fixed over the period: drop_i = sign_i P_i + offset_i (model.hydraulics).
+    (sign_1, sign_2), (offset_1, offset_2) = valve_drop_fold(u >= 0.0, p.supply_pressure_Pa, p.return_pressure_Pa)
 
     def derivative(q, w, p1, p2):
         v1 = v01 + area * q
@@ -218,20 +199,18 @@ def _make_derivative(p: PlantParameters, u: float, faults: ActuatorFaults):
         load = p1 - p2
         # Valve pressure drops sit far above the laminar band in normal operation: take the
         # plain sqrt there and call the regularised form only near zero drop.
-        if opening:
-            drop_1, drop_2 = ps - p1, p2 - pr
-        else:
-            drop_1, drop_2 = p1 - pr, ps - p2
+        drop_1 = sign_1 * p1 + offset_1
+        drop_2 = sign_2 * p2 + offset_2
         q1 = valve_flow_gain * (sqrt(drop_1) if drop_1 >= lam else rsqrt(drop_1, lam))
         q2 = valve_flow_gain * (sqrt(drop_2) if drop_2 >= lam else rsqrt(drop_2, lam))
         leakage = c0 * load
-        if ct:
+        if ct:  # regularized_sqrt with its turbulent branches inline (a call per evaluation costs ~5 %)
             if load >= lam_leak:
                 leakage += ct * sqrt(load)
             elif load <= -lam_leak:
                 leakage -= ct * sqrt(-load)
             else:
-                leakage += ct * rsqrt(load, lam_leak)
+                leakage += ct * cubic(load, lam_leak)
         accel = load * area * inv_j - b_over_j * w
         if w > 0.0:
             accel += dist_a * w + dist_b

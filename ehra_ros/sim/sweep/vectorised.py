@@ -37,6 +37,7 @@ from ...model.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
 from ...model.isolation import IsolatingEstimator
 from ...model.numerics import ordered_sum
 from ...model.parameters import DEG, MPA, PlantParameters
+from ...model.hydraulics import laminar_root, regularized_sqrt, valve_drop_fold, valve_root_sum
 from ...model.plant import MIN_VOLUME_FRACTION, check_step
 from ..runner import TRACE_FIELDS
 from ...model.scenario import PRESSURE_CHANNELS, SENSOR_CHANNELS
@@ -87,17 +88,9 @@ class LanePlant:
         p = self.params
         u = self.saturate(command_V, self._u)
         np.greater_equal(u, 0.0, out=self._opening)
-        opening = self._opening
-        # opening: drop_1 = Ps - P1, drop_2 = P2 - Pr; closing: drop_1 = P1 - Pr, drop_2 = Ps - P2.
-        sign = self._drop_sign
-        np.copyto(sign[0], 1.0)
-        np.copyto(sign[0], -1.0, where=opening)
-        np.negative(sign[0], out=sign[1])
-        offset = self._drop_offset
-        np.copyto(offset[0], -p.return_pressure_Pa)
-        np.copyto(offset[0], p.supply_pressure_Pa, where=opening)
-        np.copyto(offset[1], p.supply_pressure_Pa)
-        np.copyto(offset[1], -p.return_pressure_Pa, where=opening)
+        signs, offsets = valve_drop_fold(self._opening, p.supply_pressure_Pa, p.return_pressure_Pa)
+        self._drop_sign[...] = signs
+        self._drop_offset[...] = offsets
         np.multiply(u, p.valve_gain_m3_s_V_sqrtPa, out=self._flow_gain)
         self._step()
 
@@ -118,9 +111,6 @@ class LanePlant:
         v_min = MIN_VOLUME_FRACTION * v0
         area_signed = np.array([[area], [-area]])           # V1 = V01 + A q, V2 = V02 - A q
         beta_signed = np.array([[p.bulk_modulus_Pa], [-p.bulk_modulus_Pa]])
-        lam_cubic = 4.0 * math.sqrt(lam)
-        lam_leak_sq, lam_leak_cubic = lam_leak * lam_leak, 4.0 * math.sqrt(lam_leak)
-        lam_sq = lam * lam
         drop_sign, drop_offset, flow_gain = self._drop_sign, self._drop_offset, self._flow_gain
         ct, dist_a, dist_b = self.leakage_coefficient, self.disturbance_viscous_gain, self.disturbance_coulomb
         leak_sl, dist_sl = self.leakage_lanes, self.disturbance_lanes
@@ -164,12 +154,7 @@ class LanePlant:
             sqrt(drop, out=root)                              # NaN below 0: fixed just below
             if min_reduce(drop, None) < lam:                  # some drop in the laminar band
                 band = nonzero(less(drop_flat, lam))[0]
-                xs = drop_flat.take(band)
-                values = xs * (5.0 - xs * xs / lam_sq) / lam_cubic
-                low = xs <= -lam
-                if low.any():
-                    values[low] = -np.sqrt(-xs[low])
-                root_flat.put(band, values)
+                root_flat.put(band, regularized_sqrt(drop_flat.take(band), lam))
             multiply(root, flow_gain, out=root)               # orifice flows Q1, Q2
             subtract(p_1, p_2, out=load)
             multiply(load, c0, out=leak)
@@ -179,8 +164,7 @@ class LanePlant:
                 copysign(leak_root, load_leak, out=leak_root)
                 if min_reduce(leak_abs, None) < lam_leak:     # laminar band: a few lanes at a time
                     band = nonzero(less(leak_abs, lam_leak))[0]
-                    xs = load_leak.take(band)
-                    leak_root.put(band, xs * (5.0 - xs * xs / lam_leak_sq) / lam_leak_cubic)
+                    leak_root.put(band, laminar_root(load_leak.take(band), lam_leak))
                 multiply(leak_root, ct, out=leak_root)
                 add(leak_leak, leak_root, out=leak_leak)
             multiply(w, area, out=flows_1)
@@ -659,10 +643,7 @@ class BacksteppingLanes:
             * np.sign(s)
         demand = -f - self.leakage_estimate + x3d_dot - sigma_slope * z2_dot + reaching
         opening = demand >= 0.0
-        drop_1 = np.where(opening, self.ps - p1, p1 - self.pr)
-        drop_2 = np.where(opening, p2 - self.pr, self.ps - p2)
-        r1, r2 = np.sqrt(np.maximum(drop_1, self.floor)), np.sqrt(np.maximum(drop_2, self.floor))
-        u = demand / (self.input_gain * (r1 / v1 + r2 / v2))
+        u = demand / (self.input_gain * valve_root_sum(opening, p1, p2, v1, v2, self.ps, self.pr, self.floor))
         np.clip(u, -self.saturation_V, self.saturation_V, out=out)
         if self.adaptive:
             period = self.period_s
@@ -736,10 +717,7 @@ class FlowFtcLanes:
         return [self.position_error_integral, self.first_velocity_rad_s, self.last_chambers]
 
     def root_drop(self, opening, p1, p2, v1, v2) -> np.ndarray:
-        drop_1 = np.where(opening, self.ps - p1, p1 - self.pr)
-        drop_2 = np.where(opening, p2 - self.pr, self.ps - p2)
-        return (np.sqrt(np.maximum(drop_1, self.floor)) / v1
-                + np.sqrt(np.maximum(drop_2, self.floor)) / v2) / (1.0 / v1 + 1.0 / v2)
+        return valve_root_sum(opening, p1, p2, v1, v2, self.ps, self.pr, self.floor) / (1.0 / v1 + 1.0 / v2)
 
     def missed_samples(self, applied_command_V, missed) -> None:
         """FlowFtc.missed_sample on the lanes in ``missed`` (those with a last valid sample)."""
