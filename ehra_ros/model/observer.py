@@ -97,6 +97,25 @@ class NuioTerms(NamedTuple):
             c=[(r, i, float(design.C[r][i])) for r in range(3) for i in range(4) if design.C[r][i] != 0.0],
             row_channels=[{j for j in range(3) if design.N[i][j] != 0.0} for i in range(4)])
 
+    def step(self, period_s: float, z, y, x_hat, innovation) -> None:
+        """One NUIO step (eqs 13-14, forward Euler): x_hat_k = z_k + N y_k into ``x_hat``, then
+        z_{k+1} = z_k + T (M xi_1 + L (y_k - C x_hat_k)) into ``z``.
+
+        z, x_hat (4 rows), y, innovation (3 rows): lists of floats (Nuio) or arrays with a row
+        per component and a column per lane (LaneNuio); x_hat and innovation are overwritten.
+        """
+        x_hat[:] = z
+        for i, j, value in self.n:
+            x_hat[i] += value * y[j]
+        innovation[:] = y
+        for r, i, value in self.c:
+            innovation[r] -= value * x_hat[i]
+        xi_1 = x_hat[1]  # the only component of xi that M passes
+        for i, value in self.m_col1:
+            z[i] += period_s * value * xi_1
+        for i, j, value in self.l:
+            z[i] += period_s * value * innovation[j]
+
 
 class Nuio:
     """The observer with its fault detector; ``update(measured)`` once per sample."""
@@ -109,7 +128,7 @@ class Nuio:
         self.clear_threshold_rad = params.clear_threshold_deg * DEG
         self.flag_rises = 0   # rising edges of the fault flag so far
         self._flag = False
-        self._m_col1, self._n, self._l, self._c = terms.m_col1, terms.n, terms.l, terms.c
+        self._terms = terms
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
         self.z_channels = z_update_channels(design)
         # Channels each published estimate reads through N: x_hat_1 and f_s_hat = x_hat_4.
@@ -165,19 +184,8 @@ class Nuio:
 
     def _step(self, y) -> list:
         """x_hat_k = z_k + N y_k, then z_{k+1}; returns x_hat_k."""
-        z = self._z
-        x_hat = list(z)
-        for i, j, value in self._n:
-            x_hat[i] += value * y[j]
-        innovation = list(y)
-        for r, i, value in self._c:
-            innovation[r] -= value * x_hat[i]
-        period = self.period_s
-        xi_1 = x_hat[1]  # the only component of xi that M passes
-        for i, value in self._m_col1:
-            z[i] += period * value * xi_1
-        for i, j, value in self._l:
-            z[i] += period * value * innovation[j]
+        x_hat, innovation = [0.0] * 4, [0.0] * 3
+        self._terms.step(self.period_s, self._z, y, x_hat, innovation)
         return x_hat
 
     def _held(self, time_s: float) -> FdiOutput:

@@ -474,7 +474,7 @@ class LaneNuio:
         self.threshold_rad = params.threshold_deg * DEG
         self.clear_threshold_rad = params.clear_threshold_deg * DEG
         self.flag_policy = params.flag_policy
-        self._m_col1, self._n, self._l, self._c = terms.m_col1, terms.n, terms.l, terms.c
+        self._terms = terms
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
         # model.observer.Nuio's partial update: the channels z reads, and those each x_hat_i reads via N.
         self._z_channels = sorted(z_update_channels(design) | terms.row_channels[0])
@@ -517,18 +517,7 @@ class LaneNuio:
             z[3][start] = -y[0][start]
             self._uninitialised &= ~start
             self._pending_start = bool(self._uninitialised.any())
-        np.copyto(x_hat, z)
-        for i, j, value in self._n:
-            x_hat[i] += value * y[j]
-        np.copyto(innovation, y)
-        for r, i, value in self._c:
-            innovation[r] -= value * x_hat[i]
-        period = self.period_s
-        xi_1 = x_hat[1]
-        for i, value in self._m_col1:
-            z[i] += period * value * xi_1
-        for i, j, value in self._l:
-            z[i] += period * value * innovation[j]
+        self._terms.step(self.period_s, z, y, x_hat, innovation)
         np.abs(x_hat[3], out=self._abs)
         self.detected[...] = next_flag(self.detected, self._abs, self.threshold_rad, self.clear_threshold_rad,
                                        self.flag_policy)
