@@ -23,7 +23,6 @@ from .observer import FdiOutput
 from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
 
-CONTROLLER_TYPES = ('abtsmc', 'tsmc', 'pidc', 'pid', 'flow_ftc', 'isolating_ftc')
 RBF_CENTRE_LAYOUTS = ('diagonal', 'grid')
 
 
@@ -533,18 +532,26 @@ class ControllerConfig:
         validate(self)
 
 
+#: The one table of controller types: controller_type -> its controller, built from (ControllerConfig,
+#: period_s).  Its keys are CONTROLLER_TYPES, which the CLI offers, run_rig.sh checks (through
+#: ros.rig_check and make_controller) and the sweep's lanes follow (sim.sweep.vectorised.LANE_CONTROLLERS).
+CONTROLLER_FACTORIES = {
+    'abtsmc': lambda config, period_s: BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=True),
+    'tsmc': lambda config, period_s: BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=False),
+    'pidc': lambda config, period_s: Pid(config.pid, config.model, period_s, use_observer=True),
+    'pid': lambda config, period_s: Pid(config.pid, config.model, period_s, use_observer=False),
+    'flow_ftc': lambda config, period_s: FlowFtc(config.flow_ftc, config.model, period_s),
+    'isolating_ftc': lambda config, period_s: IsolatingFtc(config.flow_ftc, config.isolation, config.model, period_s),
+}
+CONTROLLER_TYPES = tuple(CONTROLLER_FACTORIES)
+
+
 def make_controller(config: ControllerConfig, period_s: float) -> SafeController:
     kind = config.controller_type
     if kind not in CONTROLLER_TYPES:
         raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')
 
     def inner():
-        if kind in ('abtsmc', 'tsmc'):
-            return BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=(kind == 'abtsmc'))
-        if kind in ('pidc', 'pid'):
-            return Pid(config.pid, config.model, period_s, use_observer=(kind == 'pidc'))
-        if kind == 'isolating_ftc':
-            return IsolatingFtc(config.flow_ftc, config.isolation, config.model, period_s)
-        return FlowFtc(config.flow_ftc, config.model, period_s)
+        return CONTROLLER_FACTORIES[kind](config, period_s)
     return SafeController(inner(), period_s, config.invalid_input_hold_s, config.computation_delay_steps,
                           rebuild=inner)

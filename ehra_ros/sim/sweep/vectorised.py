@@ -30,7 +30,7 @@ from typing import Callable
 import numpy as np
 
 from ...model.config import RigConfig
-from ...model.controllers import BacksteppingParameters, ControllerConfig, PidParameters
+from ...model.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, PidParameters
 from ...model.nuio_design import NuioDesign
 from ...model.observer import FdiParameters, NuioTerms, next_flag, z_update_channels
 from ...model.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
@@ -801,9 +801,10 @@ def _pid(use_observer: bool):
     return lambda config, models, period: PidLanes(config.pid, models, period, use_observer)
 
 
-#: Lane kinds: controller_type -> factory(ControllerConfig, models per scenario, period_s).
-#: A new controller is one more entry here (and a class with ``compute`` / ``state_arrays``).
-LANE_CONTROLLERS: dict[str, Callable[[ControllerConfig, list, float], object]] = {
+#: Lanes of each controller_type: factory(ControllerConfig, models per scenario, period_s).  A new
+#: controller is an entry in model.controllers.CONTROLLER_FACTORIES and one here (a class with
+#: ``compute`` / ``state_arrays``).
+_LANE_FACTORIES: dict[str, Callable[[ControllerConfig, list, float], object]] = {
     'abtsmc': _backstepping(True),
     'tsmc': _backstepping(False),
     'pidc': _pid(True),
@@ -812,6 +813,8 @@ LANE_CONTROLLERS: dict[str, Callable[[ControllerConfig, list, float], object]] =
     'isolating_ftc': lambda config, models, period: IsolatingFtcLanes(config.flow_ftc, config.isolation, models,
                                                                       period),
 }
+#: In the order of model.controllers.CONTROLLER_TYPES, the one table (a type without lanes fails at import).
+LANE_CONTROLLERS = {kind: _LANE_FACTORIES[kind] for kind in CONTROLLER_TYPES}
 
 
 # --------------------------------------------------------------------------- the loop
