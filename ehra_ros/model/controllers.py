@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .hydraulics import valve_root_sum
+from .hydraulics import chamber_volumes, valve_root_sum
 from .numerics import ordered_sum, power
 from .isolation import HEALTHY, IsolatingEstimator, IsolationParameters
 from .observer import FdiOutput
@@ -208,8 +208,7 @@ class BacksteppingTsmc:
         sigma, sigma_slope = self.surface_term(z2)
         s = z3 + sigma                                       # eqs 43-44
 
-        v1 = m.chamber_1_initial_volume_m3 + area * x1
-        v2 = m.chamber_2_initial_volume_m3 - area * x1
+        v1, v2 = chamber_volumes(x1, m.chamber_1_initial_volume_m3, m.chamber_2_initial_volume_m3, area)
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         f = -(m.bulk_modulus_Pa * area * area * x2 / inertia + m.nominal_leakage_m5_N_s * m.bulk_modulus_Pa * x3) \
             * inverse_volumes
@@ -336,8 +335,7 @@ class FlowFtc:
         r, r_d, r_dd, r_ddd = reference
         error = r - angle
         area = m.displacement_m3_rad
-        v1 = m.chamber_1_initial_volume_m3 + area * angle
-        v2 = m.chamber_2_initial_volume_m3 - area * angle
+        v1, v2 = chamber_volumes(angle, m.chamber_1_initial_volume_m3, m.chamber_2_initial_volume_m3, area)
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         velocity_demand = (r_d + g.position_error_gain_per_s * error
                            + g.position_integral_gain_per_s2 * self.position_error_integral)

@@ -14,6 +14,12 @@ import math
 import numpy as np
 
 
+def chamber_volumes(angle_rad, v01_m3, v02_m3, area_m3_rad):
+    """(V1, V2) [m^3] = (V01 + A q, V02 - A q): the chambers oppose each other (model.plant's doc
+    on the paper's sign of V2).  Not clipped: the plant keeps them above MIN_VOLUME_FRACTION."""
+    return v01_m3 + area_m3_rad * angle_rad, v02_m3 - area_m3_rad * angle_rad
+
+
 def valve_pressure_drops(opening, p1_Pa, p2_Pa, supply_Pa: float, return_Pa: float):
     """(drop_1, drop_2) [Pa] across the valve's metering edges into chambers 1 and 2 (eqs 4-5).
 

@@ -14,7 +14,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from .hydraulics import regularized_sqrt
+from .hydraulics import chamber_volumes, regularized_sqrt
 from .parameters import PlantParameters
 from .plant import MIN_VOLUME_FRACTION
 
@@ -31,8 +31,8 @@ def true_leakage_fault_rad_s3(params: PlantParameters, angle_rad, chamber_1_pres
     q = np.asarray(angle_rad, dtype=float)
     area = params.displacement_m3_rad
     v01, v02 = params.chamber_1_initial_volume_m3, params.chamber_2_initial_volume_m3
-    v1 = np.maximum(v01 + area * q, MIN_VOLUME_FRACTION * v01)
-    v2 = np.maximum(v02 - area * q, MIN_VOLUME_FRACTION * v02)
+    v1, v2 = chamber_volumes(q, v01, v02, area)
+    v1, v2 = np.maximum(v1, MIN_VOLUME_FRACTION * v01), np.maximum(v2, MIN_VOLUME_FRACTION * v02)
     load_Pa = np.asarray(chamber_1_pressure_Pa, dtype=float) - np.asarray(chamber_2_pressure_Pa, dtype=float)
     leakage_flow = np.asarray(leakage_coefficient_m4_sqrtN_s, dtype=float) * regularized_sqrt(
         load_Pa, params.leakage_laminar_pressure_Pa)

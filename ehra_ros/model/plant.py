@@ -190,7 +190,7 @@ def _make_derivative(p: PlantParameters, u: float, faults: ActuatorFaults):
     (sign_1, sign_2), (offset_1, offset_2) = valve_drop_fold(u >= 0.0, p.supply_pressure_Pa, p.return_pressure_Pa)
 
     def derivative(q, w, p1, p2):
-        v1 = v01 + area * q
+        v1 = v01 + area * q   # hydraulics.chamber_volumes inline: a call here costs ~10 % of the plant
         v2 = v02 - area * q
         if v1 < v1_min:
             v1 = v1_min
@@ -204,7 +204,7 @@ def _make_derivative(p: PlantParameters, u: float, faults: ActuatorFaults):
         q1 = valve_flow_gain * (sqrt(drop_1) if drop_1 >= lam else rsqrt(drop_1, lam))
         q2 = valve_flow_gain * (sqrt(drop_2) if drop_2 >= lam else rsqrt(drop_2, lam))
         leakage = c0 * load
-        if ct:  # regularized_sqrt with its turbulent branches inline (a call per evaluation costs ~5 %)
+        if ct:  # regularized_sqrt with its turbulent branches inline (a call here costs ~10 % of the plant)
             if load >= lam_leak:
                 leakage += ct * sqrt(load)
             elif load <= -lam_leak:

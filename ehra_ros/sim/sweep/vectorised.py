@@ -37,7 +37,7 @@ from ...model.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
 from ...model.isolation import IsolatingEstimator
 from ...model.numerics import ordered_sum
 from ...model.parameters import DEG, MPA, PlantParameters
-from ...model.hydraulics import laminar_root, regularized_sqrt, valve_drop_fold, valve_root_sum
+from ...model.hydraulics import chamber_volumes, laminar_root, regularized_sqrt, valve_drop_fold, valve_root_sum
 from ...model.plant import MIN_VOLUME_FRACTION, check_step
 from ..runner import TRACE_FIELDS
 from ...model.scenario import PRESSURE_CHANNELS, SENSOR_CHANNELS
@@ -624,8 +624,7 @@ class BacksteppingLanes:
         z3 = x3 - x3d
         sigma, sigma_slope = self.surface_term(z2)
         s = z3 + sigma
-        v1 = self.v01 + self.area * x1
-        v2 = self.v02 - self.area * x1
+        v1, v2 = chamber_volumes(x1, self.v01, self.v02, self.area)
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         f = -(self.beta_area_area * x2 / self.inertia + self.c0_beta * x3) * inverse_volumes
         reaching = -g.reaching_linear_gain_per_s * s - g.reaching_power_gain * np.abs(s) ** g.reaching_exponent \
@@ -732,8 +731,7 @@ class FlowFtcLanes:
         g, period = self.gains, self.period_s
         r, r_d, r_dd, r_ddd = reference
         error = r - angle
-        v1 = self.v01 + self.area * angle
-        v2 = self.v02 - self.area * angle
+        v1, v2 = chamber_volumes(angle, self.v01, self.v02, self.area)
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         velocity_demand = (r_d + g.position_error_gain_per_s * error
                            + g.position_integral_gain_per_s2 * self.position_error_integral)
