@@ -78,6 +78,17 @@ class BacksteppingParameters:
         if self.rbf_centre_layout == 'diagonal' and len(self.rbf_centres_deg) != len(self.rbf_velocity_centres_deg_s):
             raise ConfigError('rbf_centre_layout diagonal needs as many rbf_velocity_centres_deg_s as rbf_centres_deg')
 
+    def surface_polynomial(self) -> tuple[float, float]:
+        """(k1s, k2s) of the C1 surface term below the singularity band (BacksteppingTsmc's doc)."""
+        ls, alpha = self.singularity_band_rad_s, self.surface_exponent
+        return (2.0 - alpha) * ls ** (alpha - 1.0), (alpha - 1.0) * ls ** (alpha - 2.0)
+
+    def leakage_estimate_bound(self, bulk_modulus_Pa, area_m3_rad, inertia_kg_m2, v01_m3, v02_m3):
+        """The projection bound on |f_a_hat| (eq 40) [rad/s^3]: Ct_max beta_e A / J (1/V01 + 1/V02)
+        sqrt(P_L,max) (BacksteppingTsmc's doc); model floats or per-scenario arrays."""
+        return (self.max_leakage_coefficient * bulk_modulus_Pa * area_m3_rad / inertia_kg_m2
+                * (1.0 / v01_m3 + 1.0 / v02_m3) * math.sqrt(self.max_load_pressure_Pa))
+
     def rbf_centre_pairs(self) -> list[tuple[float, float]]:
         """(angle [deg], velocity [deg/s]) of every Gaussian's centre c_j (eq 31)."""
         if self.rbf_centre_layout == 'grid':
@@ -145,13 +156,10 @@ class BacksteppingTsmc:
         self.weights = np.zeros(len(self.centres))
         self.leakage_estimate = 0.0  # f_a_hat [rad/s^3]
         m = model
-        self.leakage_bound = (gains.max_leakage_coefficient * m.bulk_modulus_Pa * m.displacement_m3_rad
-                              / m.inertia_kg_m2 * (1.0 / m.chamber_1_initial_volume_m3
-                                                   + 1.0 / m.chamber_2_initial_volume_m3)
-                              * math.sqrt(gains.max_load_pressure_Pa))
-        ls, alpha = gains.singularity_band_rad_s, gains.surface_exponent
-        self._k1s = (2.0 - alpha) * ls ** (alpha - 1.0)
-        self._k2s = (alpha - 1.0) * ls ** (alpha - 2.0)
+        self.leakage_bound = gains.leakage_estimate_bound(
+            m.bulk_modulus_Pa, m.displacement_m3_rad, m.inertia_kg_m2, m.chamber_1_initial_volume_m3,
+            m.chamber_2_initial_volume_m3)
+        self._k1s, self._k2s = gains.surface_polynomial()
         self.last_disturbance_estimate = 0.0
 
     def surface_term(self, z2: float) -> tuple[float, float]:

@@ -561,11 +561,8 @@ class BacksteppingLanes:
         self.beta_area_area = beta * self.area * self.area
         self.c0_beta = ma('nominal_leakage_m5_N_s') * beta
         self.input_gain = beta * ma('valve_gain_m3_s_V_sqrtPa') * self.area / self.inertia
-        self.leakage_bound = (gains.max_leakage_coefficient * beta * self.area / self.inertia
-                              * (1.0 / self.v01 + 1.0 / self.v02) * math.sqrt(gains.max_load_pressure_Pa))
-        ls, alpha = gains.singularity_band_rad_s, gains.surface_exponent
-        self._k1s = (2.0 - alpha) * ls ** (alpha - 1.0)
-        self._k2s = (alpha - 1.0) * ls ** (alpha - 2.0)
+        self.leakage_bound = gains.leakage_estimate_bound(beta, self.area, self.inertia, self.v01, self.v02)
+        self._k1s, self._k2s = gains.surface_polynomial()
         centres = np.array(gains.rbf_centre_pairs(), dtype=float)
         self.centres, self.velocity_centres = centres[:, :1], centres[:, 1:]
         self.weights = np.zeros((len(centres), s))
