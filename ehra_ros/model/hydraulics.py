@@ -62,10 +62,12 @@ def laminar_root(x, transition):
 def regularized_sqrt(x, transition: float):
     """sign(x) sqrt(|x|), replaced below |x| < transition by ``laminar_root`` (laminar flow)."""
     if isinstance(x, np.ndarray):
-        root = np.copysign(np.sqrt(np.abs(x)), x)
-        band = np.abs(x) < transition
-        if band.any():
-            root[band] = laminar_root(x[band], transition)
+        # The cubic everywhere, then the turbulent ends: cheapest when most of x is in the band, as
+        # on the lanes' masked subset (sim.sweep.vectorised calls it on those lanes only).
+        root = laminar_root(x, transition)
+        turbulent = np.abs(x) >= transition
+        if turbulent.any():
+            root[turbulent] = np.copysign(np.sqrt(np.abs(x[turbulent])), x[turbulent])
         return root
     if x >= transition:
         return math.sqrt(x)
