@@ -279,3 +279,35 @@ def test_disturbance_enters_the_acceleration():
         assert disturbed - base == pytest.approx(5.0 * w + 1.5 * math.copysign(1.0, w), rel=1e-12)
     # sign(0) = 0: no Coulomb kick at rest.
     assert plant.derivative(REST, 0.0, faults) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_the_hydraulic_laws_give_floats_and_arrays_the_same_bits():
+    """model.hydraulics is written once for the scalar model and the sweep's lanes: an array in
+    gives, element by element, the bits of the float form (and floats stay Python floats)."""
+    from ehra_ros.model import hydraulics as h
+
+    lam, ps, pr = P.valve_laminar_pressure_Pa, P.supply_pressure_Pa, P.return_pressure_Pa
+    x = np.concatenate([np.linspace(-3 * lam, 3 * lam, 2001), [0.0, lam, -lam, ps]])
+    p1, p2 = np.linspace(0.0, ps, x.size), np.linspace(ps, 0.0, x.size)
+    v1, v2 = h.chamber_volumes(np.linspace(-0.3, 0.3, x.size), P.chamber_1_initial_volume_m3,
+                               P.chamber_2_initial_volume_m3, P.displacement_m3_rad)
+    opening = np.arange(x.size) % 3 == 0
+
+    def bits(values):
+        return np.asarray(values, dtype=float).view(np.int64)
+
+    def each(law, *arrays):
+        return [law(*(a[i] if isinstance(a, np.ndarray) else a for a in arrays)) for i in range(x.size)]
+
+    floats = [h.regularized_sqrt(value, lam) for value in x.tolist()]
+    assert all(type(value) is float for value in floats)
+    assert np.array_equal(bits(h.regularized_sqrt(x, lam)), bits(floats))
+    for array_form, float_form in zip(h.valve_pressure_drops(opening, p1, p2, ps, pr),
+                                      zip(*each(lambda *a: h.valve_pressure_drops(bool(a[0]), *a[1:]),
+                                                opening, p1, p2, ps, pr))):
+        assert np.array_equal(bits(array_form), bits(float_form))
+    (s1, s2), (o1, o2) = h.valve_drop_fold(opening, ps, pr)
+    drop_1, drop_2 = h.valve_pressure_drops(opening, p1, p2, ps, pr)
+    assert np.array_equal(bits(s1 * p1 + o1), bits(drop_1)) and np.array_equal(bits(s2 * p2 + o2), bits(drop_2))
+    root_sum = each(lambda *a: h.valve_root_sum(bool(a[0]), *a[1:]), opening, p1, p2, v1, v2, ps, pr, lam)
+    assert np.array_equal(bits(h.valve_root_sum(opening, p1, p2, v1, v2, ps, pr, lam)), bits(root_sum))
