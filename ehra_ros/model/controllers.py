@@ -16,13 +16,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .hydraulics import chamber_volumes, valve_root_sum
 from .numerics import ordered_sum, power
 from .isolation import HEALTHY, IsolatingEstimator, IsolationParameters
 from .observer import FdiOutput
 from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
 
-CONTROLLER_TYPES = ('abtsmc', 'tsmc', 'pidc', 'pid', 'flow_ftc', 'isolating_ftc')
 RBF_CENTRE_LAYOUTS = ('diagonal', 'grid')
 
 
@@ -77,6 +77,17 @@ class BacksteppingParameters:
                               f'{", ".join(RBF_CENTRE_LAYOUTS)}')
         if self.rbf_centre_layout == 'diagonal' and len(self.rbf_centres_deg) != len(self.rbf_velocity_centres_deg_s):
             raise ConfigError('rbf_centre_layout diagonal needs as many rbf_velocity_centres_deg_s as rbf_centres_deg')
+
+    def surface_polynomial(self) -> tuple[float, float]:
+        """(k1s, k2s) of the C1 surface term below the singularity band (BacksteppingTsmc's doc)."""
+        ls, alpha = self.singularity_band_rad_s, self.surface_exponent
+        return (2.0 - alpha) * ls ** (alpha - 1.0), (alpha - 1.0) * ls ** (alpha - 2.0)
+
+    def leakage_estimate_bound(self, bulk_modulus_Pa, area_m3_rad, inertia_kg_m2, v01_m3, v02_m3):
+        """The projection bound on |f_a_hat| (eq 40) [rad/s^3]: Ct_max beta_e A / J (1/V01 + 1/V02)
+        sqrt(P_L,max) (BacksteppingTsmc's doc); model floats or per-scenario arrays."""
+        return (self.max_leakage_coefficient * bulk_modulus_Pa * area_m3_rad / inertia_kg_m2
+                * (1.0 / v01_m3 + 1.0 / v02_m3) * math.sqrt(self.max_load_pressure_Pa))
 
     def rbf_centre_pairs(self) -> list[tuple[float, float]]:
         """(angle [deg], velocity [deg/s]) of every Gaussian's centre c_j (eq 31)."""
@@ -145,13 +156,10 @@ class BacksteppingTsmc:
         self.weights = np.zeros(len(self.centres))
         self.leakage_estimate = 0.0  # f_a_hat [rad/s^3]
         m = model
-        self.leakage_bound = (gains.max_leakage_coefficient * m.bulk_modulus_Pa * m.displacement_m3_rad
-                              / m.inertia_kg_m2 * (1.0 / m.chamber_1_initial_volume_m3
-                                                   + 1.0 / m.chamber_2_initial_volume_m3)
-                              * math.sqrt(gains.max_load_pressure_Pa))
-        ls, alpha = gains.singularity_band_rad_s, gains.surface_exponent
-        self._k1s = (2.0 - alpha) * ls ** (alpha - 1.0)
-        self._k2s = (alpha - 1.0) * ls ** (alpha - 2.0)
+        self.leakage_bound = gains.leakage_estimate_bound(
+            m.bulk_modulus_Pa, m.displacement_m3_rad, m.inertia_kg_m2, m.chamber_1_initial_volume_m3,
+            m.chamber_2_initial_volume_m3)
+        self._k1s, self._k2s = gains.surface_polynomial()
         self.last_disturbance_estimate = 0.0
 
     def surface_term(self, z2: float) -> tuple[float, float]:
@@ -208,8 +216,7 @@ class BacksteppingTsmc:
         sigma, sigma_slope = self.surface_term(z2)
         s = z3 + sigma                                       # eqs 43-44
 
-        v1 = m.chamber_1_initial_volume_m3 + area * x1
-        v2 = m.chamber_2_initial_volume_m3 - area * x1
+        v1, v2 = chamber_volumes(x1, m.chamber_1_initial_volume_m3, m.chamber_2_initial_volume_m3, area)
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         f = -(m.bulk_modulus_Pa * area * area * x2 / inertia + m.nominal_leakage_m5_N_s * m.bulk_modulus_Pa * x3) \
             * inverse_volumes
@@ -231,14 +238,9 @@ class BacksteppingTsmc:
     def valve_input_gain(self, opening: bool, p1: float, p2: float, v1: float, v2: float) -> float:
         """g(x1) of eq 8 [rad/s^3 per V]; pressure drops floored at the laminar transition."""
         m = self.model
-        floor = m.valve_laminar_pressure_Pa
-        if opening:
-            drop_1, drop_2 = m.supply_pressure_Pa - p1, p2 - m.return_pressure_Pa
-        else:
-            drop_1, drop_2 = p1 - m.return_pressure_Pa, m.supply_pressure_Pa - p2
-        r1, r2 = math.sqrt(max(drop_1, floor)), math.sqrt(max(drop_2, floor))
         return m.bulk_modulus_Pa * m.valve_gain_m3_s_V_sqrtPa * m.displacement_m3_rad / m.inertia_kg_m2 * (
-            r1 / v1 + r2 / v2)
+            valve_root_sum(opening, p1, p2, v1, v2, m.supply_pressure_Pa, m.return_pressure_Pa,
+                           m.valve_laminar_pressure_Pa))
 
 
 class Pid:
@@ -341,8 +343,7 @@ class FlowFtc:
         r, r_d, r_dd, r_ddd = reference
         error = r - angle
         area = m.displacement_m3_rad
-        v1 = m.chamber_1_initial_volume_m3 + area * angle
-        v2 = m.chamber_2_initial_volume_m3 - area * angle
+        v1, v2 = chamber_volumes(angle, m.chamber_1_initial_volume_m3, m.chamber_2_initial_volume_m3, area)
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         velocity_demand = (r_d + g.position_error_gain_per_s * error
                            + g.position_integral_gain_per_s2 * self.position_error_integral)
@@ -360,12 +361,8 @@ class FlowFtc:
     def root_drop(self, opening: bool, p1: float, p2: float, v1: float, v2: float) -> float:
         """R [Pa^0.5]: the valve's flow per (k_t u), both chambers weighted by 1/V (eq 8)."""
         m = self.model
-        if opening:
-            drop_1, drop_2 = m.supply_pressure_Pa - p1, p2 - m.return_pressure_Pa
-        else:
-            drop_1, drop_2 = p1 - m.return_pressure_Pa, m.supply_pressure_Pa - p2
-        floor = m.valve_laminar_pressure_Pa
-        return (math.sqrt(max(drop_1, floor)) / v1 + math.sqrt(max(drop_2, floor)) / v2) / (1.0 / v1 + 1.0 / v2)
+        return valve_root_sum(opening, p1, p2, v1, v2, m.supply_pressure_Pa, m.return_pressure_Pa,
+                              m.valve_laminar_pressure_Pa) / (1.0 / v1 + 1.0 / v2)
 
     def missed_sample(self, applied_command_V: float) -> None:
         """A period without a valid sample, with this command applied [V]: add its motion."""
@@ -541,18 +538,26 @@ class ControllerConfig:
         validate(self)
 
 
+#: The one table of controller types: controller_type -> its controller, built from (ControllerConfig,
+#: period_s).  Its keys are CONTROLLER_TYPES, which the CLI offers, run_rig.sh checks (through
+#: ros.rig_check and make_controller) and the sweep's lanes follow (sim.sweep.vectorised.LANE_CONTROLLERS).
+CONTROLLER_FACTORIES = {
+    'abtsmc': lambda config, period_s: BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=True),
+    'tsmc': lambda config, period_s: BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=False),
+    'pidc': lambda config, period_s: Pid(config.pid, config.model, period_s, use_observer=True),
+    'pid': lambda config, period_s: Pid(config.pid, config.model, period_s, use_observer=False),
+    'flow_ftc': lambda config, period_s: FlowFtc(config.flow_ftc, config.model, period_s),
+    'isolating_ftc': lambda config, period_s: IsolatingFtc(config.flow_ftc, config.isolation, config.model, period_s),
+}
+CONTROLLER_TYPES = tuple(CONTROLLER_FACTORIES)
+
+
 def make_controller(config: ControllerConfig, period_s: float) -> SafeController:
     kind = config.controller_type
     if kind not in CONTROLLER_TYPES:
         raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')
 
     def inner():
-        if kind in ('abtsmc', 'tsmc'):
-            return BacksteppingTsmc(config.backstepping, config.model, period_s, adaptive=(kind == 'abtsmc'))
-        if kind in ('pidc', 'pid'):
-            return Pid(config.pid, config.model, period_s, use_observer=(kind == 'pidc'))
-        if kind == 'isolating_ftc':
-            return IsolatingFtc(config.flow_ftc, config.isolation, config.model, period_s)
-        return FlowFtc(config.flow_ftc, config.model, period_s)
+        return CONTROLLER_FACTORIES[kind](config, period_s)
     return SafeController(inner(), period_s, config.invalid_input_hold_s, config.computation_delay_steps,
                           rebuild=inner)

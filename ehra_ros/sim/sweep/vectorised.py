@@ -30,13 +30,14 @@ from typing import Callable
 import numpy as np
 
 from ...model.config import RigConfig
-from ...model.controllers import BacksteppingParameters, ControllerConfig, PidParameters
+from ...model.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, PidParameters
 from ...model.nuio_design import NuioDesign
 from ...model.observer import FdiParameters, NuioTerms, next_flag, z_update_channels
 from ...model.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
 from ...model.isolation import IsolatingEstimator
 from ...model.numerics import ordered_sum
 from ...model.parameters import DEG, MPA, PlantParameters
+from ...model.hydraulics import chamber_volumes, laminar_root, regularized_sqrt, valve_drop_fold, valve_root_sum
 from ...model.plant import MIN_VOLUME_FRACTION, check_step
 from ..runner import TRACE_FIELDS
 from ...model.scenario import PRESSURE_CHANNELS, SENSOR_CHANNELS
@@ -87,17 +88,9 @@ class LanePlant:
         p = self.params
         u = self.saturate(command_V, self._u)
         np.greater_equal(u, 0.0, out=self._opening)
-        opening = self._opening
-        # opening: drop_1 = Ps - P1, drop_2 = P2 - Pr; closing: drop_1 = P1 - Pr, drop_2 = Ps - P2.
-        sign = self._drop_sign
-        np.copyto(sign[0], 1.0)
-        np.copyto(sign[0], -1.0, where=opening)
-        np.negative(sign[0], out=sign[1])
-        offset = self._drop_offset
-        np.copyto(offset[0], -p.return_pressure_Pa)
-        np.copyto(offset[0], p.supply_pressure_Pa, where=opening)
-        np.copyto(offset[1], p.supply_pressure_Pa)
-        np.copyto(offset[1], -p.return_pressure_Pa, where=opening)
+        signs, offsets = valve_drop_fold(self._opening, p.supply_pressure_Pa, p.return_pressure_Pa)
+        self._drop_sign[...] = signs
+        self._drop_offset[...] = offsets
         np.multiply(u, p.valve_gain_m3_s_V_sqrtPa, out=self._flow_gain)
         self._step()
 
@@ -118,9 +111,6 @@ class LanePlant:
         v_min = MIN_VOLUME_FRACTION * v0
         area_signed = np.array([[area], [-area]])           # V1 = V01 + A q, V2 = V02 - A q
         beta_signed = np.array([[p.bulk_modulus_Pa], [-p.bulk_modulus_Pa]])
-        lam_cubic = 4.0 * math.sqrt(lam)
-        lam_leak_sq, lam_leak_cubic = lam_leak * lam_leak, 4.0 * math.sqrt(lam_leak)
-        lam_sq = lam * lam
         drop_sign, drop_offset, flow_gain = self._drop_sign, self._drop_offset, self._flow_gain
         ct, dist_a, dist_b = self.leakage_coefficient, self.disturbance_viscous_gain, self.disturbance_coulomb
         leak_sl, dist_sl = self.leakage_lanes, self.disturbance_lanes
@@ -164,12 +154,7 @@ class LanePlant:
             sqrt(drop, out=root)                              # NaN below 0: fixed just below
             if min_reduce(drop, None) < lam:                  # some drop in the laminar band
                 band = nonzero(less(drop_flat, lam))[0]
-                xs = drop_flat.take(band)
-                values = xs * (5.0 - xs * xs / lam_sq) / lam_cubic
-                low = xs <= -lam
-                if low.any():
-                    values[low] = -np.sqrt(-xs[low])
-                root_flat.put(band, values)
+                root_flat.put(band, regularized_sqrt(drop_flat.take(band), lam))
             multiply(root, flow_gain, out=root)               # orifice flows Q1, Q2
             subtract(p_1, p_2, out=load)
             multiply(load, c0, out=leak)
@@ -179,8 +164,7 @@ class LanePlant:
                 copysign(leak_root, load_leak, out=leak_root)
                 if min_reduce(leak_abs, None) < lam_leak:     # laminar band: a few lanes at a time
                     band = nonzero(less(leak_abs, lam_leak))[0]
-                    xs = load_leak.take(band)
-                    leak_root.put(band, xs * (5.0 - xs * xs / lam_leak_sq) / lam_leak_cubic)
+                    leak_root.put(band, laminar_root(load_leak.take(band), lam_leak))
                 multiply(leak_root, ct, out=leak_root)
                 add(leak_leak, leak_root, out=leak_leak)
             multiply(w, area, out=flows_1)
@@ -490,7 +474,7 @@ class LaneNuio:
         self.threshold_rad = params.threshold_deg * DEG
         self.clear_threshold_rad = params.clear_threshold_deg * DEG
         self.flag_policy = params.flag_policy
-        self._m_col1, self._n, self._l, self._c = terms.m_col1, terms.n, terms.l, terms.c
+        self._terms = terms
         self._pressure_to_x3 = model.displacement_m3_rad / model.inertia_kg_m2
         # model.observer.Nuio's partial update: the channels z reads, and those each x_hat_i reads via N.
         self._z_channels = sorted(z_update_channels(design) | terms.row_channels[0])
@@ -533,18 +517,7 @@ class LaneNuio:
             z[3][start] = -y[0][start]
             self._uninitialised &= ~start
             self._pending_start = bool(self._uninitialised.any())
-        np.copyto(x_hat, z)
-        for i, j, value in self._n:
-            x_hat[i] += value * y[j]
-        np.copyto(innovation, y)
-        for r, i, value in self._c:
-            innovation[r] -= value * x_hat[i]
-        period = self.period_s
-        xi_1 = x_hat[1]
-        for i, value in self._m_col1:
-            z[i] += period * value * xi_1
-        for i, j, value in self._l:
-            z[i] += period * value * innovation[j]
+        self._terms.step(self.period_s, z, y, x_hat, innovation)
         np.abs(x_hat[3], out=self._abs)
         self.detected[...] = next_flag(self.detected, self._abs, self.threshold_rad, self.clear_threshold_rad,
                                        self.flag_policy)
@@ -588,11 +561,8 @@ class BacksteppingLanes:
         self.beta_area_area = beta * self.area * self.area
         self.c0_beta = ma('nominal_leakage_m5_N_s') * beta
         self.input_gain = beta * ma('valve_gain_m3_s_V_sqrtPa') * self.area / self.inertia
-        self.leakage_bound = (gains.max_leakage_coefficient * beta * self.area / self.inertia
-                              * (1.0 / self.v01 + 1.0 / self.v02) * math.sqrt(gains.max_load_pressure_Pa))
-        ls, alpha = gains.singularity_band_rad_s, gains.surface_exponent
-        self._k1s = (2.0 - alpha) * ls ** (alpha - 1.0)
-        self._k2s = (alpha - 1.0) * ls ** (alpha - 2.0)
+        self.leakage_bound = gains.leakage_estimate_bound(beta, self.area, self.inertia, self.v01, self.v02)
+        self._k1s, self._k2s = gains.surface_polynomial()
         centres = np.array(gains.rbf_centre_pairs(), dtype=float)
         self.centres, self.velocity_centres = centres[:, :1], centres[:, 1:]
         self.weights = np.zeros((len(centres), s))
@@ -651,18 +621,14 @@ class BacksteppingLanes:
         z3 = x3 - x3d
         sigma, sigma_slope = self.surface_term(z2)
         s = z3 + sigma
-        v1 = self.v01 + self.area * x1
-        v2 = self.v02 - self.area * x1
+        v1, v2 = chamber_volumes(x1, self.v01, self.v02, self.area)
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         f = -(self.beta_area_area * x2 / self.inertia + self.c0_beta * x3) * inverse_volumes
         reaching = -g.reaching_linear_gain_per_s * s - g.reaching_power_gain * np.abs(s) ** g.reaching_exponent \
             * np.sign(s)
         demand = -f - self.leakage_estimate + x3d_dot - sigma_slope * z2_dot + reaching
         opening = demand >= 0.0
-        drop_1 = np.where(opening, self.ps - p1, p1 - self.pr)
-        drop_2 = np.where(opening, p2 - self.pr, self.ps - p2)
-        r1, r2 = np.sqrt(np.maximum(drop_1, self.floor)), np.sqrt(np.maximum(drop_2, self.floor))
-        u = demand / (self.input_gain * (r1 / v1 + r2 / v2))
+        u = demand / (self.input_gain * valve_root_sum(opening, p1, p2, v1, v2, self.ps, self.pr, self.floor))
         np.clip(u, -self.saturation_V, self.saturation_V, out=out)
         if self.adaptive:
             period = self.period_s
@@ -736,10 +702,7 @@ class FlowFtcLanes:
         return [self.position_error_integral, self.first_velocity_rad_s, self.last_chambers]
 
     def root_drop(self, opening, p1, p2, v1, v2) -> np.ndarray:
-        drop_1 = np.where(opening, self.ps - p1, p1 - self.pr)
-        drop_2 = np.where(opening, p2 - self.pr, self.ps - p2)
-        return (np.sqrt(np.maximum(drop_1, self.floor)) / v1
-                + np.sqrt(np.maximum(drop_2, self.floor)) / v2) / (1.0 / v1 + 1.0 / v2)
+        return valve_root_sum(opening, p1, p2, v1, v2, self.ps, self.pr, self.floor) / (1.0 / v1 + 1.0 / v2)
 
     def missed_samples(self, applied_command_V, missed) -> None:
         """FlowFtc.missed_sample on the lanes in ``missed`` (those with a last valid sample)."""
@@ -765,8 +728,7 @@ class FlowFtcLanes:
         g, period = self.gains, self.period_s
         r, r_d, r_dd, r_ddd = reference
         error = r - angle
-        v1 = self.v01 + self.area * angle
-        v2 = self.v02 - self.area * angle
+        v1, v2 = chamber_volumes(angle, self.v01, self.v02, self.area)
         inverse_volumes = 1.0 / v1 + 1.0 / v2
         velocity_demand = (r_d + g.position_error_gain_per_s * error
                            + g.position_integral_gain_per_s2 * self.position_error_integral)
@@ -834,9 +796,10 @@ def _pid(use_observer: bool):
     return lambda config, models, period: PidLanes(config.pid, models, period, use_observer)
 
 
-#: Lane kinds: controller_type -> factory(ControllerConfig, models per scenario, period_s).
-#: A new controller is one more entry here (and a class with ``compute`` / ``state_arrays``).
-LANE_CONTROLLERS: dict[str, Callable[[ControllerConfig, list, float], object]] = {
+#: Lanes of each controller_type: factory(ControllerConfig, models per scenario, period_s).  A new
+#: controller is an entry in model.controllers.CONTROLLER_FACTORIES and one here (a class with
+#: ``compute`` / ``state_arrays``).
+_LANE_FACTORIES: dict[str, Callable[[ControllerConfig, list, float], object]] = {
     'abtsmc': _backstepping(True),
     'tsmc': _backstepping(False),
     'pidc': _pid(True),
@@ -845,6 +808,8 @@ LANE_CONTROLLERS: dict[str, Callable[[ControllerConfig, list, float], object]] =
     'isolating_ftc': lambda config, models, period: IsolatingFtcLanes(config.flow_ftc, config.isolation, models,
                                                                       period),
 }
+#: In the order of model.controllers.CONTROLLER_TYPES, the one table (a type without lanes fails at import).
+LANE_CONTROLLERS = {kind: _LANE_FACTORIES[kind] for kind in CONTROLLER_TYPES}
 
 
 # --------------------------------------------------------------------------- the loop
