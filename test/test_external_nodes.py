@@ -35,6 +35,12 @@ RUN_RIG = ROOT / 'scripts' / 'run_rig.sh'
 EXAMPLE = ROOT / 'examples' / 'my_pid_controller'
 DURATION_S = 5.0
 STEPS = 5000
+#: The FDI test's case 1, cut to 2.5 s with its sensor fault at 1 s: the same fault, half the steps.
+#: (The controller test keeps case 1 at 5 s: its detection instant matches the in-process PIDC's
+#: within 2 ms there, but is 7-10 ms off with the fault at 1 or 2 s, the external PID's
+#: trajectory differing slightly.)
+SHORT_DURATION_S = 2.5
+SHORT_SENSOR_FAULT_ONSET_S = 1.0
 #: The example's own imports: rclpy, the standard message packages and the standard library.
 ALLOWED_IMPORTS = {'rclpy', 'std_msgs', 'sensor_msgs', 'rosgraph_msgs', 'builtin_interfaces', 'setuptools',
                    'my_pid_controller'}
@@ -61,13 +67,14 @@ class ExternalRun:
 
 
 def run_with_external(tmp_path: Path, role: str, node_module: str | None, *rig_args: str,
-                      announce: dict | None = None) -> ExternalRun:
+                      announce: dict | None = None, scenario: Path | None = None) -> ExternalRun:
     """run_rig.sh --external ROLE; once it says it waits, start the example module (or, with
     ``announce``, a stub publishing that announcement); both end by themselves."""
     bag = tmp_path / 'bag'
     err = tmp_path / 'run_rig.err'
     with err.open('w') as err_file:
-        script = subprocess.Popen(['bash', str(RUN_RIG), '--case', '1', '--duration', str(DURATION_S), '--bag', str(bag),
+        case = ['--case', '1', '--duration', str(DURATION_S)] if scenario is None else ['--scenario', str(scenario)]
+        script = subprocess.Popen(['bash', str(RUN_RIG), *case, '--bag', str(bag),
                                    '--external', role, *rig_args], stdout=subprocess.DEVNULL, stderr=err_file)
     node = None
     try:
@@ -113,10 +120,26 @@ except BaseException:
 """
 
 
-def in_process_metrics(controller: str, fdi=None):
-    """Case 1, DURATION_S, in-process; ``fdi``: a replacement of the NUIO (update(sample) -> FdiOutput)."""
-    config = load_rig_config('case1', controller)
-    config = dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=DURATION_S))
+def short_case1(directory: Path) -> Path:
+    """The scenario file of the short case 1 (SHORT_DURATION_S, the sensor fault at SHORT_SENSOR_FAULT_ONSET_S)."""
+    import yaml
+
+    scenario = yaml.safe_load((ROOT / 'config' / 'scenarios' / 'case1.yaml').read_text())
+    scenario.update(name='case1_short', duration_s=SHORT_DURATION_S)
+    scenario['sensor_fault']['onset_s'] = SHORT_SENSOR_FAULT_ONSET_S
+    path = directory / 'case1_short.yaml'
+    path.write_text(yaml.safe_dump(scenario))
+    return path
+
+
+def in_process_metrics(controller: str, scenario_file: Path | None = None, fdi=None):
+    """Case 1 for DURATION_S (or ``scenario_file``) in-process; ``fdi``: a replacement of the NUIO
+    (update(sample) -> FdiOutput)."""
+    if scenario_file is None:
+        config = load_rig_config('case1', controller)
+        config = dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=DURATION_S))
+    else:
+        config = load_rig_config(str(scenario_file), controller)
     if fdi is None:
         return run(config).metrics
     from ehra_ros.sim import runner
@@ -162,12 +185,12 @@ def imported_modules(importtime_stderr: str) -> set[str]:
             if line.startswith('import time:') and '|' in line}
 
 
-def assert_complete_bag(bag: Path):
+def assert_complete_bag(bag: Path, steps: int = STEPS):
     recorded = read_bag(bag)
     metrics = run_metrics(recorded)
     assert recorded.closed and not recorded.notes, recorded.notes
-    assert metrics.samples == STEPS and complete_steps(recorded, (COMMAND,)) == STEPS
-    assert recorded.counts[contract.VALVE_COMMAND] == STEPS
+    assert metrics.samples == steps and complete_steps(recorded, (COMMAND,)) == steps
+    assert recorded.counts[contract.VALVE_COMMAND] == steps
     return recorded, metrics
 
 
@@ -208,18 +231,22 @@ def test_external_controller_tracks_case_1_as_the_in_process_pidc(tmp_path, ros_
 
 
 def test_external_fdi_with_the_built_in_pidc_matches_the_same_law_in_process(tmp_path, ros_domain_id):
-    result = run_with_external(tmp_path, 'fdi', 'my_pid_controller.residual_fdi', '--controller', 'pidc')
+    scenario = short_case1(tmp_path)
+    result = run_with_external(tmp_path, 'fdi', 'my_pid_controller.residual_fdi', '--controller', 'pidc',
+                               scenario=scenario)
     assert result.script_code == 0, result.script_stderr[-3000:]
     assert result.node_code == 0, result.node_stderr[-3000:]
     assert 'rclpy' in imported_modules(result.node_stderr)
     assert not [name for name in imported_modules(result.node_stderr) if name.split('.')[0] == 'ehra_ros']
-    recorded, metrics = assert_complete_bag(result.bag)
+    steps = round(SHORT_DURATION_S / 0.001)
+    recorded, metrics = assert_complete_bag(result.bag, steps)
     assert recorded.controller_type == 'pidc+residual_fdi' and recorded.is_external('fdi')
-    assert recorded.counts[contract.FAULT_FLAG] == recorded.counts[contract.ESTIMATED_ANGLE] == STEPS
-    expected = in_process_metrics('pidc', ResidualFdi(0.001))
+    assert recorded.counts[contract.FAULT_FLAG] == recorded.counts[contract.ESTIMATED_ANGLE] == steps
+    expected = in_process_metrics('pidc', scenario, ResidualFdi(0.001))
     assert metrics.l2_error_deg == pytest.approx(expected.l2_error_deg, rel=0.10)
     assert metrics.detection_time_s == pytest.approx(expected.detection_time_s, abs=2e-3)
-    assert 4.0 < metrics.detection_time_s < 5.0 and metrics.false_alarms_before_onset == 0
+    assert SHORT_SENSOR_FAULT_ONSET_S < metrics.detection_time_s < SHORT_SENSOR_FAULT_ONSET_S + 1.0
+    assert metrics.false_alarms_before_onset == 0
     assert_no_orphans(ros_domain_id)
 
 

@@ -152,13 +152,19 @@ def test_study_rejects_bad_conditions_instead_of_reporting_divergence():
 
 @pytest.mark.graph
 def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
-    """A lockstep graph run of flow_ftc with sensor noise and a one-period delay, bit for bit."""
+    """A lockstep graph run of flow_ftc with sensor noise and a one-period delay, bit for bit; case 3's
+    three faults moved into 2.5 s (disturbance 0.5 s, sensor 1 s, leakage 2 s) so one short run has them all."""
+    import yaml
+
     from ehra_ros.offline.bag_analysis import read_bag, run_metrics
     from ehra_ros.ros.dds_env import localhost_ros_env, pick_free_domain_id
     from ehra_ros.offline import bag_analysis
 
-    config_dir, scenario_file = delayed_config_with_scenario(tmp_path, ROOT, 'case3', 'case3_noisy', duration_s=5.0,
-                                                             sensor_noise={'seed': 7})
+    case3 = yaml.safe_load((ROOT / 'config' / 'scenarios' / 'case3.yaml').read_text())
+    config_dir, scenario_file = delayed_config_with_scenario(
+        tmp_path, ROOT, 'case3', 'case3_noisy', duration_s=2.5, sensor_noise={'seed': 7},
+        disturbance=dict(case3['disturbance'], onset_s=0.5), sensor_fault=dict(case3['sensor_fault'], onset_s=1.0),
+        leakage=dict(case3['leakage'], onset_s=2.0))
     bag = tmp_path / 'bag'
     result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--scenario', str(scenario_file),
                              '--controller', 'flow_ftc', '--config', str(config_dir), '--bag', str(bag)],
@@ -170,6 +176,8 @@ def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
     recorded = read_bag(bag)
     assert np.array_equal(recorded.series[bag_analysis.COMMAND], reference.trace['command_V'])
     assert np.array_equal(recorded.series[bag_analysis.TRUTH][:, 1], reference.trace['true_angle_rad'])
+    for fault in ('true_disturbance_rad_s2', 'true_sensor_fault_rad', 'leakage_coefficient'):   # all three ran
+        assert np.count_nonzero(reference.trace[fault]) > 0, fault
     assert run_metrics(recorded).l2_error_deg <= 0.05
 
 
