@@ -60,6 +60,12 @@ MUTATIONS = (
               ('config/plant.yaml', 'valve_laminar_pressure_Pa: 1.0e+5', 'valve_laminar_pressure_Pa: 2.0e+5')),
              # The paper table does not move at its printed digits (operating drops are MPa): the law's pin does.
              (PAPER_TABLE, 'test/test_plant.py::test_valve_flow_is_laminar_below_the_documented_0_1_MPa_drop')),
+    # One law for the scalar plant and the lanes (model.hydraulics): the lanes' equality cannot see
+    # a change of it, the law's written-out pin must.
+    Mutation('law-laminar-root', "the laminar cubic's 5 -> 4.5 (model.hydraulics, scalar and lanes alike)",
+             (('ehra_ros/model/hydraulics.py', 'return x * (5.0 - x * x / (transition * transition))',
+               'return x * (4.5 - x * x / (transition * transition))'),),
+             ('test/test_plant.py::test_valve_flow_is_laminar_below_the_documented_0_1_MPa_drop',)),
     Mutation('tolerance-grid', "the analysis' control-grid tolerance 1 % -> 50 % of a period",
              (('ehra_ros/offline/bag_analysis.py', 'GRID_TOLERANCE = 0.01', 'GRID_TOLERANCE = 0.5'),),
              ('test/test_bad_input.py::test_a_stamp_off_the_control_grid_or_a_second_message_for_a_step_is_skipped',)),
