@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-import os
 import time
 from pathlib import Path
 
@@ -34,17 +33,9 @@ def closed_form_sensor_fault(spec, t):
 
 def processes_on_domain(domain_id: int) -> list[int]:
     """PIDs of processes whose environment holds ROS_DOMAIN_ID=<domain_id> (orphan check)."""
-    needle = f'ROS_DOMAIN_ID={domain_id}'.encode()
-    found = []
-    for entry in Path('/proc').iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            if needle in (entry / 'environ').read_bytes().split(b'\0'):
-                found.append(int(entry.name))
-        except OSError:
-            continue
-    return found
+    from ehra_ros.ros.dds_env import processes_by_domain_id
+
+    return processes_by_domain_id().get(domain_id, [])
 
 
 def wait_for_output_line(stream, text: str, timeout_s: float) -> bool:

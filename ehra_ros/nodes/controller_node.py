@@ -28,11 +28,11 @@ from ..model.isolation import IsolationParameters
 from ..model.observer import FdiOutput
 from ..model.parameters import PlantParameters
 from ..model.plant import SensorSample
-from ..ros.life_cycle import run_node
-from ..ros.parameters import ParameterSpec, declare_parameters
 from ..ros.announcement import Announcer
 from ..ros.graph_io import GraphIo
-from ..ros.parameters import dataclass_specs, declare_dataclass, declare_rig_parameters
+from ..ros.life_cycle import run_node
+from ..ros.parameters import (ParameterSpec, dataclass_specs, declare_dataclass, declare_parameters,
+                              declare_rig_parameters)
 
 
 class Controller(Node):

@@ -24,11 +24,11 @@ from ..ros import contract, messages
 from ..model.faults import FaultInjector
 from ..model.parameters import ConfigError, PlantParameters
 from ..model.scenario import FAULT_SECTIONS, check_fault_spec, faults_after_the_run
-from ..ros.life_cycle import run_node
-from ..ros.parameters import ParameterSpec, declare_parameters
 from ..ros.announcement import Announcer
 from ..ros.graph_io import GraphIo
-from ..ros.parameters import dataclass_from_parameters, dataclass_specs, declare_rig_parameters
+from ..ros.life_cycle import run_node
+from ..ros.parameters import (ParameterSpec, dataclass_from_parameters, dataclass_specs, declare_parameters,
+                              declare_rig_parameters)
 
 
 class FaultInjectorNode(Node):

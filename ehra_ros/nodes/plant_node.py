@@ -59,13 +59,11 @@ from ..ros import contract, messages, node_reports
 from ..model.rig import RUN_MODES
 from ..model.parameters import PlantParameters
 from ..model.plant import ActuatorFaults, EhraPlant
-from ..ros.life_cycle import request_shutdown, run_node
-from ..ros.parameters import ParameterSpec, declare_parameters
-from ..ros.qos import LATCHED_READER_QOS
 from ..ros.announcement import Announcer
 from ..ros.graph_io import GraphIo
-from ..ros.life_cycle import steady_clock
-from ..ros.parameters import declare_dataclass, declare_rig_parameters
+from ..ros.life_cycle import request_shutdown, run_node, steady_clock
+from ..ros.parameters import ParameterSpec, declare_dataclass, declare_parameters, declare_rig_parameters
+from ..ros.qos import LATCHED_READER_QOS
 from ..ros.startup import STARTUP_FAILED_EXIT_CODE, StartupGate
 from ..ros.watchdog import (WATCHDOG_EXIT_CODE, WATCHDOG_STATUS_NAME, LockstepWatchdog, RealtimeWatchdog,
                             missing_inputs, silent_nodes, trip_report)

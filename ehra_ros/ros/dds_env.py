@@ -48,26 +48,31 @@ def bound_udp_ports() -> set:
     return ports
 
 
-def domain_ids_in_environments() -> set:
-    """The ROS_DOMAIN_IDs in the environment of the other processes we may read (/proc): a run
-    that has chosen its domain but not bound its ports yet (a script between its choice and
-    its first node, a test runner with a session domain), so a second run does not take it."""
-    taken = set()
+def processes_by_domain_id() -> dict[int, list[int]]:
+    """PIDs of the other processes we may read (/proc), by the ROS_DOMAIN_ID of their environment."""
+    found: dict[int, list[int]] = {}
     me = os.getpid()
     for entry in Path('/proc').iterdir():
         if not entry.name.isdigit() or int(entry.name) == me:
             continue
         try:
-            environ = (entry / 'environ').read_bytes()
+            environ = (entry / 'environ').read_bytes().split(b'\0')
         except OSError:
             continue
-        start = environ.find(b'ROS_DOMAIN_ID=')
-        if start < 0 or (start > 0 and environ[start - 1] != 0):
-            continue
-        value = environ[start + len(b'ROS_DOMAIN_ID='):].split(b'\0', 1)[0]
-        if value.isdigit():
-            taken.add(int(value))
-    return taken
+        for variable in environ:
+            if variable.startswith(b'ROS_DOMAIN_ID='):
+                value = variable[len(b'ROS_DOMAIN_ID='):]
+                if value.isdigit():
+                    found.setdefault(int(value), []).append(int(entry.name))
+                break
+    return found
+
+
+def domain_ids_in_environments() -> set:
+    """The ROS_DOMAIN_IDs in the environment of the other processes: a run that has chosen its
+    domain but not bound its ports yet (a script between its choice and its first node, a test
+    runner with a session domain), so a second run does not take it."""
+    return set(processes_by_domain_id())
 
 
 def domain_id_in_use(domain_id: int, bound_ports: Optional[Iterable[int]] = None,
