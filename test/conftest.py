@@ -60,9 +60,36 @@ def slow_tests_enabled() -> bool:
     return os.environ.get(SLOW_ENV, '') not in ('', '0')
 
 
+#: Session fixtures that are whole runs (tens of seconds): under pytest-xdist every module that
+#: uses one goes to the same worker, so that it is computed once.
+SHARED_RUN_FIXTURES = ('paper_runs', 'case1_abtsmc_graph')
+
+
+def _group_for_xdist(items) -> None:
+    """Mark each test with its xdist_group (for scripts/test.sh's ``--dist loadgroup``): its
+    module, so a module's fixtures are computed once, merged with every module that shares one
+    of SHARED_RUN_FIXTURES with it."""
+    parent: dict[str, str] = {}
+
+    def root(name: str) -> str:
+        while parent.setdefault(name, name) != name:
+            name = parent[name]
+        return name
+
+    modules = [item.nodeid.split('::')[0] for item in items]
+    for item, module in zip(items, modules):
+        for fixture in SHARED_RUN_FIXTURES:
+            if fixture in item.fixturenames:
+                parent[root(module)] = root(fixture)
+    for item, module in zip(items, modules):
+        item.add_marker(pytest.mark.xdist_group(root(module)))
+
+
 def pytest_collection_modifyitems(config, items):
     """`graph` implies `ros`; `slow` tests are deselected unless EHRA_SLOW_TESTS=1; the ROS
     imports are checked once if any selected test needs them."""
+    if config.pluginmanager.hasplugin('xdist'):
+        _group_for_xdist(items)
     selected, slow = [], []
     for item in items:
         if item.get_closest_marker('graph') is not None:
@@ -92,6 +119,13 @@ def _unexpected_skips(reporter) -> list[str]:
     return [r for r in reasons if strict or not r.removeprefix('Skipped: ').startswith(OPTIONAL_SKIP_PREFIX)]
 
 
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """pytest-xdist (scripts/test.sh): the workers collect and deselect; the controller reports."""
+    deselected = getattr(node, 'workeroutput', {}).get('ehra_slow_deselected', 0)
+    node.config._ehra_slow_deselected = max(getattr(node.config, '_ehra_slow_deselected', 0), deselected)
+
+
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
     deselected = getattr(config, '_ehra_slow_deselected', 0)
     if deselected:
@@ -103,6 +137,8 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
 
 
 def pytest_sessionfinish(session, exitstatus):
+    if hasattr(session.config, 'workeroutput'):    # an xdist worker: tell the controller
+        session.config.workeroutput['ehra_slow_deselected'] = getattr(session.config, '_ehra_slow_deselected', 0)
     if _unexpected_skips(session.config.pluginmanager.get_plugin('terminalreporter')):
         session.exitstatus = pytest.ExitCode.TESTS_FAILED
 

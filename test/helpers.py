@@ -199,3 +199,16 @@ def delayed_config_with_scenario(tmp_path: Path, root: Path, base_case: str, nam
     scenario_file = config_dir / 'scenarios' / f'{name}.yaml'
     scenario_file.write_text(yaml.safe_dump(scenario))
     return config_dir, scenario_file
+
+
+def run_rig_on_scenario_file(scenario_file: Path, controller: str, config_dir: Path, bag: Path):
+    """scripts/run_rig.sh (lockstep) on ``scenario_file`` with the parameter files of
+    ``config_dir``, on a free loopback domain; its CompletedProcess (text output)."""
+    import subprocess
+
+    from ehra_ros.ros.dds_env import localhost_ros_env, pick_free_domain_id
+
+    run_rig = Path(__file__).resolve().parents[1] / 'scripts' / 'run_rig.sh'
+    return subprocess.run(['bash', str(run_rig), '--scenario', str(scenario_file), '--controller', controller,
+                           '--config', str(config_dir), '--bag', str(bag)],
+                          env=localhost_ros_env(pick_free_domain_id()), capture_output=True, text=True, timeout=300)

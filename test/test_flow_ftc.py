@@ -3,7 +3,6 @@ error, the computation delay itself, the linear stability margins, and the graph
 from __future__ import annotations
 
 import dataclasses
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,7 @@ from ehra_ros.model.controllers import ControllerConfig, FlowFtcParameters, make
 from ehra_ros.model.observer import FdiOutput
 from ehra_ros.model.parameters import ConfigError
 from ehra_ros.model.plant import SensorSample
-from helpers import delayed_config_with_scenario
+from helpers import delayed_config_with_scenario, run_rig_on_scenario_file
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -157,7 +156,6 @@ def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
     import yaml
 
     from ehra_ros.offline.bag_analysis import read_bag, run_metrics
-    from ehra_ros.ros.dds_env import localhost_ros_env, pick_free_domain_id
     from ehra_ros.offline import bag_analysis
 
     case3 = yaml.safe_load((ROOT / 'config' / 'scenarios' / 'case3.yaml').read_text())
@@ -166,10 +164,7 @@ def test_graph_with_noise_and_delay_equals_the_in_process_runner(tmp_path):
         disturbance=dict(case3['disturbance'], onset_s=0.5), sensor_fault=dict(case3['sensor_fault'], onset_s=1.0),
         leakage=dict(case3['leakage'], onset_s=2.0))
     bag = tmp_path / 'bag'
-    result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--scenario', str(scenario_file),
-                             '--controller', 'flow_ftc', '--config', str(config_dir), '--bag', str(bag)],
-                            env=localhost_ros_env(pick_free_domain_id()), capture_output=True, text=True,
-                            timeout=300)
+    result = run_rig_on_scenario_file(scenario_file, 'flow_ftc', config_dir, bag)
     assert result.returncode == 0, result.stderr[-3000:]
     reference = runner.run(load_rig_config(str(scenario_file), 'flow_ftc', directory=config_dir))
     assert reference.config.controller.computation_delay_steps == 1

@@ -53,8 +53,11 @@ class RogueNode:
             self.executor.spin_once(timeout_sec=0.05)
 
     def close(self) -> None:
+        """Stop spinning and leave the domain (once; later calls do nothing)."""
         import rclpy
 
+        if self.stop.is_set():
+            return
         self.stop.set()
         self.thread.join(5)
         self.executor.shutdown()
@@ -76,14 +79,37 @@ def RogueReadings(domain_id: int) -> RogueNode:
         stamp, contract.FRAME_ID, (contract.VANE_JOINT,), (nan,), (nan,), (nan,)))
 
 
-def _run(tmp_path: Path, domain_id: int, *args: str):
+def close_once_the_run_completes(rogue: RogueNode, plant_log: Path, process: subprocess.Popen,
+                                 timeout_s: float = 120.0) -> None:
+    """Close ``rogue`` as soon as the plant logged its run complete (or the script ended): the
+    recorder waits up to 20 s for every publisher of a recorded topic to leave, the rogue's too,
+    as it waits for a user's external node."""
+    deadline = time.monotonic() + timeout_s
+    while (process.poll() is None and time.monotonic() < deadline
+           and not (plant_log.exists() and 'run complete:' in plant_log.read_text())):
+        time.sleep(0.05)
+    rogue.close()
+
+
+def _run(tmp_path: Path, domain_id: int, *args: str, rogue: RogueNode | None = None):
+    """(bag, CompletedProcess) of run_rig.sh case 1 PIDC; ``rogue`` is closed once the run completes."""
     from ehra_ros.ros.dds_env import localhost_ros_env
 
     bag = tmp_path / 'bag'
-    result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'pidc',
-                             '--bag', str(bag), *args], env=localhost_ros_env(domain_id), capture_output=True,
-                            text=True, timeout=240)
-    return bag, result
+    process = subprocess.Popen(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'pidc',
+                                '--bag', str(bag), *args], env=localhost_ros_env(domain_id), stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        if rogue is not None:
+            # communicate() below drains the pipes; until then the script writes little (the
+            # node logs go to files), far below a pipe's buffer.
+            close_once_the_run_completes(rogue, Path(f'{bag}.logs') / 'plant.log', process)
+        stdout, stderr = process.communicate(timeout=240)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    return bag, subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
 
 
 def _lockstep_run_beside(make_rogue, tmp_path: Path):
@@ -133,6 +159,7 @@ def test_lockstep_stops_on_a_foreign_command_publisher_with_status_7_and_one_lin
         assert np.nanmax(np.abs(angle)) < 15 * DEG   # never driven by the rogue
 
 
+@pytest.mark.timing
 def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
     """Before: the rogue's commands were applied (the newest stamp) and kept the watchdog quiet."""
     from ehra_ros.offline.bag_analysis import read_bag
@@ -141,7 +168,8 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
     domain_id = pick_free_domain_id()
     rogue = RogueController(domain_id)
     try:
-        bag, result = _run(tmp_path, domain_id, '--mode', 'realtime', '--control-period', '0.002', '--duration', '3')
+        bag, result = _run(tmp_path, domain_id, '--mode', 'realtime', '--control-period', '0.002', '--duration', '3',
+                           rogue=rogue)
     finally:
         rogue.close()
     assert rogue.sent > 100
@@ -167,6 +195,7 @@ def test_a_foreign_reading_publisher_stops_a_lockstep_run_at_its_consumer(tmp_pa
     assert "stopped the run" in lines[0] and ("node 'fdi'" in lines[0] or "node 'controller'" in lines[0]), lines
 
 
+@pytest.mark.timing
 def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path):
     """Before: with the controller frozen, a rogue's 0 V answers counted as commands and the
     watchdog never tripped."""
@@ -179,18 +208,27 @@ def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path
     domain_id = pick_free_domain_id()
     rogue = RogueController(domain_id, volts=0.0)
     try:
-        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '2',
+        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '4',
                   '--mode', 'realtime', '--control-period', '0.002')
         rig.wait_stepping(after_s=0.4)
+        # The rogue must be answering before the freeze: its endpoints can take a few seconds to
+        # match the plant's (a lost discovery message waits for the next heartbeat).
+        deadline = time.monotonic() + 3.0
+        while rogue.sent < 20 and time.monotonic() < deadline and rig.process.poll() is None:
+            time.sleep(0.02)
+        assert rogue.sent >= 20, f'the rogue was not answering 0.4-3.4 s into the run (sent {rogue.sent})'
         controller = node_pid(domain_id, 'controller')
+        sent_before = rogue.sent
         os.kill(controller, signal.SIGSTOP)
         time.sleep(0.3)
         os.kill(controller, signal.SIGCONT)
+        sent_during = rogue.sent - sent_before
+        close_once_the_run_completes(rogue, rig.logs / 'plant.log', rig.process)
         code = rig.finish()
     finally:
         rogue.close()
     assert code == 0, rig.stderr
-    assert rogue.sent > 100
+    assert sent_during >= 50    # 0.3 s at 500 Hz: the rogue's 0 V raced the frozen controller throughout
     plant_log = (rig.logs / 'plant.log').read_text()
     assert 'of a foreign publisher' in plant_log   # the rogue's commands never counted as commands
     statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']

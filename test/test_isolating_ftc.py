@@ -15,7 +15,7 @@ from ehra_ros.model.config import load_rig_config
 from ehra_ros.model.isolation import (DETECTED, HEALTHY, POSITION_FAULTY, VELOCITY_FAULTY, IsolatingEstimator,
                                       IsolationParameters, isolation_report)
 from ehra_ros.model.parameters import DEG
-from helpers import delayed_config_with_scenario
+from helpers import delayed_config_with_scenario, run_rig_on_scenario_file
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -217,17 +217,13 @@ def test_graph_equals_the_in_process_runner_and_analyze_reports_the_isolation(tm
     from ehra_ros.offline import bag_analysis
     from ehra_ros.ros import contract
     from ehra_ros.offline.bag_analysis import read_bag, run_metrics, sensor_isolation_report
-    from ehra_ros.ros.dds_env import localhost_ros_env, pick_free_domain_id
 
     config_dir, scenario_file = delayed_config_with_scenario(
         tmp_path, ROOT, 'case1', 'case1_two_faults', duration_s=4.0, sensor_fault=None, sensor_noise={'seed': 7},
         velocity_bias={'onset_s': 1.0, 'duration_s': 1.0, 'bias_deg_s': 1.0},
         position_bias={'onset_s': 3.0, 'duration_s': 0.5, 'bias_deg': 2.0})
     bag = tmp_path / 'bag'
-    result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--scenario', str(scenario_file),
-                             '--controller', 'isolating_ftc', '--config', str(config_dir), '--bag', str(bag)],
-                            env=localhost_ros_env(pick_free_domain_id()), capture_output=True, text=True,
-                            timeout=300)
+    result = run_rig_on_scenario_file(scenario_file, 'isolating_ftc', config_dir, bag)
     assert result.returncode == 0, result.stderr[-3000:]
     reference = runner.run(load_rig_config(str(scenario_file), 'isolating_ftc', directory=config_dir))
     recorded = read_bag(bag)

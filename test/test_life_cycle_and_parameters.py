@@ -170,6 +170,7 @@ LISTENER_SCRIPT = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.timing
 def test_samples_a_frozen_subscriber_never_acknowledged_are_reported_at_exit(ros_domain_id):
     """A node whose reliable samples are unacknowledged when it exits says so (data may be lost)."""
     probe = subprocess.Popen([sys.executable, '-c', NODE_SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE,

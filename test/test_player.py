@@ -98,6 +98,7 @@ def play(bag, *parameters, timeout_s=60):
     return subprocess.run(command, capture_output=True, text=True, timeout=timeout_s)
 
 
+@pytest.mark.timing
 @pytest.mark.parametrize('rate', [1.0, 2.0])
 def test_replay_timing_and_order(ros_domain_id, timing_bag, rate):
     listener = Listener(['/ehra/test/a', '/ehra/test/c'])

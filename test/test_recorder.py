@@ -98,6 +98,18 @@ def start_recorder(bag_path: Path, *parameters: str) -> subprocess.Popen:
                             env=dict(os.environ))
 
 
+def stop_with_sigterm(recorder: subprocess.Popen) -> str:
+    """SIGTERM the recorder (it finalises the bag) and wait up to 10 s for it; its stderr."""
+    recorder.send_signal(signal.SIGTERM)
+    return recorder.communicate(timeout=10)[1]
+
+
+def kill_if_running(recorder: subprocess.Popen) -> None:
+    if recorder.poll() is None:
+        recorder.kill()
+        recorder.wait()
+
+
 @pytest.fixture
 def source(ros_domain_id):
     topic_source = TopicSource(ros_domain_id)
@@ -128,8 +140,7 @@ def test_records_counts_qos_and_decodes(source, tmp_path):
         source.clock.publish(_clock(int(STOP_AFTER_CLOCK_S * 1e9)))  # -> recorder stops itself
         _, stderr = recorder.communicate(timeout=15)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
+        kill_if_running(recorder)
     assert recorder.returncode == 0, stderr
 
     metadata_text = (bag_path / 'metadata.yaml').read_text()
@@ -180,11 +191,9 @@ def test_sigterm_finalizes_bag(source, tmp_path):
         source.wait_for_recorder()
         source.publish_steps(5)
         source.wait_until_acknowledged()
-        recorder.send_signal(signal.SIGTERM)
-        _, stderr = recorder.communicate(timeout=10)
+        stderr = stop_with_sigterm(recorder)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
+        kill_if_running(recorder)
     assert recorder.returncode == 0, stderr
     assert (bag_path / 'metadata.yaml').exists()
     from mcap.reader import make_reader
@@ -202,11 +211,9 @@ def test_wall_time_stamps_without_sim_time(source, tmp_path):
         source.wait_for_recorder(sim_time=False)
         published_ns = source.publish_steps(10, period_s=0.02)
         source.wait_until_acknowledged()
-        recorder.send_signal(signal.SIGTERM)
-        _, stderr = recorder.communicate(timeout=10)
+        stderr = stop_with_sigterm(recorder)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
+        kill_if_running(recorder)
     assert recorder.returncode == 0, stderr
     stamps = [stamp for stamp, _ in read_with_rosbags(bag_path)[ARRAY_TOPIC]]
     assert len(stamps) == 10 and stamps == sorted(stamps)
@@ -243,8 +250,7 @@ def test_sigkill_leaves_flushed_chunks_readable(source, tmp_path):
         recorder.kill()
         recorder.communicate(timeout=10)
     finally:
-        if recorder.poll() is None:
-            recorder.kill()
+        kill_if_running(recorder)
     assert not (bag_path / 'metadata.yaml').exists()
     assert _flushed_messages(next(bag_path.glob('*.mcap'))) >= 5 * 3
 

@@ -275,6 +275,7 @@ def _diagnostics(bag: Path) -> list:
                 if c.topic == contract.DIAGNOSTICS]
 
 
+@pytest.mark.timing
 @pytest.mark.graph
 def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp_path):
     domain_id = pick_free_domain_id()
@@ -305,6 +306,7 @@ def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp
     assert_no_orphans(domain_id)
 
 
+@pytest.mark.timing
 @pytest.mark.graph
 def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     domain_id = pick_free_domain_id()
@@ -365,6 +367,7 @@ def _wait_for_exit(pid: int, timeout_s: float = 20.0) -> float:
     raise AssertionError(f'process {pid} did not exit within {timeout_s} s')
 
 
+@pytest.mark.timing
 @pytest.mark.graph
 @pytest.mark.parametrize('node', ['controller', 'fdi', 'fault_injector'])
 def test_sigkill_of_a_node_is_noticed_named_and_the_bag_closed(tmp_path, node):
@@ -385,6 +388,7 @@ def test_sigkill_of_a_node_is_noticed_named_and_the_bag_closed(tmp_path, node):
     assert_no_orphans(domain_id)
 
 
+@pytest.mark.timing
 @pytest.mark.graph
 @pytest.mark.parametrize('node, sig', [('controller', signal.SIGTERM), ('plant', signal.SIGINT)])
 def test_signal_to_a_node_stops_the_run_cleanly(tmp_path, node, sig):
@@ -406,6 +410,7 @@ def test_signal_to_a_node_stops_the_run_cleanly(tmp_path, node, sig):
     assert_no_orphans(domain_id)
 
 
+@pytest.mark.timing
 @pytest.mark.graph
 def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
     from ehra_ros.offline.bag_tools import reindex_bag
@@ -442,11 +447,16 @@ def test_sigkill_of_the_recorder_then_reindex(tmp_path, capsys):
     # before the kill is in the recovered bag.
     reached_before = [sim for wall, sim in clock if wall <= killed_at - 1.2]
     assert reached_before, f'the clock watch saw nothing in time: {clock[:3]} ... {len(clock)}, killed at {killed_at}'
-    assert truth[-1, 0] >= reached_before[-1] - 1e-9, (truth[-1, 0], reached_before[-1])
-    print(f'recorder SIGKILL: last recovered sample t = {truth[-1, 0]:.3f} s; the clock was at '
+    # A row's time is NaN where one of the sample's messages is missing: the tail after the last
+    # flushed chunk may hold such steps (a chunk ends mid-step), none may come before.
+    complete = ~np.isnan(truth[:, 0])
+    reached_step = round(reached_before[-1] / recorded.control_period_s)
+    assert n > reached_step and complete[:reached_step + 1].all(), \
+        (n, reached_step, np.flatnonzero(~complete[:reached_step + 1])[:10])
+    print(f'recorder SIGKILL: last complete recovered sample t = {truth[complete][-1, 0]:.3f} s; the clock was at '
           f'{reached_before[-1]:.3f} s 1.2 s before the kill and at {clock[-1][1] if clock else float("nan"):.3f} s at the end')
     reference = in_process('case1', 'pid', 3.0)
-    assert np.array_equal(truth[:, 1], reference.trace['true_angle_rad'][:n])
+    assert np.array_equal(truth[complete, 1], reference.trace['true_angle_rad'][:n][complete])
     from ehra_ros.cli.main import main
 
     assert main(['analyze', str(rig.bag)]) == 0

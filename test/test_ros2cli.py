@@ -16,8 +16,8 @@ By hand, the same steps::
 
 One realtime run of the graph (RUN_DURATION_S at CONTROL_PERIOD_S, on a ROS_DOMAIN_ID of its own
 in DOMAIN_IDS) is shared by the module: once it steps, the ``cli`` fixture makes all the ``ros2``
-calls (at once) and each test checks one of their outputs; the last test waits for the run's
-end.  The topic names, types and fields checked come from
+calls (at once) and each test checks one of their outputs; the last test ends the run with
+SIGINT, as a user ends a realtime run.  The topic names, types and fields checked come from
 ehra_ros.ros.contract.  Every ``ros2`` call has a timeout and uses ``--no-daemon`` (``topic hz``
 never uses the daemon); the daemon is stopped anyway at the end and no process may be left on
 the domain.
@@ -42,7 +42,8 @@ if not VENDOR.is_dir():
 
 import yaml  # noqa: E402
 
-pytestmark = [pytest.mark.ros, pytest.mark.graph]   # the rig through ros2 run, inspected by ros2cli
+# the rig through ros2 run, inspected by ros2cli; timing: `topic hz` measures the realtime pace
+pytestmark = [pytest.mark.ros, pytest.mark.graph, pytest.mark.timing]
 
 from ehra_ros.ros import contract  # noqa: E402
 from helpers import assert_no_orphans, processes_on_domain  # noqa: E402
@@ -488,12 +489,24 @@ def test_ros2_param_set_switches_a_fault_at_run_time(rig, cli):
     assert 'faults reconfigured: leakage.enabled=True' in (rig.logs / 'fault_injector.log').read_text()
 
 
-# --- after the run -----------------------------------------------------------------------
-def test_run_completes_and_leaves_no_process(rig):
-    returncode = rig.finish(RUN_DURATION_S + RUN_MARGIN_S)
+# --- after the calls -------------------------------------------------------------------
+def test_ctrl_c_after_the_calls_stops_every_node_and_closes_the_bag(rig, cli):
+    """A user ends a realtime run early with Ctrl-C: SIGINT to run_rig.sh reaches the nodes
+    through their `ros2 run` wrappers; they stop cleanly, the bag is closed, no process is left.
+    (Sent once the calls are done rather than waiting out RUN_DURATION_S, which is sized for a
+    slow machine; a `ros2 run` node ending by itself at the run's end is test_external_ros2cli's.)"""
+    assert rig.process.poll() is None, 'the run ended before the ros2 calls were done: ' + rig.output()[1][-3000:]
+    rig.process.send_signal(signal.SIGINT)
+    returncode = rig.finish(60)
     stdout, stderr = rig.output()
-    assert returncode == 0, stdout[-2000:] + stderr[-4000:]
-    assert f'bag: {rig.bag}' in stdout
+    assert returncode == 130, stdout[-2000:] + stderr[-4000:]
+    assert 'run_rig.sh: interrupted; stopping the nodes' in stderr and f'bag (partial): {rig.bag}' in stderr, stderr
+    assert 'exited with' not in stderr, stderr      # every node stopped as asked (status 0 or 130)
+    assert 'stopped by signal 2' in (rig.logs / 'plant.log').read_text()
     assert (rig.bag / 'metadata.yaml').is_file()
+    from ehra_ros.offline.bag_analysis import read_bag
+
+    recorded = read_bag(rig.bag)
+    assert recorded.closed and recorded.counts[HZ_TOPIC] > 100
     _stop_daemon(rig.env)
     assert_no_orphans(rig.domain_id, timeout_s=10.0)
