@@ -329,8 +329,9 @@ def _topic_hz(rig) -> str:
 ECHOED = (contract.RAW_JOINT_STATE, contract.MEASURED_CHAMBER_1_PRESSURE)
 HZ_TOPIC = contract.VALVE_COMMAND
 #: Made at once, while two lanes make their calls one at a time (`node list` until the whole
-#: graph is seen; param get, set, get); `topic hz` follows the burst (its rate is the graph's,
-#: and many ros2 processes starting at once slow the graph and the reader down).
+#: graph is seen; param get, set, get); `topic hz` comes last, alone: its rate is the graph's
+#: pace, and ros2 processes starting beside it (~1 s of CPU each) slow the graph and the reader
+#: down (it read 90 Hz of 200 on a slow day while the param lane was still running).
 PROBES = {'topic list': _topic_list, 'param describe': _param_describe,
           **{f'echo {name}': _echo(name) for name in ECHOED}}
 LANES = {'node list': _node_list, 'param get/set/get': _param_get_set_get}
@@ -378,9 +379,9 @@ def cli(rig) -> CliResults:
         lanes = [pool.submit(timed, name, probe) for name, probe in LANES.items()]
         for future in [pool.submit(timed, name, probe) for name, probe in PROBES.items()]:
             future.result()
-        timed('topic hz', _topic_hz)
         for future in lanes:
             future.result()
+        timed('topic hz', _topic_hz)
     print(f'\nros2 calls: {time.monotonic() - start:.1f} s in all; {seconds}')
     return CliResults(results, seconds, command_lines, running)
 
