@@ -168,7 +168,8 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
     domain_id = pick_free_domain_id()
     rogue = RogueController(domain_id)
     try:
-        bag, result = _run(tmp_path, domain_id, '--mode', 'realtime', '--control-period', '0.002', '--duration', '3',
+        # 4 s: the rogue's endpoints can take ~2 s to match the plant's (discovery under load)
+        bag, result = _run(tmp_path, domain_id, '--mode', 'realtime', '--control-period', '0.002', '--duration', '4',
                            rogue=rogue)
     finally:
         rogue.close()
