@@ -276,6 +276,61 @@ class Pid:
         return min(max(u, -self.saturation_V), self.saturation_V)
 
 
+@dataclass(frozen=True)
+class FlowLawTerms:
+    """The model quantities of FlowFtc's flow law, floats for one controller or per-lane arrays
+    (sim.sweep.vectorised.FlowFtcLanes): both call flow_law_command and flow_law_motion_rad."""
+
+    area: object               # A [m^3/rad]
+    v01: object                # V01, V02 [m^3]
+    v02: object
+    b_over_j: object           # B / J [1/s]
+    oil_stiffness: object      # beta_e A^2 / J [N m / m^3 ...]: omega_h^2 = oil_stiffness (1/V1 + 1/V2)
+    c0: object                 # nominal leakage C0 [m^5/(N s)]
+    kt: object                 # valve gain k_t [m^3/(s V Pa^0.5)]
+    ps: object                 # supply, return pressure [Pa]
+    pr: object
+    floor: object              # the valve's laminar transition [Pa], the floor of its pressure drops
+    limit: object              # valve saturation [V]
+
+    @classmethod
+    def of(cls, field_of) -> 'FlowLawTerms':
+        """From ``field_of(name)``: a PlantParameters field's value (a float, or an array of lanes)."""
+        area, inertia = field_of('displacement_m3_rad'), field_of('inertia_kg_m2')
+        return cls(area, field_of('chamber_1_initial_volume_m3'), field_of('chamber_2_initial_volume_m3'),
+                   field_of('viscous_friction_N_m_s_rad') / inertia, field_of('bulk_modulus_Pa') * area ** 2 / inertia,
+                   field_of('nominal_leakage_m5_N_s'), field_of('valve_gain_m3_s_V_sqrtPa'),
+                   field_of('supply_pressure_Pa'), field_of('return_pressure_Pa'), field_of('valve_laminar_pressure_Pa'),
+                   field_of('valve_saturation_V'))
+
+    def root_drop(self, opening, p1, p2, v1, v2):
+        """R [Pa^0.5]: the valve's flow per (k_t u), both chambers weighted by 1/V (eq 8)."""
+        return valve_root_sum(opening, p1, p2, v1, v2, self.ps, self.pr, self.floor) / (1.0 / v1 + 1.0 / v2)
+
+
+def flow_law_command(terms: FlowLawTerms, gains: 'FlowFtcParameters', angle, p1, p2, reference, error_integral,
+                     flow_scale=1.0):
+    """FlowFtc's law (its docstring) before saturation: (u [V], e [rad], V1, V2 [m^3]) for floats or lanes.
+    ``flow_scale`` is a calibration of the model's valve flow (dividing by 1.0 leaves flow_ftc's bits)."""
+    r, r_d, r_dd, r_ddd = reference
+    error = r - angle
+    v1, v2 = chamber_volumes(angle, terms.v01, terms.v02, terms.area)
+    inverse_volumes = 1.0 / v1 + 1.0 / v2
+    velocity_demand = (r_d + gains.position_error_gain_per_s * error
+                       + gains.position_integral_gain_per_s2 * error_integral)
+    compression = (r_ddd + terms.b_over_j * r_dd) / (terms.oil_stiffness * inverse_volumes)
+    flow = terms.area * (velocity_demand + compression) + terms.c0 * (p1 - p2)
+    u = flow / (terms.kt * terms.root_drop(flow >= 0.0, p1, p2, v1, v2)) / flow_scale
+    return u, error, v1, v2
+
+
+def flow_law_motion_rad(terms: FlowLawTerms, period_s: float, command_V, p1, p2, v1, v2):
+    """The vane's motion over one period with this command [rad] by the flow law at these chamber
+    states: the inverse of flow_law_command (the valve's flow less the nominal leakage moves the vane)."""
+    flow = terms.kt * command_V * terms.root_drop(command_V >= 0.0, p1, p2, v1, v2)
+    return period_s * (flow - terms.c0 * (p1 - p2)) / terms.area
+
+
 class FlowFtc:
     """Fault-tolerant position control through the valve's flow (beyond the paper).
 
@@ -317,12 +372,9 @@ class FlowFtc:
 
     def __init__(self, gains: FlowFtcParameters, model: PlantParameters, period_s: float):
         self.gains, self.model, self.period_s = gains, model, period_s
+        self.terms = FlowLawTerms.of(lambda name: getattr(model, name))
         self.position_error_integral = 0.0  # int(e) dt [rad s]
         self._first_velocity_rad_s = None
-        m = model
-        self._b_over_j = m.viscous_friction_N_m_s_rad / m.inertia_kg_m2
-        # omega_h^2 = _oil_stiffness (1/V1 + 1/V2)
-        self._oil_stiffness = m.bulk_modulus_Pa * m.displacement_m3_rad ** 2 / m.inertia_kg_m2
         self.missed_motion_rad = 0.0   # angle moved over periods the NUIO did not see
         self._last_chambers = None     # (P1, P2 [Pa], V1, V2 [m^3]) of the last valid sample
         self.last_disturbance_estimate = 0.0
@@ -337,32 +389,17 @@ class FlowFtc:
         return self.command_for(angle, sample, reference)
 
     def command_for(self, angle: float, sample: SensorSample, reference, flow_scale: float = 1.0) -> float:
-        """The flow law: u [V] that makes the vane follow the reference from ``angle`` [rad]; the model's
-        valve flow times ``flow_scale`` (a calibration; dividing by 1.0 leaves flow_ftc's bits)."""
-        g, m, period = self.gains, self.model, self.period_s
-        r, r_d, r_dd, r_ddd = reference
-        error = r - angle
-        area = m.displacement_m3_rad
-        v1, v2 = chamber_volumes(angle, m.chamber_1_initial_volume_m3, m.chamber_2_initial_volume_m3, area)
-        inverse_volumes = 1.0 / v1 + 1.0 / v2
-        velocity_demand = (r_d + g.position_error_gain_per_s * error
-                           + g.position_integral_gain_per_s2 * self.position_error_integral)
-        compression = (r_ddd + self._b_over_j * r_dd) / (self._oil_stiffness * inverse_volumes)
+        """The flow law (flow_law_command): u [V] that makes the vane follow the reference from
+        ``angle`` [rad], saturated; the error integral stops while u saturates."""
         p1, p2 = sample.chamber_1_pressure_Pa, sample.chamber_2_pressure_Pa
+        u, error, v1, v2 = flow_law_command(self.terms, self.gains, angle, p1, p2, reference,
+                                            self.position_error_integral, flow_scale)
         self._last_chambers = (p1, p2, v1, v2)
-        flow = area * (velocity_demand + compression) + m.nominal_leakage_m5_N_s * (p1 - p2)
-        u = flow / (m.valve_gain_m3_s_V_sqrtPa * self.root_drop(flow >= 0.0, p1, p2, v1, v2)) / flow_scale
-        limit = m.valve_saturation_V
+        limit = self.terms.limit
         if -limit < u < limit:
-            self.position_error_integral += period * error
+            self.position_error_integral += self.period_s * error
             return u
         return min(max(u, -limit), limit)  # saturated (a NaN passes: the plant refuses it)
-
-    def root_drop(self, opening: bool, p1: float, p2: float, v1: float, v2: float) -> float:
-        """R [Pa^0.5]: the valve's flow per (k_t u), both chambers weighted by 1/V (eq 8)."""
-        m = self.model
-        return valve_root_sum(opening, p1, p2, v1, v2, m.supply_pressure_Pa, m.return_pressure_Pa,
-                              m.valve_laminar_pressure_Pa) / (1.0 / v1 + 1.0 / v2)
 
     def missed_sample(self, applied_command_V: float) -> None:
         """A period without a valid sample, with this command applied [V]: add its motion."""
@@ -371,13 +408,8 @@ class FlowFtc:
         self.missed_motion_rad += self.flow_motion_rad(applied_command_V)
 
     def flow_motion_rad(self, applied_command_V: float) -> float:
-        """The vane's motion over one period with this command [rad], by the flow law at the last
-        sample's pressures: the inverse of command_for's law (the valve's flow less the nominal
-        leakage moves the vane)."""
-        p1, p2, v1, v2 = self._last_chambers
-        m = self.model
-        flow = m.valve_gain_m3_s_V_sqrtPa * applied_command_V * self.root_drop(applied_command_V >= 0.0, p1, p2, v1, v2)
-        return self.period_s * (flow - m.nominal_leakage_m5_N_s * (p1 - p2)) / m.displacement_m3_rad
+        """The vane's motion over one period with this command [rad] at the last sample (flow_law_motion_rad)."""
+        return flow_law_motion_rad(self.terms, self.period_s, applied_command_V, *self._last_chambers)
 
 
 class IsolatingFtc(FlowFtc):

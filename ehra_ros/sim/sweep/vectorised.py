@@ -30,7 +30,8 @@ from typing import Callable
 import numpy as np
 
 from ...model.config import RigConfig
-from ...model.controllers import CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, PidParameters
+from ...model.controllers import (CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, FlowLawTerms,
+                                  PidParameters, flow_law_command, flow_law_motion_rad)
 from ...model.nuio_design import NuioDesign
 from ...model.observer import FdiParameters, NuioTerms, next_flag, z_update_channels
 from ...model.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
@@ -680,17 +681,8 @@ class FlowFtcLanes:
     def __init__(self, gains, models: list[PlantParameters], period_s: float):
         self.gains, self.period_s = gains, period_s
         s = len(models)
-        ma = lambda name: model_array(models, name)  # noqa: E731
-        self.area = ma('displacement_m3_rad')
-        inertia = ma('inertia_kg_m2')
-        self.b_over_j = ma('viscous_friction_N_m_s_rad') / inertia
-        self.oil_stiffness = ma('bulk_modulus_Pa') * self.area ** 2 / inertia
-        self.v01, self.v02 = ma('chamber_1_initial_volume_m3'), ma('chamber_2_initial_volume_m3')
-        self.ps, self.pr = ma('supply_pressure_Pa'), ma('return_pressure_Pa')
-        self.c0 = ma('nominal_leakage_m5_N_s')
-        self.kt = ma('valve_gain_m3_s_V_sqrtPa')
-        self.floor = ma('valve_laminar_pressure_Pa')
-        self.limit = ma('valve_saturation_V')
+        self.terms = FlowLawTerms.of(lambda name: model_array(models, name))
+        self.area = self.terms.area
         self.position_error_integral = np.zeros(s)     # int(e) dt [rad s]
         self.first_velocity_rad_s = np.full(s, np.nan)   # q_dot_0: the first valid sample's
         self._first_pending = True
@@ -701,9 +693,6 @@ class FlowFtcLanes:
     def state_arrays(self) -> list[np.ndarray]:
         return [self.position_error_integral, self.first_velocity_rad_s, self.last_chambers]
 
-    def root_drop(self, opening, p1, p2, v1, v2) -> np.ndarray:
-        return valve_root_sum(opening, p1, p2, v1, v2, self.ps, self.pr, self.floor) / (1.0 / v1 + 1.0 / v2)
-
     def missed_samples(self, applied_command_V, missed) -> None:
         """FlowFtc.missed_sample on the lanes in ``missed`` (those with a last valid sample)."""
         lanes = missed & np.isfinite(self.last_chambers[0])
@@ -711,9 +700,7 @@ class FlowFtcLanes:
 
     def flow_motion_rad(self, applied_command_V) -> np.ndarray:
         """FlowFtc.flow_motion_rad: the motion over one period by the flow law at the last sample."""
-        p1, p2, v1, v2 = self.last_chambers
-        flow = self.kt * applied_command_V * self.root_drop(applied_command_V >= 0.0, p1, p2, v1, v2)
-        return self.period_s * (flow - self.c0 * (p1 - p2)) / self.area
+        return flow_law_motion_rad(self.terms, self.period_s, applied_command_V, *self.last_chambers)
 
     def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
         if self._first_pending:
@@ -725,20 +712,13 @@ class FlowFtcLanes:
 
     def command_for(self, angle, p1, p2, reference, out, flow_scale=1.0) -> None:
         """FlowFtc.command_for on the lanes: u [V] into ``out``."""
-        g, period = self.gains, self.period_s
-        r, r_d, r_dd, r_ddd = reference
-        error = r - angle
-        v1, v2 = chamber_volumes(angle, self.v01, self.v02, self.area)
-        inverse_volumes = 1.0 / v1 + 1.0 / v2
-        velocity_demand = (r_d + g.position_error_gain_per_s * error
-                           + g.position_integral_gain_per_s2 * self.position_error_integral)
-        compression = (r_ddd + self.b_over_j * r_dd) / (self.oil_stiffness * inverse_volumes)
-        flow = self.area * (velocity_demand + compression) + self.c0 * (p1 - p2)
+        u, error, v1, v2 = flow_law_command(self.terms, self.gains, angle, p1, p2, reference,
+                                            self.position_error_integral, flow_scale)
         self.last_chambers[...] = (p1, p2, v1, v2)
-        u = flow / (self.kt * self.root_drop(flow >= 0.0, p1, p2, v1, v2)) / flow_scale
-        inside = (-self.limit < u) & (u < self.limit)
-        self.position_error_integral += np.where(inside, period * error, 0.0)
-        out[...] = np.where(inside, u, np.minimum(np.maximum(u, -self.limit), self.limit))
+        limit = self.terms.limit
+        inside = (-limit < u) & (u < limit)
+        self.position_error_integral += np.where(inside, self.period_s * error, 0.0)
+        out[...] = np.where(inside, u, np.minimum(np.maximum(u, -limit), limit))
 
 
 class IsolatingFtcLanes(FlowFtcLanes):
