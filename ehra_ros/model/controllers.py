@@ -127,6 +127,91 @@ class FlowFtcParameters:
         validate(self)
 
 
+@dataclass(frozen=True)
+class BacksteppingTerms:
+    """The model quantities of the backstepping law, floats for one controller or per-lane arrays
+    (sim.sweep.vectorised.BacksteppingLanes): both call backstepping_law."""
+
+    area: object               # A [m^3/rad]
+    inertia: object            # J [kg m^2]
+    b_over_j: object           # B / J [1/s]
+    v01: object                # V01, V02 [m^3]
+    v02: object
+    beta_area_area: object     # beta_e A^2 [N m]
+    c0_beta: object            # C0 beta_e [1/s]
+    input_gain: object         # beta_e k_t A / J: g(x1) of eq 8 per valve root sum
+    ps: object                 # supply, return pressure [Pa]
+    pr: object
+    floor: object              # the valve's laminar transition [Pa], the floor of its pressure drops
+    saturation_V: object       # valve saturation [V]
+    leakage_bound: object      # |f_a_hat| bound of the projection law (eq 40) [rad/s^3]
+
+    @classmethod
+    def of(cls, field_of, gains: BacksteppingParameters) -> 'BacksteppingTerms':
+        """From ``field_of(name)``: a PlantParameters field's value (a float, or an array of lanes)."""
+        area, inertia, beta = field_of('displacement_m3_rad'), field_of('inertia_kg_m2'), field_of('bulk_modulus_Pa')
+        v01, v02 = field_of('chamber_1_initial_volume_m3'), field_of('chamber_2_initial_volume_m3')
+        return cls(area, inertia, field_of('viscous_friction_N_m_s_rad') / inertia, v01, v02, beta * area * area,
+                   field_of('nominal_leakage_m5_N_s') * beta, beta * field_of('valve_gain_m3_s_V_sqrtPa') * area / inertia,
+                   field_of('supply_pressure_Pa'), field_of('return_pressure_Pa'), field_of('valve_laminar_pressure_Pa'),
+                   field_of('valve_saturation_V'), gains.leakage_estimate_bound(beta, area, inertia, v01, v02))
+
+
+def backstepping_law(c, x1, x2, p1, p2, reference):
+    """Eqs 24-44 up to the valve command (BacksteppingTsmc's docstring), for one controller
+    (floats) or lanes (arrays): (u [V] before saturation, the surface s, the RBF weight rates
+    of eq 33 or None, d_hat).  ``c`` is the controller: gains, adaptive, terms
+    (BacksteppingTerms), weights, centre_angles and centre_velocities [deg] (broadcast against
+    x1), leakage_estimate, and the elementwise steps of its kind that must give the same bits
+    (model.numerics): surface_term(z2), power(base, exponent), sign(x) and total(terms) (a sum
+    along axis 0 in index order)."""
+    g, t = c.gains, c.terms
+    r, r_d, r_dd, r_ddd = reference
+    x3 = t.area * (p1 - p2) / t.inertia
+    k1, k2 = g.position_error_gain_per_s, g.velocity_error_gain_per_s
+    b_over_j = t.b_over_j
+
+    # RBF network d_hat = W^T phi(x_bar1, x2) (eqs 30-31), inputs in deg, deg/s.
+    width_sq = g.rbf_width_deg * g.rbf_width_deg
+    in_1, in_2 = x1 / DEG, x2 / DEG
+    if c.adaptive:
+        dev_1, dev_2 = in_1 - c.centre_angles, in_2 - c.centre_velocities
+        phi = np.exp((np.square(dev_1) + np.square(dev_2)) * (-0.5 / width_sq))
+        d_hat = c.total(c.weights * phi)
+    else:
+        d_hat = 0.0
+
+    z1 = x1 - r
+    x2d = -k1 * z1 + r_d                                  # eq 26
+    accel = x3 - b_over_j * x2 + d_hat                    # model of x2'
+    x2d_dot = -k1 * (x2 - r_d) + r_dd
+    z2 = x2 - x2d
+    z2_dot = accel - x2d_dot
+    x3d = b_over_j * x2 - k2 * z2 - d_hat + x2d_dot        # eq 29
+    x2d_ddot = -k1 * (accel - r_dd) + r_ddd
+    if c.adaptive:
+        weight_rates = g.rbf_learning_rate * (phi * z2 - g.rbf_weight_decay * c.weights)   # eq 33
+        in_rate_1, in_rate_2 = x2 / DEG, accel / DEG
+        phi_dot = -phi * (dev_1 * in_rate_1 + dev_2 * in_rate_2) / width_sq
+        d_hat_dot = c.total(weight_rates * phi) + c.total(c.weights * phi_dot)
+    else:
+        weight_rates, d_hat_dot = None, 0.0
+    x3d_dot = b_over_j * accel - k2 * z2_dot - d_hat_dot + x2d_ddot
+    z3 = x3 - x3d
+    sigma, sigma_slope = c.surface_term(z2)
+    s = z3 + sigma                                       # eqs 43-44
+
+    v1, v2 = chamber_volumes(x1, t.v01, t.v02, t.area)
+    inverse_volumes = 1.0 / v1 + 1.0 / v2
+    f = -(t.beta_area_area * x2 / t.inertia + t.c0_beta * x3) * inverse_volumes
+    reaching = -g.reaching_linear_gain_per_s * s - g.reaching_power_gain * c.power(abs(s), g.reaching_exponent) \
+        * c.sign(s)
+    # g(x1) u must equal this (eq 38); g > 0, so sign(u) = sign(demand) fixes R1, R2 (eq 8's g(x1)).
+    demand = -f - c.leakage_estimate + x3d_dot - sigma_slope * z2_dot + reaching
+    u = demand / (t.input_gain * valve_root_sum(demand >= 0.0, p1, p2, v1, v2, t.ps, t.pr, t.floor))
+    return u, s, weight_rates, d_hat
+
+
 class BacksteppingTsmc:
     """ABTSMC (eqs 24-44) with RBF network and projection law; TSMC without them.
 
@@ -150,23 +235,32 @@ class BacksteppingTsmc:
 
     def __init__(self, gains: BacksteppingParameters, model: PlantParameters, period_s: float, adaptive: bool):
         self.gains, self.model, self.period_s, self.adaptive = gains, model, period_s, adaptive
+        self.terms = BacksteppingTerms.of(lambda name: getattr(model, name), gains)
         self.centres = gains.rbf_centre_pairs()
-        self._centre_angles = np.array([c for c, _ in self.centres], dtype=float)
-        self._centre_velocities = np.array([v for _, v in self.centres], dtype=float)
+        self.centre_angles = np.array([c for c, _ in self.centres], dtype=float)
+        self.centre_velocities = np.array([v for _, v in self.centres], dtype=float)
         self.weights = np.zeros(len(self.centres))
         self.leakage_estimate = 0.0  # f_a_hat [rad/s^3]
-        m = model
-        self.leakage_bound = gains.leakage_estimate_bound(
-            m.bulk_modulus_Pa, m.displacement_m3_rad, m.inertia_kg_m2, m.chamber_1_initial_volume_m3,
-            m.chamber_2_initial_volume_m3)
+        self.leakage_bound = self.terms.leakage_bound
         self._k1s, self._k2s = gains.surface_polynomial()
         self.last_disturbance_estimate = 0.0
+
+    # The elementwise steps of backstepping_law on floats (numpy's ufuncs where libm differs).
+    power = staticmethod(power)
+
+    @staticmethod
+    def sign(x: float) -> float:
+        return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+    @staticmethod
+    def total(terms: np.ndarray) -> float:
+        return float(ordered_sum(terms))
 
     def surface_term(self, z2: float) -> tuple[float, float]:
         """sigma(z2) of eq 43-44 and its derivative d sigma / d z2."""
         g = self.gains
         magnitude = abs(z2)
-        sign = 1.0 if z2 > 0.0 else (-1.0 if z2 < 0.0 else 0.0)
+        sign = self.sign(z2)
         if magnitude > g.singularity_band_rad_s:
             powered = power(magnitude, g.surface_exponent)
             return g.surface_gain * powered * sign, g.surface_gain * g.surface_exponent * powered / magnitude
@@ -174,73 +268,18 @@ class BacksteppingTsmc:
                 g.surface_gain * (self._k1s + 2.0 * self._k2s * magnitude))
 
     def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
-        g, m = self.gains, self.model
-        r, r_d, r_dd, r_ddd = reference
-        x1 = fdi.selected_angle_rad
-        x2 = sample.velocity_rad_s
-        p1, p2 = sample.chamber_1_pressure_Pa, sample.chamber_2_pressure_Pa
-        area, inertia = m.displacement_m3_rad, m.inertia_kg_m2
-        b_over_j = m.viscous_friction_N_m_s_rad / inertia
-        x3 = area * (p1 - p2) / inertia
-        k1, k2 = g.position_error_gain_per_s, g.velocity_error_gain_per_s
-
-        # RBF network d_hat = W^T phi(x_bar1, x2) (eqs 30-31), inputs in deg, deg/s; numpy's
-        # exp and sums in index order, as the sweep's lanes (model.numerics).
-        width_sq = g.rbf_width_deg * g.rbf_width_deg
-        in_1, in_2 = x1 / DEG, x2 / DEG
-        if self.adaptive:
-            dev_1, dev_2 = in_1 - self._centre_angles, in_2 - self._centre_velocities
-            phi = np.exp((np.square(dev_1) + np.square(dev_2)) * (-0.5 / width_sq))
-            d_hat = float(ordered_sum(self.weights * phi))
-        else:
-            phi, d_hat = None, 0.0
-
-        z1 = x1 - r
-        x2d = -k1 * z1 + r_d                                  # eq 26
-        accel = x3 - b_over_j * x2 + d_hat                    # model of x2'
-        x2d_dot = -k1 * (x2 - r_d) + r_dd
-        z2 = x2 - x2d
-        z2_dot = accel - x2d_dot
-        x3d = b_over_j * x2 - k2 * z2 - d_hat + x2d_dot        # eq 29
-        x2d_ddot = -k1 * (accel - r_dd) + r_ddd
-        if self.adaptive:
-            rate, decay = g.rbf_learning_rate, g.rbf_weight_decay
-            weight_rates = rate * (phi * z2 - decay * self.weights)   # eq 33
-            in_rate_1, in_rate_2 = x2 / DEG, accel / DEG
-            phi_dot = -phi * (dev_1 * in_rate_1 + dev_2 * in_rate_2) / width_sq
-            d_hat_dot = float(ordered_sum(weight_rates * phi) + ordered_sum(self.weights * phi_dot))
-        else:
-            weight_rates, d_hat_dot = None, 0.0
-        x3d_dot = b_over_j * accel - k2 * z2_dot - d_hat_dot + x2d_ddot
-        z3 = x3 - x3d
-        sigma, sigma_slope = self.surface_term(z2)
-        s = z3 + sigma                                       # eqs 43-44
-
-        v1, v2 = chamber_volumes(x1, m.chamber_1_initial_volume_m3, m.chamber_2_initial_volume_m3, area)
-        inverse_volumes = 1.0 / v1 + 1.0 / v2
-        f = -(m.bulk_modulus_Pa * area * area * x2 / inertia + m.nominal_leakage_m5_N_s * m.bulk_modulus_Pa * x3) \
-            * inverse_volumes
-        reaching = -g.reaching_linear_gain_per_s * s - g.reaching_power_gain * power(abs(s), g.reaching_exponent) * (
-            1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0))
-        # g(x1) u must equal this (eq 38); g > 0, so sign(u) = sign(demand) fixes R1, R2.
-        demand = -f - self.leakage_estimate + x3d_dot - sigma_slope * z2_dot + reaching
-        u = demand / self.valve_input_gain(demand >= 0.0, p1, p2, v1, v2)
-        u = min(max(u, -m.valve_saturation_V), m.valve_saturation_V)
-
+        u, s, weight_rates, d_hat = backstepping_law(self, fdi.selected_angle_rad, sample.velocity_rad_s,
+                                                     sample.chamber_1_pressure_Pa, sample.chamber_2_pressure_Pa,
+                                                     reference)
+        limit = self.terms.saturation_V
+        u = min(max(u, -limit), limit)
         if self.adaptive:
             period = self.period_s
             self.weights = self.weights + period * weight_rates
-            estimate = self.leakage_estimate + period * g.leakage_learning_rate * s     # eqs 39-40
+            estimate = self.leakage_estimate + period * self.gains.leakage_learning_rate * s     # eqs 39-40
             self.leakage_estimate = min(max(estimate, -self.leakage_bound), self.leakage_bound)
         self.last_disturbance_estimate = d_hat
         return u
-
-    def valve_input_gain(self, opening: bool, p1: float, p2: float, v1: float, v2: float) -> float:
-        """g(x1) of eq 8 [rad/s^3 per V]; pressure drops floored at the laminar transition."""
-        m = self.model
-        return m.bulk_modulus_Pa * m.valve_gain_m3_s_V_sqrtPa * m.displacement_m3_rad / m.inertia_kg_m2 * (
-            valve_root_sum(opening, p1, p2, v1, v2, m.supply_pressure_Pa, m.return_pressure_Pa,
-                           m.valve_laminar_pressure_Pa))
 
 
 class Pid:

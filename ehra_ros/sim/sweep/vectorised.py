@@ -8,7 +8,11 @@ one scenario's lanes are contiguous).  Per control period k (t_k = k T), as sim.
 
 with the same formulas, in the same floating-point order, as the scalar objects
 (``model.plant``, ``model.faults``, ``model.observer``, ``model.controllers``), so a lane equals
-``sim.runner.run`` of its scenario to rounding (test_sweep measures it).
+``sim.runner.run`` of its scenario to rounding (test_sweep measures it).  Where a law can be
+written once for floats and arrays it is, and both call it: the valve and leakage roots
+(``model.hydraulics``), the NUIO step (``NuioTerms.step``), the isolating estimator, the
+backstepping law (``model.controllers.backstepping_law``) and the flow law (``flow_law_command``);
+the plant's right-hand side and the fault injector stay written out here for speed.
 
 Speed (the plant is ~90 % of the work: 4 right-hand sides per RK4 sub-step, 10 sub-steps per
 1 ms period): the state is one (4, N) array [q rad, q_dot rad/s, P1 Pa, P2 Pa] so the RK4
@@ -30,15 +34,16 @@ from typing import Callable
 import numpy as np
 
 from ...model.config import RigConfig
-from ...model.controllers import (CONTROLLER_TYPES, BacksteppingParameters, ControllerConfig, FlowLawTerms,
-                                  PidParameters, flow_law_command, flow_law_motion_rad)
+from ...model.controllers import (CONTROLLER_TYPES, BacksteppingParameters, BacksteppingTerms, ControllerConfig,
+                                  FlowLawTerms, PidParameters, backstepping_law, flow_law_command,
+                                  flow_law_motion_rad)
 from ...model.nuio_design import NuioDesign
 from ...model.observer import FdiParameters, NuioTerms, next_flag, z_update_channels
 from ...model.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
 from ...model.isolation import IsolatingEstimator
 from ...model.numerics import ordered_sum
 from ...model.parameters import DEG, MPA, PlantParameters
-from ...model.hydraulics import chamber_volumes, laminar_root, regularized_sqrt, valve_drop_fold, valve_root_sum
+from ...model.hydraulics import laminar_root, regularized_sqrt, valve_drop_fold
 from ...model.plant import MIN_VOLUME_FRACTION, check_step
 from ..runner import TRACE_FIELDS
 from ...model.scenario import PRESSURE_CHANNELS, SENSOR_CHANNELS
@@ -550,28 +555,24 @@ class BacksteppingLanes:
                  adaptive: bool):
         self.gains, self.period_s, self.adaptive = gains, period_s, adaptive
         s = len(models)
-        ma = lambda name: model_array(models, name)  # noqa: E731
-        self.area = ma('displacement_m3_rad')
-        self.inertia = ma('inertia_kg_m2')
-        self.b_over_j = ma('viscous_friction_N_m_s_rad') / self.inertia
-        beta = ma('bulk_modulus_Pa')
-        self.v01, self.v02 = ma('chamber_1_initial_volume_m3'), ma('chamber_2_initial_volume_m3')
-        self.ps, self.pr = ma('supply_pressure_Pa'), ma('return_pressure_Pa')
-        self.floor = ma('valve_laminar_pressure_Pa')
-        self.saturation_V = ma('valve_saturation_V')
-        self.beta_area_area = beta * self.area * self.area
-        self.c0_beta = ma('nominal_leakage_m5_N_s') * beta
-        self.input_gain = beta * ma('valve_gain_m3_s_V_sqrtPa') * self.area / self.inertia
-        self.leakage_bound = gains.leakage_estimate_bound(beta, self.area, self.inertia, self.v01, self.v02)
+        self.terms = BacksteppingTerms.of(lambda name: model_array(models, name), gains)
         self._k1s, self._k2s = gains.surface_polynomial()
         centres = np.array(gains.rbf_centre_pairs(), dtype=float)
-        self.centres, self.velocity_centres = centres[:, :1], centres[:, 1:]
+        self.centre_angles, self.centre_velocities = centres[:, :1], centres[:, 1:]   # (centres, 1)
         self.weights = np.zeros((len(centres), s))
         self.leakage_estimate = np.zeros(s)
         self.disturbance_estimate = np.zeros(s)
 
     def state_arrays(self) -> list[np.ndarray]:
         return [self.weights, self.leakage_estimate, self.disturbance_estimate]
+
+    # The elementwise steps of model.controllers.backstepping_law on lane arrays.
+    total = staticmethod(ordered_sum)     # in index order, as the scalar (model.numerics)
+    sign = staticmethod(np.sign)
+
+    @staticmethod
+    def power(base, exponent):
+        return base ** exponent           # numpy's ufunc, as model.numerics.power on a float
 
     def surface_term(self, z2: np.ndarray):
         g = self.gains
@@ -587,55 +588,14 @@ class BacksteppingLanes:
         return sigma, slope
 
     def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
-        g = self.gains
-        r, r_d, r_dd, r_ddd = reference
-        x1, x2 = selected, velocity
-        x3 = self.area * (p1 - p2) / self.inertia
-        k1, k2 = g.position_error_gain_per_s, g.velocity_error_gain_per_s
-        b_over_j = self.b_over_j
-        width_sq = g.rbf_width_deg * g.rbf_width_deg
-        in_1, in_2 = x1 / DEG, x2 / DEG
-        if self.adaptive:
-            scale = -0.5 / width_sq
-            dev_1 = in_1 - self.centres
-            dev_2 = in_2 - self.velocity_centres
-            phi = np.exp((np.square(dev_1) + np.square(dev_2)) * scale)
-            d_hat = ordered_sum(self.weights * phi)   # in index order, as the scalar (model.numerics)
-        else:
-            d_hat = 0.0
-        z1 = x1 - r
-        x2d = -k1 * z1 + r_d
-        accel = x3 - b_over_j * x2 + d_hat
-        x2d_dot = -k1 * (x2 - r_d) + r_dd
-        z2 = x2 - x2d
-        z2_dot = accel - x2d_dot
-        x3d = b_over_j * x2 - k2 * z2 - d_hat + x2d_dot
-        x2d_ddot = -k1 * (accel - r_dd) + r_ddd
-        if self.adaptive:
-            weight_rates = g.rbf_learning_rate * (phi * z2 - g.rbf_weight_decay * self.weights)
-            in_rate_1, in_rate_2 = x2 / DEG, accel / DEG
-            phi_dot = -phi * (dev_1 * in_rate_1 + dev_2 * in_rate_2) / width_sq
-            d_hat_dot = ordered_sum(weight_rates * phi) + ordered_sum(self.weights * phi_dot)
-        else:
-            d_hat_dot = 0.0
-        x3d_dot = b_over_j * accel - k2 * z2_dot - d_hat_dot + x2d_ddot
-        z3 = x3 - x3d
-        sigma, sigma_slope = self.surface_term(z2)
-        s = z3 + sigma
-        v1, v2 = chamber_volumes(x1, self.v01, self.v02, self.area)
-        inverse_volumes = 1.0 / v1 + 1.0 / v2
-        f = -(self.beta_area_area * x2 / self.inertia + self.c0_beta * x3) * inverse_volumes
-        reaching = -g.reaching_linear_gain_per_s * s - g.reaching_power_gain * np.abs(s) ** g.reaching_exponent \
-            * np.sign(s)
-        demand = -f - self.leakage_estimate + x3d_dot - sigma_slope * z2_dot + reaching
-        opening = demand >= 0.0
-        u = demand / (self.input_gain * valve_root_sum(opening, p1, p2, v1, v2, self.ps, self.pr, self.floor))
-        np.clip(u, -self.saturation_V, self.saturation_V, out=out)
+        u, s, weight_rates, d_hat = backstepping_law(self, selected, velocity, p1, p2, reference)
+        limit = self.terms.saturation_V
+        np.clip(u, -limit, limit, out=out)
         if self.adaptive:
             period = self.period_s
             self.weights += period * weight_rates
-            estimate = self.leakage_estimate + period * g.leakage_learning_rate * s
-            np.clip(estimate, -self.leakage_bound, self.leakage_bound, out=self.leakage_estimate)
+            estimate = self.leakage_estimate + period * self.gains.leakage_learning_rate * s
+            np.clip(estimate, -self.terms.leakage_bound, self.terms.leakage_bound, out=self.leakage_estimate)
             self.disturbance_estimate[...] = d_hat
 
 
