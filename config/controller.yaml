@@ -41,6 +41,8 @@
       calibration_time_s: 2.0               # flow-law calibration memory
       flow_track_error_std_deg: 0.015       # sigma_f: encoder isolated, the flow law weighed against the velocity random walk
       flow_track_gate_sigmas: 4.0           # ... and dropped once it departs from the velocity integral
+      velocity_noise_ratio: 50.0            # alarm: the velocity is noisy once mean (v_k - 2 v_k-1 + v_k-2)^2 > this x 6 sigma_v^2
+      velocity_noise_time_s: 0.5            # ... that mean's memory
     pid:
       proportional_gain_V_rad: 50.0         # kp
       integral_gain_V_rad_s: 10.0           # ki

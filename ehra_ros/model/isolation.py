@@ -30,9 +30,17 @@ alarm, the encoder's departure from the anchored flow track |y1 - (anchor + I_fl
 compared with the velocity track's |I_vel - I_flow|; the larger one, once it exceeds the
 other by ``isolation_margin`` standard deviations of the referee (encoder noise, the flow
 law's relative uncertainty times the motion, its absolute uncertainty rate times the
-time), names the faulty sensor.  Until then ('detected') the angle is the anchored flow
-track.  No decision within ``isolation_timeout_s``: the alarm is dropped and the filters
-restart from the current estimate.
+time), names the faulty sensor.  A noise burst on the velocity sensor integrates to a random
+walk, which grows as sqrt(t) and can stay inside that margin (which grows as t), so the
+velocity sensor is also tested on its own noise model: an exponential mean (memory
+``velocity_noise_time_s``) of its second difference squared, (v_k - 2 v_k-1 + v_k-2)^2, is
+6 sigma_v^2 on white noise (the true velocity adds its own curvature, mostly at the reversals:
+up to ~14 times that on the sweep's healthy velocity readings with the 0.5 s memory); beyond
+``velocity_noise_ratio`` times it the velocity sensor is the faulty one, and this decides
+first (the encoder reading that raised the alarm can be a 3-sigma one, and one reading is
+all the encoder test needs).  Until then ('detected') the angle is the anchored flow track.
+No decision within ``isolation_timeout_s``: the alarm is dropped and the filters restart
+from the current estimate.
 
 After isolation: encoder faulty -> the angle is the dead reckoning (the fused filter's angle
 at the run's start, the lowest-variance angle the healthy encoder left, plus the integrated
@@ -118,6 +126,11 @@ class IsolationParameters:
     flow_track_gate_sigmas: float = info(4.0, 'encoder isolated: the flow law is dropped once it departs from '
                                          'the velocity integral by this many stds of their difference [std]',
                                          0.0, 100.0, exclusive_minimum=True)
+    velocity_noise_ratio: float = info(50.0, 'after an alarm the velocity sensor is isolated as noisy once the mean '
+                                       'square of its second difference exceeds this many times that of its '
+                                       'assumed noise, 6 sigma_v^2 [-]', 1.0, 1e6, exclusive_minimum=True)
+    velocity_noise_time_s: float = info(0.5, 'memory of that mean square (exponential) [s]', 0.0, 10.0,
+                                        exclusive_minimum=True)
 
     def __post_init__(self):
         validate(self)
@@ -175,6 +188,7 @@ FLOAT_OPS, ARRAY_OPS = _FloatOps(), _ArrayOps()
 
 #: The estimator's state (every attribute the sweep saves and restores on invalid lanes) and its start value.
 _STATE = {'started': False, 'fused': 0.0, 'flow_filter': 0.0, 'dead_reckoned': 0.0, 'flow_track': 0.0, 'previous_velocity': math.nan,
+          'previous_velocity_2': math.nan, 'velocity_roughness': 0.0,
           'mode': HEALTHY, 'cusum_upper': 0.0, 'cusum_lower': 0.0, 'anchor_upper': 0.0, 'anchor_lower': 0.0,
           'fused_anchor_upper': 0.0, 'fused_anchor_lower': 0.0, 'suspect_fused_anchor': 0.0,
           'velocity_upper': 0.0, 'velocity_lower': 0.0, 'flow_upper': 0.0, 'flow_lower': 0.0,
@@ -201,6 +215,10 @@ class IsolatingEstimator:
         self.switch_decay = math.exp(-T / p.switch_time_constant_s)
         self.flow_rate_rad_s = p.flow_uncertainty_rate_deg_s * DEG
         self.sigma_f = p.flow_track_error_std_deg * DEG
+        # Velocity noise test: the mean square of the second difference v_k - 2 v_k-1 + v_k-2, 6 sigma_v^2
+        # on the assumed white noise (plus the true velocity's own curvature, module doc).
+        self.roughness_gain = T / p.velocity_noise_time_s
+        self.roughness_limit = p.velocity_noise_ratio * 6.0 * (p.velocity_noise_std_deg_s * DEG) ** 2
         # Band of the velocity return test: the flow filter's encoder noise and flow-error lag,
         # and the velocity random walk over the hold.
         hold_steps = p.return_hold_s / T
@@ -239,6 +257,12 @@ class IsolatingEstimator:
         # A period without a velocity (or flow) reading moves by the other source.
         motion_v = where(has_velocity, velocity_motion, where(has_flow, flow_motion, 0.0))
         motion_f = where(has_flow, flow_motion, motion_v)
+        # The velocity sensor's own noise level (every lane with three consecutive velocity readings; an
+        # overflowing one is left to the departure tests).
+        curvature = velocity - 2.0 * self.previous_velocity + self.previous_velocity_2
+        roughness = self.velocity_roughness + self.roughness_gain * (curvature * curvature - self.velocity_roughness)
+        self.velocity_roughness = where(has_velocity & isfinite(self.previous_velocity_2) & isfinite(roughness),
+                                        roughness, self.velocity_roughness)
         mode = self.mode
         healthy = mode == HEALTHY
 
@@ -329,9 +353,14 @@ class IsolatingEstimator:
             spread = ops.sqrt(self.sigma_p ** 2 + (p.flow_uncertainty_fraction * self.suspect_flow) ** 2
                               + (self.flow_rate_rad_s * elapsed) ** 2)
             margin = p.isolation_margin_sigmas * spread
-            encoder_faulty = suspect & has_angle & (encoder_departure - velocity_departure > margin)
+            # A velocity reading far noisier than its noise model is direct evidence against the velocity
+            # sensor: it decides first (a noise burst's integral is a random walk, which can stay inside the
+            # referee's margin, and a single encoder reading, the one that raised the alarm, can be a 3-sigma one).
+            noisy = self.velocity_roughness > self.roughness_limit
+            encoder_faulty = suspect & has_angle & ops.logical_not(noisy) & (
+                encoder_departure - velocity_departure > margin)
             velocity_faulty = suspect & ops.logical_not(encoder_faulty) & (
-                velocity_departure - encoder_departure > margin)
+                noisy | (velocity_departure - encoder_departure > margin))
             self.dead_reckoned = where(encoder_faulty, self.suspect_fused_anchor + self.suspect_velocity,
                                        self.dead_reckoned)
             self.flow_reckoned = where(encoder_faulty, self.suspect_fused_anchor + self.suspect_flow,
@@ -386,6 +415,7 @@ class IsolatingEstimator:
         first = (self.first_isolation == HEALTHY) & (self.isolation >= POSITION_FAULTY)
         self.first_isolation = where(first, self.isolation, self.first_isolation)
         self.first_isolation_s = where(first, t, self.first_isolation_s)
+        self.previous_velocity_2 = self.previous_velocity
         self.previous_velocity = ops.copy(velocity)   # the lanes' input is a reused buffer
         return self.estimate
 
@@ -430,6 +460,7 @@ class IsolatingEstimator:
         self.suspect_flow = self.suspect_flow + where(suspect, motion, 0.0)
         self.suspect_velocity = self.suspect_velocity + where(suspect, motion, 0.0)
         self.previous_velocity = where(lanes, math.nan, self.previous_velocity)
+        self.previous_velocity_2 = where(lanes, math.nan, self.previous_velocity_2)
         # The flow law bridged the gap: the filters re-settle on the encoder.
         self.settle_steps = where(lanes, 0, self.settle_steps)
 
