@@ -241,3 +241,24 @@ def test_graph_equals_the_in_process_runner_and_analyze_reports_the_isolation(tm
                               text=True, timeout=120)
     assert analyzed.returncode == 0 and 'sensor isolation (/ehra/fdi/isolation):' in analyzed.stdout
     assert 'velocity_bias (onset 1 s, velocity sensor): detected after' in analyzed.stdout
+
+
+@pytest.mark.parametrize('index', [394, 9, 429])
+def test_the_sweeps_velocity_noise_bursts_are_isolated_as_the_velocity_sensor(index):
+    """Runs 394, 9 and 429 of the seed-1 sweep (velocity noise bursts of 1.7-2.3 deg/s under a ±20 %
+    model): the burst's velocity integral, a random walk, stayed inside the referee's margin, so
+    394 was first dropped and then read as an encoder fault on a 3-sigma encoder reading, and 9
+    and 429 were dropped after 2 s.  The velocity noise test names the velocity sensor."""
+    from ehra_ros.sim.sweep.scenarios import generate_scenarios
+
+    base = load_rig_config()
+    (scenario,) = generate_scenarios(1, [index], 20.0, base)
+    assert scenario.fault_class == 'velocity_noise_burst'
+    result = runner.run(scenario.rig_config('isolating_ftc', base))
+    report = isolation_report(result.trace['time_s'], result.trace['sensor_isolation'], scenario.scenario.to_dict())
+    assert [(f['fault'], f['isolated'], f['correct']) for f in report['faults']] == [
+        ('velocity_noise_burst', 'velocity sensor', True)], report
+    assert report['false_alarms'] == 0
+    codes = result.trace['sensor_isolation']
+    assert not np.any(codes == POSITION_FAULTY)      # never the encoder
+    assert result.metrics.l2_error_deg <= 0.02

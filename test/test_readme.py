@@ -70,6 +70,9 @@ def test_cli_check_exits_0_when_fresh_and_names_unknown_sections():
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stdout + done.stderr
     assert 'up to date: stability-margins, contract' in done.stdout
+    done = subprocess.run([sys.executable, '-m', 'ehra_ros.cli', 'readme', '--check', 'contract'], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=120)   # as the README says it
+    assert done.returncode == 0 and 'up to date: contract' in done.stdout, done.stdout + done.stderr
     done = subprocess.run([sys.executable, '-m', 'ehra_ros.cli', 'readme', 'no-such-section'], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and done.stderr.count('\n') == 1 and 'no-such-section' in done.stderr

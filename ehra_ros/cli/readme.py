@@ -7,7 +7,10 @@ import sys
 def add_parser(sub) -> None:
     readme = sub.add_parser('readme', help="check or rewrite the generated sections of README.md and docs/ (numbers from commands)")
     readme.add_argument('names', nargs='*', metavar='SECTION', help='sections (default: the cheap ones; see --list)')
-    readme.add_argument('--update', action='store_true', help='rewrite the sections from fresh runs (default: check)')
+    mode = readme.add_mutually_exclusive_group()
+    mode.add_argument('--check', action='store_true', help='compare the sections with fresh runs; exit 1 with a diff '
+                      'if one differs (the default)')
+    mode.add_argument('--update', action='store_true', help='rewrite the sections from fresh runs')
     readme.add_argument('--slow', action='store_true', help='with no SECTION: the slow sections too (minutes)')
     readme.add_argument('--list', action='store_true', help='list the sections, their cost and their command')
     readme.set_defaults(func=run)
