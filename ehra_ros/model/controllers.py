@@ -137,8 +137,8 @@ class BacksteppingTerms:
     b_over_j: object           # B / J [1/s]
     v01: object                # V01, V02 [m^3]
     v02: object
-    beta_area_area: object     # beta_e A^2 [N m]
-    c0_beta: object            # C0 beta_e [1/s]
+    beta_area_area: object     # beta_e A^2 [N m^4 (per rad^2)]
+    c0_beta: object            # C0 beta_e [m^3/s]
     input_gain: object         # beta_e k_t A / J: g(x1) of eq 8 per valve root sum
     ps: object                 # supply, return pressure [Pa]
     pr: object
@@ -324,7 +324,7 @@ class FlowLawTerms:
     v01: object                # V01, V02 [m^3]
     v02: object
     b_over_j: object           # B / J [1/s]
-    oil_stiffness: object      # beta_e A^2 / J [N m / m^3 ...]: omega_h^2 = oil_stiffness (1/V1 + 1/V2)
+    oil_stiffness: object      # beta_e A^2 / J [m^3/s^2]: omega_h^2 = oil_stiffness (1/V1 + 1/V2)
     c0: object                 # nominal leakage C0 [m^5/(N s)]
     kt: object                 # valve gain k_t [m^3/(s V Pa^0.5)]
     ps: object                 # supply, return pressure [Pa]
