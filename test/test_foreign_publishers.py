@@ -209,7 +209,7 @@ def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path
     domain_id = pick_free_domain_id()
     rogue = RogueController(domain_id, volts=0.0)
     try:
-        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '4',
+        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '6',
                   '--mode', 'realtime', '--control-period', '0.002')
         rig.wait_stepping(after_s=0.4)
         # The rogue must be answering before the freeze: its endpoints can take a few seconds to
@@ -219,17 +219,24 @@ def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path
             time.sleep(0.02)
         assert rogue.sent >= 20, f'the rogue was not answering 0.4-3.4 s into the run (sent {rogue.sent})'
         controller = node_pid(domain_id, 'controller')
-        sent_before = rogue.sent
-        os.kill(controller, signal.SIGSTOP)
-        time.sleep(0.3)
-        os.kill(controller, signal.SIGCONT)
-        sent_during = rogue.sent - sent_before
+        # A freeze can catch the controller holding a Fast DDS shared-memory port lock, which stalls
+        # the plant's publication to it too: no sim time passes and the rogue gets no sample to
+        # answer (docs/guarantees.md).  So freeze up to three times, until the plant has tripped.
+        for _ in range(3):
+            sent_before = rogue.sent
+            os.kill(controller, signal.SIGSTOP)
+            time.sleep(0.3)
+            os.kill(controller, signal.SIGCONT)
+            sent_during = rogue.sent - sent_before
+            time.sleep(0.2)
+            if 'watchdog: no valve command' in (rig.logs / 'plant.log').read_text():
+                break
         close_once_the_run_completes(rogue, rig.logs / 'plant.log', rig.process)
         code = rig.finish()
     finally:
         rogue.close()
     assert code == 0, rig.stderr
-    assert sent_during >= 50    # 0.3 s at 500 Hz: the rogue's 0 V raced the frozen controller throughout
+    assert sent_during >= 50    # the freeze that tripped: 0.3 s at 500 Hz, the rogue's 0 V racing throughout
     plant_log = (rig.logs / 'plant.log').read_text()
     assert 'of a foreign publisher' in plant_log   # the rogue's commands never counted as commands
     statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']
