@@ -53,11 +53,8 @@ class RogueNode:
             self.executor.spin_once(timeout_sec=0.05)
 
     def close(self) -> None:
-        """Stop spinning and leave the domain (once; later calls do nothing)."""
         import rclpy
 
-        if self.stop.is_set():
-            return
         self.stop.set()
         self.thread.join(5)
         self.executor.shutdown()
@@ -79,37 +76,14 @@ def RogueReadings(domain_id: int) -> RogueNode:
         stamp, contract.FRAME_ID, (contract.VANE_JOINT,), (nan,), (nan,), (nan,)))
 
 
-def close_once_the_run_completes(rogue: RogueNode, plant_log: Path, process: subprocess.Popen,
-                                 timeout_s: float = 120.0) -> None:
-    """Close ``rogue`` as soon as the plant logged its run complete (or the script ended): the
-    recorder waits up to 20 s for every publisher of a recorded topic to leave, the rogue's too,
-    as it waits for a user's external node."""
-    deadline = time.monotonic() + timeout_s
-    while (process.poll() is None and time.monotonic() < deadline
-           and not (plant_log.exists() and 'run complete:' in plant_log.read_text())):
-        time.sleep(0.05)
-    rogue.close()
-
-
-def _run(tmp_path: Path, domain_id: int, *args: str, rogue: RogueNode | None = None):
-    """(bag, CompletedProcess) of run_rig.sh case 1 PIDC; ``rogue`` is closed once the run completes."""
+def _run(tmp_path: Path, domain_id: int, *args: str):
     from ehra_ros.ros.dds_env import localhost_ros_env
 
     bag = tmp_path / 'bag'
-    process = subprocess.Popen(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'pidc',
-                                '--bag', str(bag), *args], env=localhost_ros_env(domain_id), stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
-    try:
-        if rogue is not None:
-            # communicate() below drains the pipes; until then the script writes little (the
-            # node logs go to files), far below a pipe's buffer.
-            close_once_the_run_completes(rogue, Path(f'{bag}.logs') / 'plant.log', process)
-        stdout, stderr = process.communicate(timeout=240)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.communicate()
-    return bag, subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
+    result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'pidc',
+                             '--bag', str(bag), *args], env=localhost_ros_env(domain_id), capture_output=True,
+                            text=True, timeout=240)
+    return bag, result
 
 
 def _lockstep_run_beside(make_rogue, tmp_path: Path):
@@ -168,9 +142,7 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
     domain_id = pick_free_domain_id()
     rogue = RogueController(domain_id)
     try:
-        # 4 s: the rogue's endpoints can take ~2 s to match the plant's (discovery under load)
-        bag, result = _run(tmp_path, domain_id, '--mode', 'realtime', '--control-period', '0.002', '--duration', '4',
-                           rogue=rogue)
+        bag, result = _run(tmp_path, domain_id, '--mode', 'realtime', '--control-period', '0.002', '--duration', '3')
     finally:
         rogue.close()
     assert rogue.sent > 100
@@ -199,9 +171,7 @@ def test_a_foreign_reading_publisher_stops_a_lockstep_run_at_its_consumer(tmp_pa
 @pytest.mark.timing
 def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path):
     """Before: with the controller frozen, a rogue's 0 V answers counted as commands and the
-    watchdog never tripped.  The rogue stays until the script ends (the recorder waits up to 20 s
-    for it to leave): closed at the run's end, it had answered as few as 0-10 samples in CI runs
-    of 2026-12-22, its callbacks apparently running behind (not explained)."""
+    watchdog never tripped."""
     import os
     import signal
 
