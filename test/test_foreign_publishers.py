@@ -134,6 +134,40 @@ def test_lockstep_stops_on_a_foreign_command_publisher_with_status_7_and_one_lin
 
 
 @pytest.mark.timing
+def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path):
+    # First of the realtime rogue tests (the first rogue of the process in the timing part): run
+    # second, its rogue received too few references in 4 of 6 clean-clone CI runs (not explained).
+    """Before: with the controller frozen, a rogue's 0 V answers counted as commands and the
+    watchdog never tripped."""
+    import os
+    import signal
+
+    from ehra_ros.ros.dds_env import pick_free_domain_id
+    from test_reliability import Rig, _diagnostics, node_pid
+
+    domain_id = pick_free_domain_id()
+    rogue = RogueController(domain_id, volts=0.0)
+    try:
+        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '2',
+                  '--mode', 'realtime', '--control-period', '0.002')
+        rig.wait_stepping(after_s=0.4)
+        controller = node_pid(domain_id, 'controller')
+        os.kill(controller, signal.SIGSTOP)
+        time.sleep(0.3)
+        os.kill(controller, signal.SIGCONT)
+        code = rig.finish()
+    finally:
+        rogue.close()
+    assert code == 0, rig.stderr
+    assert rogue.sent > 100
+    plant_log = (rig.logs / 'plant.log').read_text()
+    assert 'of a foreign publisher' in plant_log   # the rogue's commands never counted as commands
+    statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']
+    assert statuses and statuses[0].level == 2, rig.stderr
+    assert {kv.key: kv.value for kv in statuses[0].values}['silent_node'] == 'controller'
+
+
+@pytest.mark.timing
 def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
     """Before: the rogue's commands were applied (the newest stamp) and kept the watchdog quiet."""
     from ehra_ros.offline.bag_analysis import read_bag
@@ -166,35 +200,3 @@ def test_a_foreign_reading_publisher_stops_a_lockstep_run_at_its_consumer(tmp_pa
     _, _, lines = _lockstep_run_beside(RogueReadings, tmp_path)
     assert f'foreign publisher on {contract.MEASURED_JOINT_STATE}: /rogue_sensor' in lines[0]
     assert "stopped the run" in lines[0] and ("node 'fdi'" in lines[0] or "node 'controller'" in lines[0]), lines
-
-
-@pytest.mark.timing
-def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path):
-    """Before: with the controller frozen, a rogue's 0 V answers counted as commands and the
-    watchdog never tripped."""
-    import os
-    import signal
-
-    from ehra_ros.ros.dds_env import pick_free_domain_id
-    from test_reliability import Rig, _diagnostics, node_pid
-
-    domain_id = pick_free_domain_id()
-    rogue = RogueController(domain_id, volts=0.0)
-    try:
-        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '2',
-                  '--mode', 'realtime', '--control-period', '0.002')
-        rig.wait_stepping(after_s=0.4)
-        controller = node_pid(domain_id, 'controller')
-        os.kill(controller, signal.SIGSTOP)
-        time.sleep(0.3)
-        os.kill(controller, signal.SIGCONT)
-        code = rig.finish()
-    finally:
-        rogue.close()
-    assert code == 0, rig.stderr
-    assert rogue.sent > 100
-    plant_log = (rig.logs / 'plant.log').read_text()
-    assert 'of a foreign publisher' in plant_log   # the rogue's commands never counted as commands
-    statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']
-    assert statuses and statuses[0].level == 2, rig.stderr
-    assert {kv.key: kv.value for kv in statuses[0].values}['silent_node'] == 'controller'
