@@ -5,75 +5,73 @@ the controller's own commands; the recorder marks the foreign publisher and the 
 from __future__ import annotations
 
 import subprocess
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ehra_ros.ros import cdr, contract, messages
+from ehra_ros.ros import contract
 from ehra_ros.model.parameters import DEG
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.ros, pytest.mark.graph]
 
 
-class RogueNode:
-    """A node of another name on the rig's domain that answers every /ehra/reference sample on a
-    loop topic (``answer(stamp)`` -> raw CDR), spun in a thread of the test process."""
+class RogueProcess:
+    """test/rogue_node.py on the rig's domain, in a process of its own: it answers every
+    /ehra/reference sample on a loop topic (see its docstring for ``args``)."""
 
-    def __init__(self, domain_id: int, node_name: str, topic: str, answer):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import JointState
+    def __init__(self, domain_id: int, *args: str):
+        import json
+        import signal
+        import sys
 
-        from ehra_ros.ros.qos import QOS_BY_NAME
+        from ehra_ros.ros.dds_env import localhost_ros_env
 
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node(node_name, context=self.context)
-        step_qos = QOS_BY_NAME[contract.QOS_STEP]
-        self.publisher = self.node.create_publisher(JointState, topic, step_qos[0])
-        self.sent = 0
+        self._json, self._signal = json, signal
+        self.process = subprocess.Popen([sys.executable, str(ROOT / 'test' / 'rogue_node.py'), *args],
+                                        env=localhost_ros_env(domain_id), stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, text=True, start_new_session=True)
+        first = self.process.stdout.readline()
+        assert first.strip() == 'ready', first + self.process.stderr.read()
+        self.answered: list[tuple[float, int]] = []
 
-        def on_reference(raw: bytes) -> None:
-            self.publisher.publish(answer(cdr.read_stamp_ns(raw)))   # (independent of the decoders under test)
-            self.sent += 1
-        self.node.create_subscription(JointState, contract.REFERENCE, on_reference, step_qos[1], raw=True)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while not self.stop.is_set():
-            self.executor.spin_once(timeout_sec=0.05)
+    @property
+    def sent(self) -> int:
+        return len(self.answered)
 
     def close(self) -> None:
-        import rclpy
+        """Stop it (SIGINT) and read what it answered: [(monotonic receive time [s], stamp [ns])]."""
+        if self.process.poll() is None:
+            self.process.send_signal(self._signal.SIGINT)
+        try:
+            out, err = self.process.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            out, err = self.process.communicate()
+        lines = [line for line in out.splitlines() if line.startswith('{')]
+        assert lines, f'the rogue said nothing at exit (status {self.process.returncode}): {err[-2000:]}'
+        self.answered = [tuple(pair) for pair in self._json.loads(lines[-1])['answered']]
 
-        self.stop.set()
-        self.thread.join(5)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
-
-def RogueController(domain_id: int, node_name: str = 'rogue', volts: float = 10.0) -> RogueNode:
+def RogueController(domain_id: int, node_name: str = 'rogue', volts: float = 10.0) -> RogueProcess:
     """A well-formed ``volts`` valve command stamped with each sample, racing the controller's."""
-    return RogueNode(domain_id, node_name, contract.VALVE_COMMAND, lambda stamp: messages.encode_command(stamp * 1e-9,
-                                                                                                        volts))
+    return RogueProcess(domain_id, node_name, 'command', repr(volts))
 
 
-def RogueReadings(domain_id: int) -> RogueNode:
+def RogueReadings(domain_id: int) -> RogueProcess:
     """A NaN vane reading with each sample's stamp on the measured joint state (the issue's
     "200 NaN samples")."""
-    nan = float('nan')
-    return RogueNode(domain_id, 'rogue_sensor', contract.MEASURED_JOINT_STATE, lambda stamp: cdr.encode_joint_state(
-        stamp, contract.FRAME_ID, (contract.VANE_JOINT,), (nan,), (nan,), (nan,)))
+    return RogueProcess(domain_id, 'rogue_sensor', 'nan_reading')
+
+
+def _dropped_foreign(plant_log: str, topic: str) -> int:
+    """The plant's exit count of ``topic`` samples of a foreign publisher it dropped."""
+    import re
+
+    found = re.search(re.escape(topic) + r': (\d+) sample\(s\) of a foreign publisher', plant_log)
+    return int(found.group(1)) if found else 0
 
 
 def _run(tmp_path: Path, domain_id: int, *args: str):
@@ -133,43 +131,65 @@ def test_lockstep_stops_on_a_foreign_command_publisher_with_status_7_and_one_lin
         assert np.nanmax(np.abs(angle)) < 15 * DEG   # never driven by the rogue
 
 
+def _tracking_error_rad(run, after_s: float = 0.5) -> float:
+    """RMS of (reference - vane angle) after ``after_s`` [rad]: the controller's commands applied."""
+    truth = run.series['truth']
+    keep = truth[:, 0] >= after_s
+    return float(np.sqrt(np.nanmean((truth[keep, 5] - truth[keep, 1]) ** 2)))
+
+
 @pytest.mark.timing
 def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path):
-    # First of the realtime rogue tests (the first rogue of the process in the timing part): run
-    # second, its rogue received too few references in 4 of 6 clean-clone CI runs (not explained).
     """Before: with the controller frozen, a rogue's 0 V answers counted as commands and the
-    watchdog never tripped."""
+    watchdog never tripped.  The rogue must be answering during the freeze (its receive times,
+    in its own process), the trip must fall in it, and the controller's commands must come
+    through before and after (no trip before the freeze, commands resumed, the vane tracking)."""
     import os
     import signal
 
+    from ehra_ros.offline.bag_analysis import read_bag
     from ehra_ros.ros.dds_env import pick_free_domain_id
     from test_reliability import Rig, _diagnostics, node_pid
 
     domain_id = pick_free_domain_id()
     rogue = RogueController(domain_id, volts=0.0)
     try:
-        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '2',
+        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3',
                   '--mode', 'realtime', '--control-period', '0.002')
-        rig.wait_stepping(after_s=0.4)
+        rig.wait_stepping()
+        plant_log = rig.logs / 'plant.log'
+        deadline = time.monotonic() + 10
+        while f'foreign publisher on {contract.VALVE_COMMAND}' not in plant_log.read_text():
+            assert time.monotonic() < deadline and rig.process.poll() is None, rig.stderr
+            time.sleep(0.02)
+        time.sleep(0.4)
         controller = node_pid(domain_id, 'controller')
+        frozen_from = time.monotonic()
         os.kill(controller, signal.SIGSTOP)
         time.sleep(0.3)
         os.kill(controller, signal.SIGCONT)
+        frozen_to = time.monotonic()
         code = rig.finish()
     finally:
         rogue.close()
     assert code == 0, rig.stderr
-    assert rogue.sent > 100
-    plant_log = (rig.logs / 'plant.log').read_text()
-    assert 'of a foreign publisher' in plant_log   # the rogue's commands never counted as commands
-    statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']
-    assert statuses and statuses[0].level == 2, rig.stderr
-    assert {kv.key: kv.value for kv in statuses[0].values}['silent_node'] == 'controller'
+    during = [stamp * 1e-9 for received, stamp in rogue.answered if frozen_from <= received <= frozen_to]
+    assert len(during) > 50, (len(during), rogue.sent)   # ~150 references in 0.3 s at 500 Hz
+    log = plant_log.read_text()
+    assert _dropped_foreign(log, contract.VALVE_COMMAND) >= 0.9 * rogue.sent, log[-2000:]
+    trips = [{kv.key: kv.value for kv in s.values} for array in _diagnostics(rig.bag) for s in array.status
+             if s.name == 'ehra/plant/watchdog' and s.level == 2]
+    assert len(trips) == 1 and trips[0]['silent_node'] == 'controller', (trips, log[-2000:])
+    trip_time_s = float(trips[0]['sample_time_s'])
+    assert min(during) < trip_time_s <= max(during) + 0.01, (trip_time_s, min(during), max(during))
+    assert 'watchdog: valve commands resumed' in log, log[-2000:]
+    assert _tracking_error_rad(read_bag(rig.bag), after_s=trip_time_s + 0.5) < 1 * DEG
 
 
 @pytest.mark.timing
 def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
-    """Before: the rogue's commands were applied (the newest stamp) and kept the watchdog quiet."""
+    """Before: the rogue's commands were applied (the newest stamp) and kept the watchdog quiet.
+    Now each of its samples is dropped (counted) and the controller's keep driving the vane."""
     from ehra_ros.offline.bag_analysis import read_bag
     from ehra_ros.ros.dds_env import pick_free_domain_id
 
@@ -183,15 +203,14 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
     plant_log = (tmp_path / 'bag.logs' / 'plant.log').read_text()
     assert result.returncode == 0, result.stderr[-3000:] + plant_log[-2000:]
     assert f'foreign publisher on {contract.VALVE_COMMAND}' in plant_log and '/rogue' in plant_log
-    dropped = [line for line in plant_log.splitlines() if 'of a foreign publisher' in line]
-    assert dropped and contract.VALVE_COMMAND in dropped[0], plant_log[-2000:]
+    assert _dropped_foreign(plant_log, contract.VALVE_COMMAND) >= 0.9 * rogue.sent, plant_log[-2000:]
+    assert 'watchdog' not in plant_log, plant_log[-2000:]   # the controller's commands never stopped
     errors = _foreign_errors(bag)
     assert any(values['topic'] == contract.VALVE_COMMAND and '/rogue' in values['foreign_nodes']
                for _, values in errors), errors
     run = read_bag(bag)
     assert contract.VALVE_COMMAND in run.foreign_publishers and any('FOREIGN publishers' in n for n in run.notes)
-    angle = run.series['truth'][:, 1]
-    assert np.nanmax(np.abs(angle)) < 20 * DEG   # the 10 V rogue would have put it on the 45 deg stop
+    assert _tracking_error_rad(run) < 1 * DEG   # the 10 V rogue would have put it on the 45 deg stop
 
 
 def test_a_foreign_reading_publisher_stops_a_lockstep_run_at_its_consumer(tmp_path):

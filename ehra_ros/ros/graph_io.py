@@ -98,7 +98,9 @@ class GraphIo:
         (ERROR) and in the log, and then: lockstep, the node stops with
         FOREIGN_PUBLISHER_EXIT_CODE; realtime, the topic is taken through a
         SourcedSubscription (each sample's publisher GID) and foreign samples are dropped and
-        counted while the loop goes on."""
+        counted while the loop goes on.  The switch is made before the plain subscription is
+        retired, and before the foreign publisher is named: the own publisher's samples keep
+        coming through it."""
         entry = contract.topic(name)
         logger = self.node.get_logger()
         msg_type = import_message_class(entry.msgtype)
@@ -114,6 +116,8 @@ class GraphIo:
                     logger.error(f'{name}: malformed message dropped ({error}); {count} so far')
 
         def only_publisher(raw: bytes) -> None:
+            if state['sourced']:
+                return   # retiring (realtime): the sourced subscription beside it takes every sample
             if state['subscription'].get_publisher_count() > 1 or not self._expects_the_only_publisher(name):
                 self.foreign[name] = self.foreign.get(name, 0) + 1
                 self._foreign_publisher(name, state)
@@ -148,6 +152,8 @@ class GraphIo:
     def _foreign_publisher(self, name: str, state: dict) -> None:
         """Name the publishers that are not the learnt one on /diagnostics, then stop (lockstep)
         or switch the topic to per-sample identity (realtime)."""
+        if self.mode == 'realtime' and not state['sourced'] and PUBLISHER_IDENTITY_AVAILABLE:
+            self._switch_to_sourced(state)
         infos = self.node.get_publishers_info_by_topic(name)
         if any(i.node_name == UNKNOWN_NODE_NAME for i in infos) and self._await_names(name, state):
             return   # its samples are dropped meanwhile; named (or given up on) within NAMING_WAIT_S
@@ -175,14 +181,21 @@ class GraphIo:
             'expected_node': expected[0] if expected else '', 'mode': self.mode or 'unknown'})
         if lockstep:
             request_shutdown(self.node, FOREIGN_PUBLISHER_EXIT_CODE)
-        elif not state['sourced'] and PUBLISHER_IDENTITY_AVAILABLE:
-            state['sourced'] = True
 
-            def switch() -> None:   # not from inside the subscription's own callback
-                timer.cancel()
-                self.node.destroy_subscription(state['subscription'])
-                state['subscription'] = state['make_sourced']()
-            timer = self.node.create_timer(0.001, switch, clock=steady_clock())
+    def _switch_to_sourced(self, state: dict) -> None:
+        """Take the topic through a SourcedSubscription from now on; the plain one is destroyed
+        once the new one has matched as many publishers (samples meanwhile: the new one's), not
+        from inside its own callback."""
+        state['sourced'] = True
+        plain = state['subscription']
+        sourced = state['subscription'] = state['make_sourced']()
+
+        def retire() -> None:
+            if sourced.get_publisher_count() < plain.get_publisher_count():
+                return
+            timer.cancel()
+            self.node.destroy_subscription(plain)
+        timer = self.node.create_timer(0.001, retire, clock=steady_clock())
 
     def _await_names(self, name: str, state: dict) -> bool:
         """True while discovery has not named every publisher of ``name`` yet (it delivers an

@@ -135,4 +135,6 @@ def make_sourced_subscription(node, msg_type, topic: str, qos, callback):
             node.remove_waitable(self)
             self.impl.destroy_when_not_in_use()
 
-    return SourcedSubscription()
+    subscription = SourcedSubscription()
+    node.add_waitable(subscription)   # (without it no executor waits on it: nothing is ever taken)
+    return subscription
