@@ -135,12 +135,18 @@ def known_signals(step: int) -> dict:
 
 
 def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2', drop=(),
-                    external: dict | None = None, plant: PlantParameters | None = None) -> Path:
+                    external: dict | None = None, plant: PlantParameters | None = None,
+                    rogue_command_steps=()) -> Path:
     """A bag as our recorder writes it, with the signals of ``known_signals``; ``drop``: (topic, step)
     pairs whose message is left out (a message the recorder lost); ``external``: role -> name of a
     user's node whose bare announcement (the join protocol's fields only) replaces ours; ``plant``: the
-    plant parameters announced."""
+    plant parameters announced; ``rogue_command_steps``: steps at which a foreign /rogue also sent a
+    0 V valve command, recorded just before the controller's (and the topic marked foreign)."""
     bag = BagBuilder(path, drop)
+    rogue_command_steps = set(rogue_command_steps)
+    if rogue_command_steps:
+        bag.writer.set_custom_data('ehra.foreign_publishers', json.dumps({contract.VALVE_COMMAND: ['/controller',
+                                                                                                  '/rogue']}))
     rig = {'control_period_s': PERIOD_S, 'scenario_file': f'{scenario}.yaml', 'duration_s': STEPS * PERIOD_S,
            'recording': True}
     infos = [
@@ -176,6 +182,9 @@ def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2
         bag.write(contract.TRUTH_FAULTS, 'std_msgs/msg/Float64MultiArray',
                   float64_array([s['t'], s['fault'], s['leakage'], s['disturbance']], contract.TRUTH_FAULT_FIELDS),
                   stamp)
+        if k in rogue_command_steps:
+            bag.write(contract.VALVE_COMMAND, 'sensor_msgs/msg/JointState',
+                      joint_state(s['t'], contract.VALVE_JOINT, effort=[0.0]), stamp)
         bag.write(contract.VALVE_COMMAND, 'sensor_msgs/msg/JointState',
                   joint_state(s['t'], contract.VALVE_JOINT, effort=[s['command']]), stamp)
         bag.write(contract.CONTROLLER_STATE, 'std_msgs/msg/Float64MultiArray',

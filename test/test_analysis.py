@@ -258,3 +258,22 @@ def test_our_nodes_announce_by_the_join_protocol(case1_abtsmc_graph_bag):
     for role, info in recorded.run_info.items():
         assert contract.validate_announcement(info, recorded.control_period_s) == [], role
     assert (recorded.controller_name, recorded.fdi_name, recorded.controller_type) == ('abtsmc', 'nuio', 'abtsmc')
+
+
+def test_steps_with_a_foreign_publishers_second_command_are_left_out_not_taken(tmp_path):
+    """A bag marked with a foreign /ehra/valve_command publisher that holds two commands for some
+    steps (the rogue's first): those steps are NaN and said, never the rogue's value, and the
+    controller's commands are not called malformed; the steps with one command keep it."""
+    rogue_steps = range(100, 160)
+    run = read_bag(known.write_known_run(tmp_path / 'rogue', rogue_command_steps=rogue_steps))
+    command = run.series['command_V']
+    expected = np.array([known.known_signals(k)['command'] for k in range(known.STEPS)])
+    assert np.isnan(command[100:160]).all()
+    kept = np.ones(known.STEPS, dtype=bool)
+    kept[100:160] = False
+    np.testing.assert_array_equal(command[kept], expected[kept])
+    assert not run.present['command_V'][100:160].any() and run.present['command_V'][kept].all()
+    assert any(n.startswith('steps left out (NaN)') and f'{contract.VALVE_COMMAND}: 60' in n for n in run.notes), \
+        run.notes
+    assert not any('malformed' in n for n in run.notes), run.notes
+    assert run.foreign_publishers == {contract.VALVE_COMMAND: ['/controller', '/rogue']}

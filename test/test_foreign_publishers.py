@@ -210,6 +210,7 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
                for _, values in errors), errors
     run = read_bag(bag)
     assert contract.VALVE_COMMAND in run.foreign_publishers and any('FOREIGN publishers' in n for n in run.notes)
+    assert not np.any(run.series['command_V'] == 10.0)   # a step with two commands is left out, never the rogue's
     assert _tracking_error_rad(run) < 1 * DEG   # the 10 V rogue would have put it on the 45 deg stop
 
 

@@ -235,9 +235,14 @@ def read_bag(path: str | Path) -> RecordedRun:
         run.foreign_publishers = foreign
     if data:
         period_s = _control_period_s(run_info, path) if run_info else None
-        run.series, run.present, out_of_run = _step_signals(data, period_s, _step_limit(run_info, data))
+        run.series, run.present, out_of_run, ambiguous = _step_signals(data, period_s, _step_limit(run_info, data),
+                                                                       frozenset(foreign))
         for topic, count in out_of_run.items():
             skipped[topic] = skipped.get(topic, 0) + count
+        if ambiguous:
+            run.notes.append('steps left out (NaN) because a topic with FOREIGN publishers had several messages for '
+                             'them, and the bag cannot tell the graph\'s own: ' + ', '.join(
+                                 f'{t}: {n}' for t, n in sorted(ambiguous.items())))
     if skipped:
         run.notes.insert(0, 'malformed messages skipped: ' + ', '.join(
             f'{t}: {n}' for t, n in sorted(skipped.items())))
@@ -334,25 +339,36 @@ def _contract_version(custom: dict) -> int:
         return 1
 
 
-def _step_signals(data: dict[str, _TopicData], period_s: float | None, limit: int) -> tuple[dict, dict, dict]:
+def _step_signals(data: dict[str, _TopicData], period_s: float | None, limit: int,
+                  foreign_topics=frozenset()) -> tuple[dict, dict, dict, dict]:
     """Every step signal the bag has, as arrays indexed by the control step, for the scalar
-    ones the steps that had a message, and per topic the messages skipped: a step outside
-    [0, ``limit``), a stamp off the control grid, a second message for a step (the first
-    one is kept)."""
+    ones the steps that had a message, per topic the messages skipped (a step outside [0,
+    ``limit``), a stamp off the control grid, a second message for a step: the first one is
+    kept), and per topic of ``foreign_topics`` (several publishers: the recorder's mark) the
+    steps left out because they had several messages: the bag does not say which one is the
+    graph's own, so no value of such a step is used (NaN)."""
     if period_s is None:
         period_s = 1.0
     period_ns = period_s * 1e9
     columns: dict[str, dict[int, tuple]] = {}
     skipped: dict[str, int] = {}
+    ambiguous: dict[str, int] = {}
     for topic, entry in data.items():
         by_step = {}
+        repeated = set()
         for index, (key, values) in enumerate(zip(entry.keys, entry.values)):
             step = index if key is None else round(key / period_ns)
-            if (not 0 <= step < limit or step in by_step
+            if (not 0 <= step < limit or (step in by_step and topic not in foreign_topics)
                     or (key is not None and abs(key - step * period_ns) > GRID_TOLERANCE * period_ns)):
                 skipped[topic] = skipped.get(topic, 0) + 1
                 continue
+            if step in by_step:
+                repeated.add(step)
             by_step[step] = values
+        for step in repeated:
+            del by_step[step]
+        if repeated:
+            ambiguous[topic] = len(repeated)
         columns[topic] = by_step
     steps = 1 + max((max(c) for c in columns.values() if c), default=-1)
 
@@ -418,7 +434,7 @@ def _step_signals(data: dict[str, _TopicData], period_s: float | None, limit: in
                         (ACTUATOR_FAULTS, contract.ACTUATOR_FAULTS), (SENSOR_ISOLATION, contract.SENSOR_ISOLATION)):
         if topic in columns:
             series[name] = gather(topic, len(contract.LAYOUTS[topic]))
-    return series, present, skipped
+    return series, present, skipped, ambiguous
 
 
 def complete_steps(run: RecordedRun, signals: tuple[str, ...]) -> int:

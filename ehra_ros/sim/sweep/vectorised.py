@@ -98,7 +98,8 @@ class LanePlant:
         self._drop_sign[...] = signs
         self._drop_offset[...] = offsets
         np.multiply(u, p.valve_gain_m3_s_V_sqrtPa, out=self._flow_gain)
-        self._step()
+        with np.errstate(invalid='ignore'):   # the orifice sqrt's NaN below 0 is replaced inside
+            self._step()
 
     def _make_period_integrator(self, n_leak: int, n_dist: int) -> Callable[[], None]:
         """RK4 over one period in ``substeps`` steps; every constant and buffer bound as a local."""
