@@ -43,6 +43,8 @@ class RogueProcess:
 
     def close(self) -> None:
         """Stop it (SIGINT) and read what it answered: [(monotonic receive time [s], stamp [ns])]."""
+        if self.process.returncode is not None:
+            return   # closed before
         if self.process.poll() is None:
             self.process.send_signal(self._signal.SIGINT)
         try:
@@ -72,6 +74,35 @@ def _dropped_foreign(plant_log: str, topic: str) -> int:
 
     found = re.search(re.escape(topic) + r': (\d+) sample\(s\) of a foreign publisher', plant_log)
     return int(found.group(1)) if found else 0
+
+
+def _close_at_the_runs_end(rogue: RogueProcess, plant_log: Path, process: subprocess.Popen) -> None:
+    """Stop the rogue once the plant says the run is complete (or the script ended): else the
+    recorder waits its 20 s for every publisher of the recorded topics to go."""
+    deadline = time.monotonic() + 240
+    while process.poll() is None and time.monotonic() < deadline:
+        if plant_log.exists() and 'run complete' in plant_log.read_text():
+            break
+        time.sleep(0.05)
+    rogue.close()
+
+
+def _realtime_run_beside(rogue: RogueProcess, tmp_path: Path, domain_id: int, *args: str):
+    """(bag, run_rig.sh result) of a realtime run with ``rogue`` on its domain, stopped at the run's end."""
+    from ehra_ros.ros.dds_env import localhost_ros_env
+
+    bag = tmp_path / 'bag'
+    process = subprocess.Popen(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'pidc',
+                                '--bag', str(bag), *args], env=localhost_ros_env(domain_id), stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        _close_at_the_runs_end(rogue, Path(f'{bag}.logs') / 'plant.log', process)
+        out, err = process.communicate(timeout=240)
+    finally:
+        rogue.close()
+        if process.poll() is None:
+            process.kill()
+    return bag, subprocess.CompletedProcess(process.args, process.returncode, out, err)
 
 
 def _run(tmp_path: Path, domain_id: int, *args: str):
@@ -169,6 +200,7 @@ def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path
         time.sleep(0.3)
         os.kill(controller, signal.SIGCONT)
         frozen_to = time.monotonic()
+        _close_at_the_runs_end(rogue, plant_log, rig.process)
         code = rig.finish()
     finally:
         rogue.close()
@@ -195,10 +227,8 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
 
     domain_id = pick_free_domain_id()
     rogue = RogueController(domain_id)
-    try:
-        bag, result = _run(tmp_path, domain_id, '--mode', 'realtime', '--control-period', '0.002', '--duration', '3')
-    finally:
-        rogue.close()
+    bag, result = _realtime_run_beside(rogue, tmp_path, domain_id, '--mode', 'realtime', '--control-period', '0.002',
+                                       '--duration', '3')
     assert rogue.sent > 100
     plant_log = (tmp_path / 'bag.logs' / 'plant.log').read_text()
     assert result.returncode == 0, result.stderr[-3000:] + plant_log[-2000:]
