@@ -4,6 +4,7 @@ disk names the bag and says "No space left on device"."""
 from __future__ import annotations
 
 import errno
+import math
 import random
 import shutil
 import struct
@@ -15,7 +16,7 @@ import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from ehra_ros.offline import bag_analysis
-from ehra_ros.ros import contract
+from ehra_ros.ros import cdr, contract
 from ehra_ros.offline.bag_analysis import read_bag, run_metrics
 from ehra_ros.cli.main import main as ehra_main
 from ehra_ros.offline.playback import BagSource, PlaybackError
@@ -138,6 +139,13 @@ def test_a_malformed_message_is_skipped_counted_and_the_bag_analysed(tmp_path, g
     assert ehra_main(['analyze', str(bag)]) == 0
     err = capsys.readouterr().err
     assert f'malformed messages skipped: {topic}: 1' in err, err
+    # The run is analysed whole: one bad message costs at most its own step, never the rest
+    # (a malformed /ehra/truth/faults message once cut the metrics to the first 51 of 300 steps).
+    good, mutated = run_metrics(read_bag(good_bag)), run_metrics(read_bag(bag))
+    assert mutated.samples == known.STEPS
+    assert mutated.l2_error_deg == pytest.approx(good.l2_error_deg, rel=0.01)
+    if topic != contract.RUN_INFO:   # (the lost announcement is the injector's: the fault onset is unknown)
+        assert mutated.detection_time_s == good.detection_time_s
     source = BagSource(bag, [], [], {})
     played = sum(1 for _ in source.messages())
     source.close()
@@ -157,11 +165,19 @@ def test_a_stamp_off_the_control_grid_or_a_second_message_for_a_step_is_skipped(
     # the step takes the previous command.
     _rewrite(good_bag, bag, contract.VALVE_COMMAND,
              lambda raw: raw[:4] + struct.pack('<iI', 0, 513_000_000) + raw[12:])
-    run = read_bag(bag)
+    run, good = read_bag(bag), read_bag(good_bag)
     assert any(f'{contract.VALVE_COMMAND}: 1' in note for note in run.notes), run.notes
     assert run_metrics(run).samples == known.STEPS
     assert any(f'{bag_analysis.COMMAND}: 1 step(s) without a message took the previous value' in note
                for note in run.notes), run.notes
+    assert not run.present[bag_analysis.COMMAND][51] and math.isnan(run.series[bag_analysis.COMMAND][51])
+    # A second, well-formed command for step 51 (9.9 V), recorded after the first: the first is kept.
+    second = tmp_path / 'second'
+    extra = cdr.encode_joint_state(510_000_000, contract.FRAME_ID, (contract.VALVE_JOINT,), effort=(9.9,))
+    _rewrite(good_bag, second, contract.VALVE_COMMAND, lambda raw: raw, extra=(510_000_000, extra))
+    twice = read_bag(second)
+    assert twice.series[bag_analysis.COMMAND][51] == good.series[bag_analysis.COMMAND][51] != 9.9
+    assert any(f'{contract.VALVE_COMMAND}: 1' in note for note in twice.notes), twice.notes
 
 
 # ------------------------------------------------------------------ disk full

@@ -450,8 +450,10 @@ def complete_steps(run: RecordedRun, signals: tuple[str, ...]) -> int:
 def run_metrics(run: RecordedRun) -> RunMetrics:
     """The paper's metrics of a recorded run (same function as the in-process runner).
 
-    The steps analysed are those with the true state and the true faults (the plant's and
-    the injector's record of what happened); a step whose command, flag or f_s_hat is
+    The steps analysed run from the first to the last with the true state and the true
+    faults (the plant's and the injector's record of what happened); one of them missing at
+    a step in between (a message lost or malformed) takes the previous step's values, noted,
+    so one bad message does not cut the run short.  A step whose command, flag or f_s_hat is
     missing from the bag (a message the recorder lost, or a sample a realtime consumer gave
     up) takes the previous step's value, as the plant holds a command, and a note says how
     many were filled."""
@@ -461,6 +463,17 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
     if missing:
         raise BagError(f'bag {run.path} lacks the step signal(s) {", ".join(missing)}')
     n = complete_steps(run, truth_signals)
+    truth = run.series[TRUTH]
+    faults = run.series[TRUTH_FAULTS]
+    if n > 0:   # the gaps after the first complete prefix: held, up to the last step with both
+        both = ~np.isnan(truth[:, 0][:len(faults)]) & ~np.isnan(faults[:len(truth), 0])
+        last = int(np.flatnonzero(both)[-1]) + 1
+        if last > n:
+            truth, truth_gaps = _hold_rows(truth[:last], both[:last], run.control_period_s)
+            faults, _ = _hold_rows(faults[:last], both[:last], run.control_period_s)
+            run.notes.append(f'true state / true faults: {truth_gaps} step(s) without one of them (a message lost '
+                             'or malformed) took the previous step\'s values')
+            n = last
     expected = _expected_steps(run)
     if expected is not None and n < expected:
         run.notes.append(f'incomplete bag: only {n} of {expected} steps are complete (messages were lost '
@@ -473,8 +486,8 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
         filled[name] = values
         if gaps:
             run.notes.append(f'{name}: {gaps} step(s) without a message took the previous value')
-    truth = run.series[TRUTH][:n]
-    faults = run.series[TRUTH_FAULTS][:n]
+    truth = truth[:n]
+    faults = faults[:n]
     contacts = end_stop_contacts(run, truth[:, 1])
     if contacts is not None and contacts[0]:
         count, steps, first_s, stop_rad = contacts
@@ -517,6 +530,17 @@ def _hold_last(values: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, int
     filled = gaps & present[index]
     held[gaps & ~filled] = np.nan
     return held, int(filled.sum())
+
+
+def _hold_rows(rows: np.ndarray, present: np.ndarray, period_s: float) -> tuple[np.ndarray, int]:
+    """``rows`` (time first) with each row not ``present`` replaced by the previous present one,
+    its time kept at step k * period; and the number replaced (the first row must be present)."""
+    index = np.where(present, np.arange(len(rows)), 0)
+    np.maximum.accumulate(index, out=index)
+    held = rows[index].copy()
+    gaps = ~present
+    held[gaps, 0] = np.flatnonzero(gaps) * period_s
+    return held, int(gaps.sum())
 
 
 def _first_column(values: np.ndarray) -> np.ndarray:
