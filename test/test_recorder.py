@@ -276,3 +276,30 @@ def test_out_of_range_parameter_is_a_clear_error(ros_domain_id, tmp_path):
     assert "recorder: error: node 'recorder': parameter 'discovery_period_s' = 100.0" in stderr
     assert '[0.01, 10.0]' in stderr
     assert not (tmp_path / 'bag').exists()
+
+
+def test_a_second_publisher_with_our_nodes_name_is_marked_foreign():
+    """Publishers are told apart by GID: a second node named /controller on /ehra/valve_command
+    is marked in the bag like a /rogue (by name alone the two were one, and nothing was marked)."""
+    from types import SimpleNamespace
+
+    from ehra_ros.nodes.recorder_node import Recorder
+    from ehra_ros.ros import contract
+
+    warnings = []
+
+    def recorder_seeing(*names):
+        endpoints = [SimpleNamespace(node_namespace='/', node_name=name, endpoint_gid=bytes([index + 1] * 16))
+                     for index, name in enumerate(names)]
+        return SimpleNamespace(publishers_seen={}, foreign_publishers={}, _several_publishers={},
+                               get_logger=lambda: SimpleNamespace(warning=warnings.append),
+                               get_publishers_info_by_topic=lambda topic: endpoints)
+
+    for names, marked in ((('controller',), {}),
+                          (('controller', 'rogue'), {contract.VALVE_COMMAND: ['/controller', '/rogue']}),
+                          (('controller', 'controller'), {contract.VALVE_COMMAND: ['/controller', '/controller']})):
+        recorder = recorder_seeing(*names)
+        Recorder._note_publishers(recorder, contract.VALVE_COMMAND)
+        Recorder._note_publishers(recorder, contract.VALVE_COMMAND)   # said once, listed once per publisher
+        assert recorder.foreign_publishers == marked, names
+    assert len(warnings) == 2 and all('has 2 publishers' in w for w in warnings)

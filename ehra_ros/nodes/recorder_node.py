@@ -222,6 +222,7 @@ class Recorder(Node):
         self._stop_timer = None
         self.publishers_seen: Dict[str, set] = {}       # loop topic -> every publisher seen on it
         self.foreign_publishers: Dict[str, list] = {}   # loop topic -> its publishers, when it had several
+        self._several_publishers: Dict[str, dict] = {}  # loop topic -> {GID: name} seen while it had several
 
         wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.params['discovery_period_s'], self.discover_topics,
@@ -259,16 +260,21 @@ class Recorder(Node):
 
     def _note_publishers(self, topic: str) -> None:
         """Remember the publishers of a loop topic; two or more at once (the contract has one
-        producer per topic) are foreign, said once in the log and kept for metadata.yaml."""
-        names = {f'{info.node_namespace.rstrip("/")}/{info.node_name}' for info in self.get_publishers_info_by_topic(topic)
+        producer per topic) are foreign, said once in the log and kept for metadata.yaml.
+        Publishers are told apart by GID, not name: a second node named /controller is foreign
+        too (listed twice by name)."""
+        names = {bytes(info.endpoint_gid): f'{info.node_namespace.rstrip("/")}/{info.node_name}'
+                 for info in self.get_publishers_info_by_topic(topic)
                  if info.node_name != '_NODE_NAME_UNKNOWN_'}   # discovery has not named it yet: next poll
-        seen = self.publishers_seen.setdefault(topic, set())
-        seen |= names
-        if len(names) > 1 and topic not in self.foreign_publishers:
-            self.get_logger().warning(f'{topic} has {len(names)} publishers ({", ".join(sorted(names))}): the contract '
-                                      'has one; recording all of them, marked in the bag metadata')
-        if len(names) > 1:
-            self.foreign_publishers[topic] = sorted(set(self.foreign_publishers.get(topic, ())) | names)
+        self.publishers_seen.setdefault(topic, set()).update(names.values())
+        if len(names) < 2:
+            return
+        several = self._several_publishers.setdefault(topic, {})
+        if not several:
+            self.get_logger().warning(f'{topic} has {len(names)} publishers ({", ".join(sorted(names.values()))}): the '
+                                      'contract has one; recording all of them, marked in the bag metadata')
+        several.update(names)
+        self.foreign_publishers[topic] = sorted(several.values())
 
     def _skip_once(self, topic: str, reason: str) -> None:
         if self._skipped_topics.get(topic) != reason:
