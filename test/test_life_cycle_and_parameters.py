@@ -80,7 +80,9 @@ def test_bad_override_raises_one_clear_message(context, name, value, allowed):
 def test_make_executor_kinds(context):
     from rclpy.executors import SingleThreadedExecutor
     assert isinstance(make_executor('default', context=context), SingleThreadedExecutor)
-    assert make_executor('auto', context=context) is not None
+    # Jazzy's rclpy (7.1) has the events executor; the nodes' per-message cost is measured on it,
+    # so a failed import must not fall back to the single-threaded one unnoticed.
+    assert type(make_executor('auto', context=context)).__name__ == 'EventsExecutor'
     with pytest.raises(ValueError):
         make_executor('fastest')
     assert LATCHED_QOS.durability.name == 'TRANSIENT_LOCAL'

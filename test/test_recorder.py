@@ -157,8 +157,9 @@ def test_records_counts_qos_and_decodes(source, tmp_path):
     assert [m.data[1] for _, m in messages[ARRAY_TOPIC]] == [float(s) for s in range(STEPS)]
     # Stamps of step messages are sim time (latest /clock), never below the step's clock.
     array_stamps = [stamp for stamp, _ in messages[ARRAY_TOPIC]]
-    assert all(stamp < 10**12 for stamp in array_stamps)  # sim time, not wall-clock epoch ns
-    assert array_stamps == sorted(array_stamps)
+    # Each array message follows its step's /clock from the same source, and the events executor
+    # takes them in arrival order: exactly that step's sim time (not 0, not wall-clock epoch ns).
+    assert array_stamps == [step * 10_000_000 for step in range(STEPS)]
 
     from rosbags.rosbag2 import Reader
     with Reader(bag_path) as reader:
