@@ -316,11 +316,17 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3',
               '--mode', 'realtime', '--control-period', '0.002')
     rig.wait_stepping(after_s=0.4)
+    clock = rig.watch_clock()
+    deadline = time.monotonic() + 20
+    while not clock and time.monotonic() < deadline:   # the watch has matched /clock
+        time.sleep(0.01)
     controller = node_pid(domain_id, 'controller')
     # A freeze can catch the controller holding a Fast DDS shared-memory port lock, which then
     # stalls the plant's publication to it as well: no sim time passes, nothing to trip on
     # (docs/guarantees.md).  So freeze it up to three times, until the plant has tripped.
+    frozen_at_sim_s = []
     for _ in range(3):
+        frozen_at_sim_s.append(clock[-1][1])
         os.kill(controller, signal.SIGSTOP)
         time.sleep(0.3)
         os.kill(controller, signal.SIGCONT)
@@ -338,8 +344,25 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     silence_s = float(values['silence'].split()[0])      # '0.052 s sim time'
     assert values['silence'].endswith('s sim time') and 0.05 < silence_s <= 0.05 + 0.002 + 1e-9, values['silence']
     assert values['applied_command_V'] == '0.0'
+    # The trip falls in a freeze (not at start-up, not after it) ...
+    trip_s = float(values['sample_time_s'])
+    assert any(start <= trip_s <= start + 0.3 + 0.1 for start in frozen_at_sim_s), (trip_s, frozen_at_sim_s)
     recorded = read_bag(rig.bag)
     assert recorded.counts[contract.RAW_JOINT_STATE] == 1500
+    # ... and the valve really was at 0 V from the trip until commands resumed: the recorded true
+    # state steps exactly as the plant model with u = 0 (case 1 has no actuator fault before 4 s).
+    from ehra_ros.model.plant import EhraPlant
+    from ehra_ros.model.leakage_truth import plant_parameters_from_run_info
+
+    resumed_s = float({kv.key: kv.value for kv in statuses[1].values}['sample_time_s'])
+    truth = recorded.series['truth']
+    plant = EhraPlant(plant_parameters_from_run_info(recorded.run_info['plant']['plant']), 0.002)
+    first, last = round(trip_s / 0.002), round(resumed_s / 0.002)
+    assert last - first >= 10, (trip_s, resumed_s)
+    for k in range(first, last):
+        plant.state = tuple(float(v) for v in truth[k, 1:5])
+        plant.advance(0.0)
+        np.testing.assert_allclose(plant.state, truth[k + 1, 1:5], rtol=1e-12, atol=0, err_msg=f'step {k}')
     assert 'not acknowledged' not in rig.stderr + plant_log  # the trips reached the recorder in time
     # The realtime bag carries the command latency, and the script's summary (ehra analyze) prints it.
     latency = recorded.command_latency_us
