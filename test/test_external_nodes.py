@@ -20,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytestmark = [pytest.mark.ros, pytest.mark.graph]
@@ -281,4 +282,9 @@ def test_external_controller_in_realtime_runs_to_the_end_and_exits_by_itself(tmp
     recorded = read_bag(result.bag)
     assert recorded.controller_type == 'my_pid' and recorded.run_info['plant']['mode'] == 'realtime'
     assert recorded.counts[contract.VALVE_COMMAND] > 0
+    # The plant used its commands (not only the bag saw them): nearly every sample answered, and
+    # the vane tracked the reference (a plant that dropped them centres the valve and stays at 0).
+    assert recorded.command_latency_us['count'] >= 0.9 * 400, recorded.command_latency_us
+    reference_rms_deg = float(np.degrees(np.sqrt(np.mean(recorded.series['truth'][:, 5] ** 2))))
+    assert run_metrics(recorded).l2_error_deg < min(1.0, reference_rms_deg / 3), reference_rms_deg
     assert_no_orphans(ros_domain_id)
