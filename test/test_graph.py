@@ -121,6 +121,7 @@ def test_signal_to_the_script_stops_every_node_and_finalises_the_bag(tmp_path, r
     script.send_signal(sig)
     _, stderr = script.communicate(timeout=60)
     assert script.returncode == 130, stderr[-2000:]
+    assert 'did not stop on SIGINT' not in stderr, stderr[-2000:]   # each node stopped itself, none killed
     assert (bag / 'metadata.yaml').exists()
     from mcap.reader import make_reader
 

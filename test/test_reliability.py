@@ -403,6 +403,7 @@ def test_sigkill_of_a_node_is_noticed_named_and_the_bag_closed(tmp_path, node):
     assert rig.finish() == 1, rig.stderr
     noticed = rig.first_line_time(f"node '{node}' died during the run (killed by signal 9 (SIGKILL))")
     assert noticed - killed_at < 0.1  # the README's claim: named within 0.1 s
+    assert 'did not stop on SIGINT' not in rig.stderr, rig.stderr   # the others stopped themselves
     recorded = read_bag(rig.bag)  # metadata written, readable
     assert recorded.counts[contract.RAW_JOINT_STATE] > 100
     assert set(recorded.run_info) == {'plant', 'fault_injector', 'fdi', 'controller'}
@@ -428,6 +429,7 @@ def test_signal_to_a_node_stops_the_run_cleanly(tmp_path, node, sig):
     else:
         noticed = rig.first_line_time(f"node '{node}' died during the run (exit code 0)")
     assert noticed - exited_at < 0.1, (noticed - exited_at, rig.stderr)  # the README: named within 0.1 s
+    assert 'did not stop on SIGINT' not in rig.stderr, rig.stderr   # the others stopped themselves, none killed
     recorded = read_bag(rig.bag)
     assert 100 < recorded.counts[contract.RAW_JOINT_STATE] < 3000
     assert_no_orphans(domain_id)
