@@ -302,7 +302,11 @@ def test_lockstep_watchdog_centres_the_valve_names_the_silent_node_and_fails(tmp
     silence_s = float(values['silence'].split()[0])      # '2.05 s wall time'
     assert values['silence'].endswith('s wall time') and 2.0 <= silence_s < 3.0, values['silence']
     recorded = read_bag(rig.bag)  # finalized
-    assert 0 < recorded.counts[contract.RAW_JOINT_STATE] < 3000
+    # The plant stopped stepping at the trip: the last sample it published is the one it waited
+    # for (samples 0 .. k at t = k ms), none after.
+    trip_step = round(float(values['sample_time_s']) / 0.001)
+    assert 0 < trip_step < 3000 and recorded.counts[contract.RAW_JOINT_STATE] == trip_step + 1, \
+        (trip_step, recorded.counts[contract.RAW_JOINT_STATE])
     assert_no_orphans(domain_id)
 
 
@@ -656,7 +660,7 @@ def test_three_graphs_on_three_domains_match_the_runner_and_stay_on_loopback(tmp
         assert recorded.counts[contract.RAW_JOINT_STATE] == 2000
         assert np.array_equal(recorded.series[bag_analysis.TRUTH][:, 1], reference.trace['true_angle_rad'])
         assert np.array_equal(recorded.series[bag_analysis.COMMAND], reference.trace['command_V'])
-        assert len(recorded.run_info) == 4  # no run info from the other graph
+        assert recorded.counts[contract.RUN_INFO] == 4 and not recorded.foreign_publishers  # none from the others
     assert sockets and not any(table.startswith('tcp') for table, _, _ in sockets), sockets
     node_ports = {port for _, _, port in sockets}.union(*(domain_port_range(domain) for domain in domains))
     non_loopback = sorted((address, port) for _, address, port in sockets if address not in LOOPBACK_OR_ANY)
