@@ -70,6 +70,16 @@ def test_startup_waits_for_every_role_then_starts():
     assert gate.check(1.0, []) == ('start', '')
 
 
+@pytest.mark.parametrize('left_out', [role for role in contract.SIMULATION_NODES])
+def test_startup_waits_while_any_one_role_has_not_announced_itself(left_out):
+    gate = StartupGate([], 0.001, True, deadline_s=10.0)
+    for role in contract.SIMULATION_NODES:
+        if role != left_out:
+            gate.on_run_info(_announcement(role), started=False)
+    assert gate.missing() == [left_out]
+    assert gate.check(1.0, [])[0] == 'wait'
+
+
 def test_startup_timeout_names_what_is_missing_and_what_was_ignored():
     gate = StartupGate(['controller'], 0.001, True, deadline_s=5.0)
     [ignored] = gate.on_run_info('{"node": "someone_else"}', started=False)
