@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ehra_ros.offline import bag_analysis
 from ehra_ros.ros import contract
 from ehra_ros.model.parameters import DEG
 
@@ -185,7 +186,7 @@ def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path
     domain_id = pick_free_domain_id()
     rogue = RogueController(domain_id, volts=0.0)
     try:
-        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3',
+        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '4',
                   '--mode', 'realtime', '--control-period', '0.002')
         rig.wait_stepping()
         plant_log = rig.logs / 'plant.log'
@@ -195,25 +196,38 @@ def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path
             time.sleep(0.02)
         time.sleep(0.4)
         controller = node_pid(domain_id, 'controller')
-        frozen_from = time.monotonic()
-        os.kill(controller, signal.SIGSTOP)
-        time.sleep(0.3)
-        os.kill(controller, signal.SIGCONT)
-        frozen_to = time.monotonic()
+        # A freeze can catch the controller holding a Fast DDS shared-memory port lock, which
+        # stalls the plant's publications too (no sim time passes, no reference for the rogue to
+        # answer: docs/guarantees.md); so up to three freezes, until the plant has tripped.
+        freezes = []
+        for _ in range(3):
+            frozen_from = time.monotonic()
+            os.kill(controller, signal.SIGSTOP)
+            time.sleep(0.3)
+            os.kill(controller, signal.SIGCONT)
+            freezes.append((frozen_from, time.monotonic()))
+            time.sleep(0.2)
+            if 'watchdog: no valve command' in plant_log.read_text():
+                break
         _close_at_the_runs_end(rogue, plant_log, rig.process)
         code = rig.finish()
     finally:
         rogue.close()
     assert code == 0, rig.stderr
-    during = [stamp * 1e-9 for received, stamp in rogue.answered if frozen_from <= received <= frozen_to]
-    assert len(during) > 50, (len(during), rogue.sent)   # ~150 references in 0.3 s at 500 Hz
     log = plant_log.read_text()
     assert _dropped_foreign(log, contract.VALVE_COMMAND) >= 0.9 * rogue.sent, log[-2000:]
     trips = [{kv.key: kv.value for kv in s.values} for array in _diagnostics(rig.bag) for s in array.status
              if s.name == 'ehra/plant/watchdog' and s.level == 2]
     assert len(trips) == 1 and trips[0]['silent_node'] == 'controller', (trips, log[-2000:])
     trip_time_s = float(trips[0]['sample_time_s'])
-    assert min(during) < trip_time_s <= max(during) + 0.01, (trip_time_s, min(during), max(during))
+    frozen_from, frozen_to = freezes[-1]   # the freeze that tripped the watchdog
+    in_freeze = [stamp * 1e-9 for received, stamp in rogue.answered if frozen_from <= received <= frozen_to]
+    assert in_freeze and min(in_freeze) - 0.06 < trip_time_s <= max(in_freeze) + 0.01, (trip_time_s, in_freeze)
+    # The rogue answered every reference of the silence the watchdog measured (its 0 V commands
+    # were there to be taken, and were dropped: the count above).
+    silence_s = float(trips[0]['silence'].split()[0])
+    in_silence = [s for _, s in rogue.answered if trip_time_s - silence_s < s * 1e-9 <= trip_time_s + 1e-9]
+    assert len(in_silence) >= round(silence_s / 0.002) - 1, (len(in_silence), silence_s)
     assert 'watchdog: valve commands resumed' in log, log[-2000:]
     assert _tracking_error_rad(read_bag(rig.bag), after_s=trip_time_s + 0.5) < 1 * DEG
 
@@ -240,7 +254,13 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
                for _, values in errors), errors
     run = read_bag(bag)
     assert contract.VALVE_COMMAND in run.foreign_publishers and any('FOREIGN publishers' in n for n in run.notes)
-    assert not np.any(run.series['command_V'] == 10.0)   # a step with two commands is left out, never the rogue's
+    assert not np.any(run.series['command_V'] == 10.0)   # never the rogue's command
+    # The recorder copied the rogue's samples aside by publisher GID (from its second discovery
+    # poll, before the run stepped), so the analysis keeps the controller's command of each step.
+    copy_topic = bag_analysis.foreign_copy_topic(contract.VALVE_COMMAND)
+    assert run.counts[copy_topic] >= 0.9 * rogue.sent, (run.counts.get(copy_topic), rogue.sent)
+    assert any(n.startswith('foreign samples left out') for n in run.notes), run.notes
+    assert np.isfinite(run.series['command_V']).mean() >= 0.95, run.notes
     assert _tracking_error_rad(run) < 1 * DEG   # the 10 V rogue would have put it on the 45 deg stop
 
 

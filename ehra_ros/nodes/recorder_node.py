@@ -66,7 +66,7 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ehra_ros.ros import cdr, contract, messages
-from ehra_ros.offline.bag_analysis import FOREIGN_PUBLISHERS_KEY
+from ehra_ros.offline.bag_analysis import FOREIGN_COPIES_KEY, FOREIGN_PUBLISHERS_KEY, foreign_copy_topic
 from ehra_ros.offline.bag_writer import BagWriter
 from ehra_ros.ros.life_cycle import request_shutdown, run_node
 from ehra_ros.ros.parameters import ParameterSpec, declare_parameters
@@ -223,6 +223,11 @@ class Recorder(Node):
         self.publishers_seen: Dict[str, set] = {}       # loop topic -> every publisher seen on it
         self.foreign_publishers: Dict[str, list] = {}   # loop topic -> its publishers, when it had several
         self._several_publishers: Dict[str, dict] = {}  # loop topic -> {GID: name} seen while it had several
+        self._recording_qos: Dict[str, QoSProfile] = {}
+        self._channel_specs: Dict[str, tuple] = {}   # topic -> (msgtype, msgdef, rihs01, bag QoS) of its channel
+        # loop topic -> the SourcedSubscription that copies its foreign samples (foreign_copy_topic)
+        self._attributing: Dict[str, object] = {}
+        self.foreign_copies: Dict[str, str] = {}
 
         wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.params['discovery_period_s'], self.discover_topics,
@@ -275,6 +280,45 @@ class Recorder(Node):
                                       'contract has one; recording all of them, marked in the bag metadata')
         several.update(names)
         self.foreign_publishers[topic] = sorted(several.values())
+        if topic not in self._attributing and topic in self._recording_subscriptions:
+            self._attribute_foreign_samples(topic, names)
+
+    def _attribute_foreign_samples(self, topic: str, names: Dict[bytes, str]) -> None:
+        """From now on copy each sample of ``topic`` that a publisher other than the contract's
+        producer sent (per-sample GID) to foreign_copy_topic(topic), so the analysis can leave
+        those out; the topic itself keeps recording every sample.  Not possible (nothing done)
+        when the producer's node name is not unique among the publishers, or the rcl libraries
+        for per-sample GIDs cannot be loaded."""
+        from ehra_ros.ros.publisher_identity import AVAILABLE, make_sourced_subscription
+
+        entry = contract.BY_NAME.get(topic)
+        own = [gid for gid, name in names.items() if entry is not None and name == f'/{entry.producer}']
+        if len(own) != 1 or not AVAILABLE:
+            return
+        own_gid = own[0]
+        msgtype = self._channel_specs[topic][0]
+        copy_topic = foreign_copy_topic(topic)
+        copy = self.writer.add_connection(copy_topic, *self._channel_specs[topic], serialization_format='cdr')
+        self._connections[copy_topic] = copy
+        self.message_counts[copy_topic] = 0
+        self.foreign_copies[topic] = copy_topic
+        write = self._guarded_write()
+        receipt_stamp = self._timestamp_ns
+        read_stamp = sample_stamp_reader(topic, msgtype) if self.use_sim_time else None
+
+        def on_sample(raw: bytes, gid: bytes) -> None:
+            if gid == own_gid:
+                return
+            try:
+                stamp = receipt_stamp() if read_stamp is None else read_stamp(raw)
+            except (cdr.CdrError, IndexError):
+                stamp = receipt_stamp()
+            write(copy, stamp, raw)
+            self.message_counts[copy_topic] += 1
+        self._attributing[topic] = make_sourced_subscription(
+            self, import_message_class(msgtype), topic, self._recording_qos[topic], on_sample)
+        self.get_logger().warning(f'{topic}: copying the samples of its foreign publisher(s) to {copy_topic} '
+                                  f'(by publisher GID; the own one is {names[own_gid]})')
 
     def _skip_once(self, topic: str, reason: str) -> None:
         if self._skipped_topics.get(topic) != reason:
@@ -292,12 +336,11 @@ class Recorder(Node):
                                       f'definition ({rihs01})')
         channel = self._connections.get(topic)
         if channel is None:  # (kept if create_subscription below failed: retry reuses it)
-            channel = self.writer.add_connection(topic, msgtype, msgdef, rihs01,
-                                                 [bag_qos(profile, depth) for profile in profiles],
-                                                 serialization_format='cdr')
+            self._channel_specs[topic] = (msgtype, msgdef, rihs01, [bag_qos(profile, depth) for profile in profiles])
+            channel = self.writer.add_connection(topic, *self._channel_specs[topic], serialization_format='cdr')
             self._connections[topic] = channel
             self.message_counts[topic] = 0
-        qos = subscription_qos(profiles, depth)
+        qos = self._recording_qos[topic] = subscription_qos(profiles, depth)
         callback = (self._make_clock_callback(channel) if topic == CLOCK_TOPIC
                     else self._make_callback(topic, msgtype, channel))
         self._recording_subscriptions[topic] = self.create_subscription(
@@ -498,6 +541,8 @@ class Recorder(Node):
                     break
                 callback(taken[0])
                 drained += 1
+        for attributing in self._attributing.values():   # the foreign samples still waiting
+            attributing.take_data()
         return drained
 
     def finalize(self) -> None:
@@ -518,11 +563,16 @@ class Recorder(Node):
         for subscription in self._recording_subscriptions.values():
             self.destroy_subscription(subscription)
         self._recording_subscriptions.clear()
+        for attributing in self._attributing.values():
+            attributing.destroy()
+        self._attributing.clear()
         if self.write_error is None:
             self.writer.set_custom_data('ehra.message_counts', json.dumps(self.message_counts))
             self.writer.set_custom_data(PUBLISHERS_KEY, json.dumps({t: sorted(n) for t, n in self.publishers_seen.items()}))
             if self.foreign_publishers:
                 self.writer.set_custom_data(FOREIGN_PUBLISHERS_KEY, json.dumps(self.foreign_publishers))
+            if self.foreign_copies:
+                self.writer.set_custom_data(FOREIGN_COPIES_KEY, json.dumps(self.foreign_copies))
             try:
                 self.writer.close()
             except OSError as error:

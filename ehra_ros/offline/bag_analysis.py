@@ -177,6 +177,8 @@ def read_bag(path: str | Path) -> RecordedRun:
     recovered = custom.get(RECOVERED_KEY)
     version = _contract_version(custom)
     foreign = _foreign_publishers(custom)
+    copies = _foreign_copies(custom)
+    attributed: dict[str, int] = {}   # loop topic -> its samples left out as a foreign publisher's
     run_info: dict[str, dict] = {}
     data: dict[str, _TopicData] = {}
     counts: dict[str, int] = {}
@@ -187,9 +189,17 @@ def read_bag(path: str | Path) -> RecordedRun:
     try:
         with Reader(path) as reader:
             decoders = {c.id: _decoder(c.topic, c.msgtype, version) for c in reader.connections}
+            copy_topics = {copy: topic for topic, copy in copies.items()}
+            foreign_samples = _foreign_samples(reader, copy_topics)
             for connection, timestamp, raw in reader.messages():
                 topic = connection.topic
                 counts[topic] = counts.get(topic, 0) + 1
+                if topic in copy_topics:
+                    continue
+                if foreign_samples.get(topic) and foreign_samples[topic].get(bytes(raw), 0) > 0:
+                    foreign_samples[topic][bytes(raw)] -= 1   # this sample is the foreign publisher's
+                    attributed[topic] = attributed.get(topic, 0) + 1
+                    continue
                 try:
                     if topic == contract.DIAGNOSTICS:
                         if run_summary is None:   # the plant publishes one, at the run's end
@@ -233,6 +243,9 @@ def read_bag(path: str | Path) -> RecordedRun:
         run.notes.append('FOREIGN publishers were on the loop topics (the bag holds their messages too; the graph\'s '
                          'nodes drop them): ' + '; '.join(f'{t}: {", ".join(n)}' for t, n in sorted(foreign.items())))
         run.foreign_publishers = foreign
+    if attributed:
+        run.notes.append('foreign samples left out of the analysis (the recorder copied them by publisher GID): '
+                         + ', '.join(f'{t}: {n}' for t, n in sorted(attributed.items())))
     if data:
         period_s = _control_period_s(run_info, path) if run_info else None
         run.series, run.present, out_of_run, ambiguous = _step_signals(data, period_s, _step_limit(run_info, data),
@@ -317,6 +330,16 @@ def _step_limit(run_info: dict, data: dict) -> int:
 
 #: metadata.yaml custom data the recorder writes when a loop topic had several publishers.
 FOREIGN_PUBLISHERS_KEY = 'ehra.foreign_publishers'
+#: metadata.yaml custom data: loop topic -> the topic holding a copy of each of its samples that
+#: a foreign publisher sent (the recorder attributes them by publisher GID); the loop topic
+#: itself holds every sample, as on the wire.
+FOREIGN_COPIES_KEY = 'ehra.foreign_copies'
+
+
+def foreign_copy_topic(topic: str) -> str:
+    """Where the recorder copies a loop topic's foreign samples: beside it, e.g.
+    /ehra/valve_command/foreign."""
+    return f'{topic}/foreign'
 
 
 def _foreign_publishers(custom: dict) -> dict:
@@ -329,6 +352,28 @@ def _foreign_publishers(custom: dict) -> dict:
         return {}
     return {str(t): [str(n) for n in names] for t, names in marked.items() if isinstance(names, list)} \
         if isinstance(marked, dict) else {}
+
+
+def _foreign_copies(custom: dict) -> dict[str, str]:
+    """loop topic -> the topic with the copies of its foreign samples (the recorder's mark)."""
+    import json
+
+    try:
+        copies = json.loads(custom.get(FOREIGN_COPIES_KEY) or '{}')
+    except (ValueError, TypeError):
+        return {}
+    return {str(t): str(c) for t, c in copies.items()} if isinstance(copies, dict) else {}
+
+
+def _foreign_samples(reader, copy_topics: dict[str, str]) -> dict[str, dict[bytes, int]]:
+    """loop topic -> {raw sample: how many times} of the foreign samples the recorder copied."""
+    connections = [c for c in reader.connections if c.topic in copy_topics]
+    found: dict[str, dict[bytes, int]] = {}
+    if connections:
+        for connection, _, raw in reader.messages(connections=connections):
+            samples = found.setdefault(copy_topics[connection.topic], {})
+            samples[bytes(raw)] = samples.get(bytes(raw), 0) + 1
+    return found
 
 
 def _contract_version(custom: dict) -> int:
