@@ -41,6 +41,14 @@ PARALLEL=()
 [ "$JOBS" -gt 1 ] && PARALLEL=(-n "$JOBS" --dist loadgroup)
 
 PYTEST=("$ROOT/.venv/bin/python" -m pytest -q)
+# Shared-memory segments of Fast DDS processes that died (the reliability tests SIGKILL nodes on
+# purpose) stay in RAM for good: remove the dead ones (ehra_ros.ros.dds_env), before and after.
+clean_shm() {
+    "$ROOT/.venv/bin/python" -c 'from ehra_ros.ros.dds_env import remove_zombie_shm_segments as r
+n, size = r()
+if n: print(f"removed {n} shared-memory segment(s) of dead Fast DDS processes ({size / 2**20:.1f} MiB)")' || true
+}
+clean_shm
 START=$SECONDS
 echo "== tests, part 1 of 2: all but the timing tests, $JOBS at a time"
 set +e
@@ -51,6 +59,7 @@ echo "== tests, part 2 of 2: the timing tests, one at a time"
 "${PYTEST[@]}" -m "$(within 'timing')" "${ARGS[@]}"
 SECOND=$?
 set -e
+clean_shm
 # 5: pytest collected nothing in that part (a selection without timing tests, or only those).
 summary() { case "$1" in 0) echo passed ;; 5) echo "no tests selected" ;; *) echo "FAILED (pytest status $1)" ;; esac; }
 echo "== tests: part 1 $(summary "$FIRST") in ${PART1} s, part 2 $(summary "$SECOND") in $((SECONDS - START - PART1)) s"

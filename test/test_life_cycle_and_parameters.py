@@ -209,3 +209,64 @@ def test_fastdds_profile_is_used_and_parses(ros_domain_id):
 
     assert 'XMLPARSER' not in fastdds_output(env['FASTRTPS_DEFAULT_PROFILES_FILE'])
     assert 'XMLPARSER' in fastdds_output(os.devnull)  # the check can see a profile Fast DDS rejects
+
+
+def test_zombie_shm_segments_are_removed_and_live_or_young_ones_kept(tmp_path):
+    """remove_zombie_shm_segments on a stand-in for /dev/shm: only a segment whose lock file
+    nobody holds and that is older than the minimum age goes (a live participant holds its
+    flock: checked against a real node in the docstring's measurement)."""
+    import fcntl
+    import os
+    import time as time_module
+
+    from ehra_ros.ros.dds_env import remove_zombie_shm_segments
+
+    old = time_module.time() - 3600
+    for name in ('dead', 'alive', 'young', 'port7411'):
+        segment = tmp_path / f'fastrtps_{name}'
+        segment.write_bytes(b'x' * 1000)
+        (tmp_path / f'fastrtps_{name}_el').write_bytes(b'')
+        if name != 'young':
+            for path in (segment, tmp_path / f'fastrtps_{name}_el'):
+                os.utime(path, (old, old))
+    held = os.open(tmp_path / 'fastrtps_alive_el', os.O_RDWR)
+    fcntl.flock(held, fcntl.LOCK_EX)   # as its participant does while it lives
+    try:
+        assert remove_zombie_shm_segments(tmp_path, min_age_s=60) == (1, 1000)
+    finally:
+        os.close(held)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        'fastrtps_alive', 'fastrtps_alive_el', 'fastrtps_port7411', 'fastrtps_port7411_el',
+        'fastrtps_young', 'fastrtps_young_el']
+
+
+def test_a_live_participant_holds_its_segment_lock(ros_domain_id):
+    """The protocol remove_zombie_shm_segments relies on: while a node lives its segment's
+    _el file is flock-ed (so its segment is never taken for a dead one's).  Checked by trying
+    the lock, not by removing: a cleanup here could race another test's starting node."""
+    import fcntl
+    import os
+
+    from std_msgs.msg import String
+
+    from ehra_ros.ros.dds_env import SHM_DIRECTORY
+
+    before = set(SHM_DIRECTORY.glob('fastrtps_*_el'))
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    try:
+        node = rclpy.create_node('shm_lock_probe', context=context)
+        node.create_publisher(String, '/shm_lock_probe', 10)
+        mine = set(SHM_DIRECTORY.glob('fastrtps_*_el')) - before
+        mine = {p for p in mine if not p.name.startswith('fastrtps_port')}
+        assert mine, 'this participant made no shared-memory segment'
+        for lock in mine:
+            fd = os.open(lock, os.O_RDWR)
+            try:
+                with pytest.raises(BlockingIOError):
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            finally:
+                os.close(fd)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)

@@ -131,3 +131,50 @@ def fastdds_profile_path() -> Optional[Path]:
     except Exception:  # noqa: BLE001 - no config directory: Fast DDS defaults
         return None
     return path if path.is_file() else None
+
+
+#: Where Fast DDS keeps its shared-memory segments, and how old a dead one must be to be removed.
+SHM_DIRECTORY = Path('/dev/shm')
+ZOMBIE_SEGMENT_MIN_AGE_S = 60.0
+
+
+def remove_zombie_shm_segments(directory: Path = SHM_DIRECTORY,
+                               min_age_s: float = ZOMBIE_SEGMENT_MIN_AGE_S) -> tuple[int, int]:
+    """Remove the Fast DDS shared-memory segments whose process is gone; (segments, bytes) freed.
+
+    A participant keeps an flock on its segment's ``fastrtps_<id>_el`` file while it lives; a
+    process killed with SIGKILL (the reliability tests do it on purpose) leaves both files in
+    RAM (~0.5 MB each) for good.  A segment counts as dead when that lock can be taken and the
+    files are older than ``min_age_s`` (so a participant that is just creating them is never
+    touched), as ``fastdds shm clean`` decides; port segments are left alone.
+    """
+    import fcntl
+    import time
+
+    removed = freed = 0
+    now = time.time()
+    for lock in sorted(directory.glob('fastrtps_*_el')):
+        segment = lock.with_name(lock.name[:-len('_el')])
+        if segment.name.startswith('fastrtps_port'):
+            continue
+        try:
+            if now - lock.stat().st_mtime < min_age_s:
+                continue
+            fd = os.open(lock, os.O_RDWR)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)   # held: its participant is alive
+            continue
+        try:
+            size = segment.stat().st_size if segment.exists() else 0
+            segment.unlink(missing_ok=True)
+            lock.unlink(missing_ok=True)
+            removed, freed = removed + 1, freed + size
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+    return removed, freed
