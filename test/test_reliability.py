@@ -317,27 +317,31 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     # 2 ms period: at 1 kHz with the recorder the graph needs more CPU than two cores give, so in
     # realtime the nodes fall behind and commands still queued for the plant can mask a 0.3 s
     # silence (measured: 3 of 50 loaded 1 kHz runs without a trip; 0 of 25 at 2 ms).
-    rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '3',
+    rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '4',
               '--mode', 'realtime', '--control-period', '0.002')
-    rig.wait_stepping(after_s=0.4)
-    clock = rig.watch_clock()
-    deadline = time.monotonic() + 20
-    while not clock and time.monotonic() < deadline:   # the watch has matched /clock
-        time.sleep(0.01)
-    controller = node_pid(domain_id, 'controller')
-    # A freeze can catch the controller holding a Fast DDS shared-memory port lock, which then
-    # stalls the plant's publication to it as well: no sim time passes, nothing to trip on
-    # (docs/guarantees.md).  So freeze it up to three times, until the plant has tripped.
-    frozen_at_sim_s = []
-    for _ in range(3):
-        frozen_at_sim_s.append(clock[-1][1])
-        os.kill(controller, signal.SIGSTOP)
-        time.sleep(0.3)
-        os.kill(controller, signal.SIGCONT)
-        time.sleep(0.2)
-        if 'watchdog: no valve command' in (rig.logs / 'plant.log').read_text():
-            break
-    assert rig.finish() == 0, rig.stderr  # realtime keeps running: the trips are in the bag
+    clock = rig.watch_clock()   # from the start: it matches /clock while the graph starts up
+    try:
+        rig.wait_stepping(after_s=0.4)
+        deadline = time.monotonic() + 20
+        while not clock and time.monotonic() < deadline and rig.process.poll() is None:
+            time.sleep(0.01)
+        assert clock and clock[-1][1] < 2.0, f'the /clock watch saw {clock[-1:]}:\n{rig.stderr}'
+        controller = node_pid(domain_id, 'controller')
+        # A freeze can catch the controller holding a Fast DDS shared-memory port lock, which then
+        # stalls the plant's publication to it as well: no sim time passes, nothing to trip on
+        # (docs/guarantees.md).  So freeze it up to three times, until the plant has tripped.
+        frozen_at_sim_s = []
+        for _ in range(3):
+            frozen_at_sim_s.append(clock[-1][1])
+            os.kill(controller, signal.SIGSTOP)
+            time.sleep(0.3)
+            os.kill(controller, signal.SIGCONT)
+            time.sleep(0.2)
+            if 'watchdog: no valve command' in (rig.logs / 'plant.log').read_text():
+                break
+    finally:
+        code = rig.finish()   # (also stops the /clock watch's thread)
+    assert code == 0, rig.stderr  # realtime keeps running: the trips are in the bag
     statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']
     plant_log = (rig.logs / 'plant.log').read_text()
     assert [s.level for s in statuses][:2] == [2, 0], f'{statuses}\n{rig.stderr}\n{plant_log}'  # ERROR, then OK
@@ -352,7 +356,7 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     trip_s = float(values['sample_time_s'])
     assert any(start <= trip_s <= start + 0.3 + 0.1 for start in frozen_at_sim_s), (trip_s, frozen_at_sim_s)
     recorded = read_bag(rig.bag)
-    assert recorded.counts[contract.RAW_JOINT_STATE] == 1500
+    assert recorded.counts[contract.RAW_JOINT_STATE] == 2000
     # ... and the valve really was at 0 V from the trip until commands resumed: the recorded true
     # state steps exactly as the plant model with u = 0 (case 1 has no actuator fault before 4 s).
     from ehra_ros.model.plant import EhraPlant
@@ -370,7 +374,7 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     assert 'not acknowledged' not in rig.stderr + plant_log  # the trips reached the recorder in time
     # The realtime bag carries the command latency, and the script's summary (ehra analyze) prints it.
     latency = recorded.command_latency_us
-    assert recorded.run_summary['mode'] == 'realtime' and 0 < latency['count'] <= 1500
+    assert recorded.run_summary['mode'] == 'realtime' and 0 < latency['count'] <= 2000
     assert 0 < latency['median'] <= latency['p99'] <= latency['max']
     assert 'command latency (sample published -> command at the plant, realtime): median' in rig.stdout
     # Even around the 0.3 s stall every step message is logged at its sample time (contract 2).
