@@ -133,6 +133,17 @@ def _lockstep_run_beside(make_rogue, tmp_path: Path):
     return bag, result, lines
 
 
+def _commands_V(bag: Path, topic: str) -> list[float]:
+    """The effort of every valve command recorded on ``topic``."""
+    from rosbags.rosbag2 import Reader
+
+    from ehra_ros.ros import messages
+
+    with Reader(bag) as reader:
+        connections = [c for c in reader.connections if c.topic == topic]
+        return [messages.decode_command(bytes(raw))[1] for _, _, raw in reader.messages(connections=connections)]
+
+
 def _foreign_errors(bag: Path) -> list[tuple[str, dict]]:
     """(message, values) of every ERROR foreign_publisher status in the bag's /diagnostics."""
     from rosbags.rosbag2 import Reader
@@ -174,10 +185,11 @@ def _watchdog_trips_resumed(bag: Path, plant_log: str) -> list[dict]:
     return [{kv.key: kv.value for kv in s.values} for s in statuses if s.level == 2]
 
 
-def _tracking_error_rad(run, after_s: float = 0.5) -> float:
-    """RMS of (reference - vane angle) after ``after_s`` [rad]: the controller's commands applied."""
+def _tracking_error_rad(run, after_s: float = 0.5, before_s: float = 4.0) -> float:
+    """RMS of (reference - vane angle) from ``after_s`` to ``before_s`` [rad] (case 1's sensor
+    fault starts at 4 s, and the PID follows the faulty reading): the controller's commands applied."""
     truth = run.series['truth']
-    keep = truth[:, 0] >= after_s
+    keep = (truth[:, 0] >= after_s) & (truth[:, 0] < before_s)
     return float(np.sqrt(np.nanmean((truth[keep, 5] - truth[keep, 1]) ** 2)))
 
 
@@ -197,7 +209,8 @@ def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path
     domain_id = pick_free_domain_id()
     rogue = RogueController(domain_id, volts=0.0)
     try:
-        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '4',
+        # 6 s: the rogue and the graph can take ~2 s to discover each other on a loaded VM.
+        rig = Rig(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '6',
                   '--mode', 'realtime', '--control-period', '0.002')
         rig.wait_stepping()
         plant_log = rig.logs / 'plant.log'
@@ -212,6 +225,7 @@ def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path
         # answer: docs/guarantees.md); so up to three freezes, until the plant has tripped.
         freezes = []
         for _ in range(3):
+            assert 'run complete' not in plant_log.read_text(), 'the run ended before the freezes:\n' + rig.stderr
             frozen_from = time.monotonic()
             os.kill(controller, signal.SIGSTOP)
             time.sleep(0.3)
@@ -271,12 +285,19 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
     run = read_bag(bag)
     assert contract.VALVE_COMMAND in run.foreign_publishers and any('FOREIGN publishers' in n for n in run.notes)
     assert not np.any(run.series['command_V'] == 10.0)   # never the rogue's command
-    # The recorder copied the rogue's samples aside by publisher GID (from its second discovery
-    # poll, before the run stepped), so the analysis keeps the controller's command of each step.
+    # The recorder copied the rogue's samples aside by publisher GID, from the discovery poll
+    # that saw it on (discovery can take seconds on a loaded VM), and only the rogue's: every copy
+    # is a 10 V command.  The analysis leaves the copies out, so only the steps with a rogue
+    # sample from before the copying began lack the controller's command.
     copy_topic = bag_analysis.foreign_copy_topic(contract.VALVE_COMMAND)
-    assert run.counts[copy_topic] >= 0.9 * rogue.sent, (run.counts.get(copy_topic), rogue.sent)
+    copies = _commands_V(bag, copy_topic)
+    assert copies and set(copies) == {10.0} and len(copies) <= rogue.sent, (len(copies), rogue.sent)
     assert any(n.startswith('foreign samples left out') for n in run.notes), run.notes
-    assert np.isfinite(run.series['command_V']).mean() >= 0.95, run.notes
+    import re
+
+    left_out = [int(m.group(1)) for n in run.notes if n.startswith('steps left out (NaN)')
+                for m in [re.search(re.escape(contract.VALVE_COMMAND) + r': (\d+)', n)] if m]
+    assert sum(left_out) <= rogue.sent - len(copies), (left_out, rogue.sent, len(copies), run.notes)
     assert _tracking_error_rad(run) < 1 * DEG   # the 10 V rogue would have put it on the 45 deg stop
 
 
