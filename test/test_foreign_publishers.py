@@ -77,6 +77,11 @@ def _dropped_foreign(plant_log: str, topic: str) -> int:
     return int(found.group(1)) if found else 0
 
 
+def _rig_command(bag: Path, *args: str) -> list[str]:
+    """run_rig.sh on case 1 with the PIDC, recording ``bag``."""
+    return ['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'pidc', '--bag', str(bag), *args]
+
+
 def _close_at_the_runs_end(rogue: RogueProcess, plant_log: Path, process: subprocess.Popen) -> None:
     """Stop the rogue once the plant says the run is complete (or the script ended): else the
     recorder waits its 20 s for every publisher of the recorded topics to go."""
@@ -93,8 +98,7 @@ def _realtime_run_beside(rogue: RogueProcess, tmp_path: Path, domain_id: int, *a
     from ehra_ros.ros.dds_env import localhost_ros_env
 
     bag = tmp_path / 'bag'
-    process = subprocess.Popen(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'pidc',
-                                '--bag', str(bag), *args], env=localhost_ros_env(domain_id), stdout=subprocess.PIPE,
+    process = subprocess.Popen(_rig_command(bag, *args), env=localhost_ros_env(domain_id), stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
     try:
         _close_at_the_runs_end(rogue, Path(f'{bag}.logs') / 'plant.log', process)
@@ -110,8 +114,7 @@ def _run(tmp_path: Path, domain_id: int, *args: str):
     from ehra_ros.ros.dds_env import localhost_ros_env
 
     bag = tmp_path / 'bag'
-    result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'pidc',
-                             '--bag', str(bag), *args], env=localhost_ros_env(domain_id), capture_output=True,
+    result = subprocess.run(_rig_command(bag, *args), env=localhost_ros_env(domain_id), capture_output=True,
                             text=True, timeout=240)
     return bag, result
 

@@ -303,17 +303,12 @@ class Recorder(Node):
         self.message_counts[copy_topic] = 0
         self.foreign_copies[topic] = copy_topic
         write = self._guarded_write()
-        receipt_stamp = self._timestamp_ns
-        read_stamp = sample_stamp_reader(topic, msgtype) if self.use_sim_time else None
+        log_time = self._log_time(topic, msgtype)   # the original topic's stamp rule: the same log time
 
         def on_sample(raw: bytes, gid: bytes) -> None:
             if gid == own_gid:
                 return
-            try:
-                stamp = receipt_stamp() if read_stamp is None else read_stamp(raw)
-            except (cdr.CdrError, IndexError):
-                stamp = receipt_stamp()
-            write(copy, stamp, raw)
+            write(copy, log_time(raw), raw)
             self.message_counts[copy_topic] += 1
         self._attributing[topic] = make_sourced_subscription(
             self, import_message_class(msgtype), topic, self._recording_qos[topic], on_sample)
@@ -406,15 +401,14 @@ class Recorder(Node):
                                 f'{self.bag_path}` once there is space)')
         request_shutdown(self, WRITE_FAILED_EXIT_CODE)
 
-    def _make_callback(self, topic: str, msgtype: str, connection) -> Callable[[bytes], None]:
-        write = self._guarded_write()
-        counts = self.message_counts
+    def _log_time(self, topic: str, msgtype: str) -> Callable[[bytes], int]:
+        """``raw -> log time [ns]`` of a message of ``topic``: its sample time where it carries one
+        under sim time (one that does not decode: the latest /clock, counted in ``unstamped``),
+        else the time of receipt."""
         receipt_stamp = self._timestamp_ns
-        entry = contract.BY_NAME.get(topic)
         read_stamp = sample_stamp_reader(topic, msgtype) if self.use_sim_time else None
-        leader = (entry.stamped_after if (entry is not None and entry.msgtype == msgtype
-                                          and self.use_sim_time) else None)
-        followers = self._followers.setdefault(topic, {})
+        if read_stamp is None:
+            return lambda raw: receipt_stamp()
 
         def sample_stamp(raw: bytes) -> int:
             try:
@@ -422,6 +416,17 @@ class Recorder(Node):
             except (cdr.CdrError, IndexError):
                 self.unstamped[topic] = self.unstamped.get(topic, 0) + 1
                 return receipt_stamp()
+        return sample_stamp
+
+    def _make_callback(self, topic: str, msgtype: str, connection) -> Callable[[bytes], None]:
+        write = self._guarded_write()
+        counts = self.message_counts
+        receipt_stamp = self._timestamp_ns
+        entry = contract.BY_NAME.get(topic)
+        log_time = self._log_time(topic, msgtype)
+        leader = (entry.stamped_after if (entry is not None and entry.msgtype == msgtype
+                                          and self.use_sim_time) else None)
+        followers = self._followers.setdefault(topic, {})
 
         if leader is not None:
             pairing = self._followers.setdefault(leader, {}).setdefault(
@@ -437,7 +442,7 @@ class Recorder(Node):
             return on_follower
 
         def on_message(raw: bytes) -> None:
-            stamp = receipt_stamp() if read_stamp is None else sample_stamp(raw)
+            stamp = log_time(raw)
             write(connection, stamp, raw)
             counts[topic] += 1
             for follower, pairing in followers.items():

@@ -342,27 +342,27 @@ def foreign_copy_topic(topic: str) -> str:
     return f'{topic}/foreign'
 
 
-def _foreign_publishers(custom: dict) -> dict:
-    """topic -> publisher names of the loop topics that had several (the recorder's mark)."""
+def _custom_mapping(custom: dict, key: str) -> dict:
+    """The JSON object the recorder wrote under ``key`` of metadata.yaml's custom data ({} when
+    absent or not a JSON object: a damaged mark is no mark)."""
     import json
 
     try:
-        marked = json.loads(custom.get(FOREIGN_PUBLISHERS_KEY) or '{}')
+        value = json.loads(custom.get(key) or '{}')
     except (ValueError, TypeError):
         return {}
-    return {str(t): [str(n) for n in names] for t, names in marked.items() if isinstance(names, list)} \
-        if isinstance(marked, dict) else {}
+    return value if isinstance(value, dict) else {}
+
+
+def _foreign_publishers(custom: dict) -> dict:
+    """topic -> publisher names of the loop topics that had several (the recorder's mark)."""
+    return {str(t): [str(n) for n in names] for t, names in _custom_mapping(custom, FOREIGN_PUBLISHERS_KEY).items()
+            if isinstance(names, list)}
 
 
 def _foreign_copies(custom: dict) -> dict[str, str]:
     """loop topic -> the topic with the copies of its foreign samples (the recorder's mark)."""
-    import json
-
-    try:
-        copies = json.loads(custom.get(FOREIGN_COPIES_KEY) or '{}')
-    except (ValueError, TypeError):
-        return {}
-    return {str(t): str(c) for t, c in copies.items()} if isinstance(copies, dict) else {}
+    return {str(t): str(c) for t, c in _custom_mapping(custom, FOREIGN_COPIES_KEY).items()}
 
 
 def _foreign_samples(reader, copy_topics: dict[str, str]) -> dict[str, dict[bytes, int]]:
