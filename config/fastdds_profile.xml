@@ -11,9 +11,28 @@
   ones such as /diagnostics have no later sample, so with 3 s they waited for a heartbeat
   that came after the node's 2 s acknowledgement wait at exit: lost (measured: 5 of 25
   loaded realtime runs; 0 of 25 with 100 ms).  Cost: ten heartbeats per second per writer.
+
+  leaseAnnouncement 0.5 s (Fast DDS default 3 s): a participant that joins a running graph
+  (`ehra topic`, `ros2 topic`, a user's node, a second publisher the recorder must see)
+  often learns of the others only at their next periodic announcement.  Measured here: a
+  fresh node saw a running publisher after 0.3 s or after ~2.6 s, about half the time each,
+  so `ehra topic list` (1 s wait) missed it as often; with 0.5 s, within 0.65 s in 10 of 10.
+  Cost: two discovery datagrams per second per participant.  The lease (20 s) is unchanged.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
+    <participant profile_name="ehra_ros_participant" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <leaseAnnouncement>
+              <sec>0</sec>
+              <nanosec>500000000</nanosec>
+            </leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
     <data_writer profile_name="ehra_ros_writer" is_default_profile="true">
       <times>
         <heartbeatPeriod>

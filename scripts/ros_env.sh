@@ -6,7 +6,7 @@
 # * ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless already set: no DDS traffic
 #   leaves the loopback interface.
 # * FASTRTPS_DEFAULT_PROFILES_FILE=config/fastdds_profile.xml unless a Fast DDS
-#   profiles file is already set (Fast DDS writer defaults; other RMWs ignore it).
+#   profiles file is already set (Fast DDS defaults of this repo; other RMWs ignore it).
 # * ehra_pick_domain_id prints $ROS_DOMAIN_ID if the caller already set it,
 #   else a random id in 1..100 none of whose DDS UDP ports
 #   (7400 + 250*id ... +249, RTPS default port mapping) is bound right now.
@@ -16,8 +16,9 @@
 
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 
-# Fast DDS writer defaults of this repo (heartbeat 100 ms: lost samples are repaired before a
-# node exits; see the file), unless a profiles file is already chosen.
+# Fast DDS defaults of this repo (heartbeat 100 ms: lost samples are repaired before a node
+# exits; participant announcement 0.5 s: a late joiner sees the graph at once; see the file),
+# unless a profiles file is already chosen.
 if [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ] && [ -z "${FASTDDS_DEFAULT_PROFILES_FILE:-}" ]; then
     _ehra_profile="$(cd "$(dirname "${BASH_SOURCE[0]:-$0}")/.." && pwd)/config/fastdds_profile.xml"
     [ -f "$_ehra_profile" ] && export FASTRTPS_DEFAULT_PROFILES_FILE="$_ehra_profile"

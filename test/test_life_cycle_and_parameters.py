@@ -211,6 +211,48 @@ def test_fastdds_profile_is_used_and_parses(ros_domain_id):
     assert 'XMLPARSER' in fastdds_output(os.devnull)  # the check can see a profile Fast DDS rejects
 
 
+LATE_JOINER_SCRIPT = textwrap.dedent('''
+    import time
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    rclpy.init()
+    started = time.monotonic()
+    node = rclpy.create_node('late_joiner')
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    while time.monotonic() - started < 10.0:
+        executor.spin_once(timeout_sec=0.02)
+        if '/probe/chatter' in dict(node.get_topic_names_and_types()):
+            print(f'{time.monotonic() - started:.3f}', flush=True)
+            break
+    else:
+        print('never', flush=True)
+''')
+
+
+@pytest.mark.timing
+def test_a_node_joining_a_running_graph_discovers_it_within_a_second(ros_domain_id):
+    """The profile's 0.5 s participant announcement: a node started after the others (a CLI
+    tool, a user's node) learns of them within ~0.5 s.  With Fast DDS's 3 s it took ~2.6 s
+    about half the time, so five joiners all within 1.5 s fail ~97 % of runs without it."""
+    probe = subprocess.Popen([sys.executable, '-c', NODE_SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+    try:
+        assert wait_for_output_line(probe.stdout, 'SPINNING', 30.0), 'the probe did not start'
+        time.sleep(1.0)  # past its initial announcements: only the periodic ones remain
+        delays = []
+        for _ in range(5):
+            joiner = subprocess.run([sys.executable, '-c', LATE_JOINER_SCRIPT], capture_output=True, text=True,
+                                    timeout=30)
+            assert joiner.returncode == 0, joiner.stderr
+            delays.append(joiner.stdout.strip())
+    finally:
+        probe.kill()
+        probe.wait()
+    assert all(delay != 'never' and float(delay) < 1.5 for delay in delays), delays
+
+
 def test_zombie_shm_segments_are_removed_and_live_or_young_ones_kept(tmp_path):
     """remove_zombie_shm_segments on a stand-in for /dev/shm: only a segment whose lock file
     nobody holds and that is older than the minimum age goes (a live participant holds its

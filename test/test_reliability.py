@@ -657,7 +657,12 @@ def test_three_graphs_on_three_domains_match_the_runner_and_stay_on_loopback(tmp
     finally:
         if capture is not None:
             capture.close()
-    assert codes == [0, 0, 0], [rig.stderr[-2000:] + '\n--- stdout:\n' + (rig.stdout or '')[-2000:] for rig in rigs]
+    # The reasons first (run_rig.sh and ehra analyze name them on their own lines), then the tails:
+    # a CI log may keep only the first lines of the message.
+    assert codes == [0, 0, 0], (codes, [[line for line in rig.stderr.splitlines()
+                                         if line.startswith(('run_rig.sh:', 'ehra analyze', 'ehra:'))]
+                                        for rig in rigs],
+                                [rig.stderr[-2000:] + '\n--- stdout:\n' + (rig.stdout or '')[-2000:] for rig in rigs])
     reference = in_process('case1', 'pid', 2.0)
     for rig in rigs:
         recorded = read_bag(rig.bag)

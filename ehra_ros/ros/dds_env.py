@@ -123,7 +123,7 @@ def localhost_ros_env(domain_id: Optional[int] = None, base: Optional[dict] = No
 
 
 def fastdds_profile_path() -> Optional[Path]:
-    """config/fastdds_profile.xml (Fast DDS writer defaults: 100 ms heartbeat), if found."""
+    """config/fastdds_profile.xml (100 ms writer heartbeat, 0.5 s participant announcement), if found."""
     from ..model.config import config_dir
 
     try:
