@@ -12,6 +12,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from ehra_ros.ros import contract
+from ehra_ros.offline import bag_analysis
 from ehra_ros.offline.bag_analysis import CONTRACT_VERSION_KEY
 from ehra_ros.model.parameters import DEG, PlantParameters
 
@@ -136,15 +137,25 @@ def known_signals(step: int) -> dict:
 
 def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2', drop=(),
                     external: dict | None = None, plant: PlantParameters | None = None,
-                    rogue_command_steps=()) -> Path:
+                    rogue_command_steps=(), rogue_as_recorded: tuple | None = None) -> Path:
     """A bag as our recorder writes it, with the signals of ``known_signals``; ``drop``: (topic, step)
     pairs whose message is left out (a message the recorder lost); ``external``: role -> name of a
     user's node whose bare announcement (the join protocol's fields only) replaces ours; ``plant``: the
     plant parameters announced; ``rogue_command_steps``: steps at which a foreign /rogue also sent a
-    0 V valve command, recorded just before the controller's (and the topic marked foreign)."""
+    0 V valve command, recorded just before the controller's (and the topic marked foreign);
+    ``rogue_as_recorded`` = (unattributed steps, copied steps): a /rogue's 10 V commands with the
+    marks our recorder writes (ehra_ros.ros.attribution): at the first steps the controller's
+    command came for the even ones only (an overloaded run) and every command is copied to
+    /ehra/valve_command/unattributed; at the second the rogue's is copied to .../foreign."""
     bag = BagBuilder(path, drop)
     rogue_command_steps = set(rogue_command_steps)
-    if rogue_command_steps:
+    unattributed_steps, copied_steps = (set(steps) for steps in (rogue_as_recorded or ((), ())))
+    if rogue_as_recorded:
+        bag.writer.set_custom_data(bag_analysis.FOREIGN_COPIES_KEY, json.dumps(
+            {contract.VALVE_COMMAND: bag_analysis.foreign_copy_topic(contract.VALVE_COMMAND)}))
+        bag.writer.set_custom_data(bag_analysis.UNATTRIBUTED_COPIES_KEY, json.dumps(
+            {contract.VALVE_COMMAND: bag_analysis.unattributed_copy_topic(contract.VALVE_COMMAND)}))
+    if rogue_command_steps or rogue_as_recorded:
         bag.writer.set_custom_data('ehra.foreign_publishers', json.dumps({contract.VALVE_COMMAND: ['/controller',
                                                                                                   '/rogue']}))
     rig = {'control_period_s': PERIOD_S, 'scenario_file': f'{scenario}.yaml', 'duration_s': STEPS * PERIOD_S,
@@ -185,8 +196,17 @@ def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2
         if k in rogue_command_steps:
             bag.write(contract.VALVE_COMMAND, 'sensor_msgs/msg/JointState',
                       joint_state(s['t'], contract.VALVE_JOINT, effort=[0.0]), stamp)
-        bag.write(contract.VALVE_COMMAND, 'sensor_msgs/msg/JointState',
-                  joint_state(s['t'], contract.VALVE_JOINT, effort=[s['command']]), stamp)
+        commands = [joint_state(s['t'], contract.VALVE_JOINT, effort=[s['command']])]
+        if k in unattributed_steps or k in copied_steps:
+            rogue = joint_state(s['t'], contract.VALVE_JOINT, effort=[10.0])
+            commands = [rogue] + (commands if k % 2 == 0 or k in copied_steps else [])
+            for copied, aside in ((unattributed_steps, bag_analysis.unattributed_copy_topic),
+                                  (copied_steps, bag_analysis.foreign_copy_topic)):
+                if k in copied:
+                    for command in (commands if aside is bag_analysis.unattributed_copy_topic else [rogue]):
+                        bag.write(aside(contract.VALVE_COMMAND), 'sensor_msgs/msg/JointState', command, stamp)
+        for command in commands:
+            bag.write(contract.VALVE_COMMAND, 'sensor_msgs/msg/JointState', command, stamp)
         bag.write(contract.CONTROLLER_STATE, 'std_msgs/msg/Float64MultiArray',
                   float64_array([s['t'], s['angle'], s['reference'], s['d_hat'], s['fa_hat'], float(s['flag']), 1.0],
                                 contract.CONTROLLER_STATE_FIELDS), stamp)

@@ -260,6 +260,28 @@ def test_our_nodes_announce_by_the_join_protocol(case1_abtsmc_graph_bag):
     assert (recorded.controller_name, recorded.fdi_name, recorded.controller_type) == ('abtsmc', 'nuio', 'abtsmc')
 
 
+def test_samples_the_recorder_could_not_attribute_are_left_out(tmp_path):
+    """The recorder's marks: the samples taken before it could tell a second publisher apart
+    (copied to .../unattributed; some steps had the rogue's 10 V only, an overloaded controller
+    missed them) and the foreign ones after (copied to .../foreign) are all left out: the
+    rogue's command is never taken, and every step after the window keeps the controller's."""
+    window, copied = range(100, 140), range(140, 200)
+    run = read_bag(known.write_known_run(tmp_path / 'rogue', rogue_as_recorded=(window, copied)))
+    command = run.series['command_V']
+    expected = np.array([known.known_signals(k)['command'] for k in range(known.STEPS)])
+    assert not np.any(command == 10.0)
+    assert np.isnan(command[100:140]).all() and not run.present['command_V'][100:140].any()
+    kept = np.ones(known.STEPS, dtype=bool)
+    kept[100:140] = False
+    np.testing.assert_array_equal(command[kept], expected[kept])
+    unattributed = [n for n in run.notes if 'could not attribute them' in n]
+    foreign = [n for n in run.notes if n.startswith('foreign samples left out')]
+    assert len(unattributed) == 1 and unattributed[0].endswith(f'{contract.VALVE_COMMAND}: 60'), run.notes  # 40 + 20
+    assert len(foreign) == 1 and foreign[0].endswith(f'{contract.VALVE_COMMAND}: 60'), run.notes
+    assert not any(n.startswith('steps left out (NaN)') for n in run.notes), run.notes
+    assert not any('malformed' in n for n in run.notes), run.notes
+
+
 def test_steps_with_a_foreign_publishers_second_command_are_left_out_not_taken(tmp_path):
     """A bag marked with a foreign /ehra/valve_command publisher that holds two commands for some
     steps (the rogue's first): those steps are NaN and said, never the rogue's value, and the

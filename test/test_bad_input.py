@@ -264,3 +264,29 @@ def test_a_second_announcement_of_a_role_is_noted_and_the_first_one_used(tmp_pat
 def _string_cdr(text: str) -> bytes:
     data = text.encode()
     return b'\x00\x01\x00\x00' + struct.pack('<I', len(data) + 1) + data + b'\x00'
+
+
+def test_a_player_with_every_topic_excluded_plays_nothing_and_no_clock_is_no_clock(good_bag, tmp_path):
+    """rosbags reads every connection when given none: an empty selection must play nothing (it
+    played the whole bag, then failed on the first topic it had not checked), and a bag without
+    /clock has no sim time for the FDI replay (any header stamp was taken for one)."""
+    from ehra_ros.offline.fdi_replay import FdiReplayError, last_clock_s
+
+    with Reader(good_bag) as reader:
+        everything = sorted({c.topic for c in reader.connections})
+    source = BagSource(good_bag, [], everything, {})
+    try:
+        assert list(source.messages()) == []
+    finally:
+        source.close()
+    from rosbags.typesys import Stores, get_typestore
+
+    no_clock, typestore = tmp_path / 'no_clock', get_typestore(Stores.ROS2_JAZZY)
+    with Reader(good_bag) as reader, Writer(no_clock, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        kept = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=typestore)
+                for c in reader.connections if c.topic != contract.CLOCK}
+        for connection, timestamp, raw in reader.messages():
+            if connection.id in kept:
+                writer.write(kept[connection.id], timestamp, raw)
+    with pytest.raises(FdiReplayError, match='has no /clock'):
+        last_clock_s(no_clock)

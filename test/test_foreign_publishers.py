@@ -136,15 +136,17 @@ def _lockstep_run_beside(make_rogue, tmp_path: Path):
     return bag, result, lines
 
 
-def _commands_V(bag: Path, topic: str) -> list[float]:
-    """The effort of every valve command recorded on ``topic``."""
+def _commands_V(bag: Path, topic: str, raw: bool = False) -> list:
+    """The effort of every valve command recorded on ``topic`` (raw: (effort, its CDR bytes))."""
     from rosbags.rosbag2 import Reader
 
     from ehra_ros.ros import messages
 
     with Reader(bag) as reader:
         connections = [c for c in reader.connections if c.topic == topic]
-        return [messages.decode_command(bytes(raw))[1] for _, _, raw in reader.messages(connections=connections)]
+        found = [(messages.decode_command(bytes(data))[1], bytes(data))   # (no connection: rosbags reads all)
+                 for _, _, data in reader.messages(connections=connections)] if connections else []
+    return found if raw else [volts for volts, _ in found]
 
 
 def _foreign_errors(bag: Path) -> list[tuple[str, dict]]:
@@ -156,7 +158,7 @@ def _foreign_errors(bag: Path) -> list[tuple[str, dict]]:
     found = []
     with Reader(bag) as reader:
         connections = [c for c in reader.connections if c.topic == contract.DIAGNOSTICS]
-        for connection, _, raw in reader.messages(connections=connections):
+        for connection, _, raw in (reader.messages(connections=connections) if connections else ()):
             for status in store.deserialize_cdr(raw, connection.msgtype).status:
                 if status.name.endswith('/foreign_publisher') and status.level == 2:
                     found.append((status.message, {kv.key: kv.value for kv in status.values}))
@@ -290,17 +292,17 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
     assert not np.any(run.series['command_V'] == 10.0)   # never the rogue's command
     # The recorder copied the rogue's samples aside by publisher GID, from the discovery poll
     # that saw it on (discovery can take seconds on a loaded VM), and only the rogue's: every copy
-    # is a 10 V command.  The analysis leaves the copies out, so only the steps with a rogue
-    # sample from before the copying began lack the controller's command.
-    copy_topic = bag_analysis.foreign_copy_topic(contract.VALVE_COMMAND)
-    copies = _commands_V(bag, copy_topic)
-    assert copies and set(copies) == {10.0} and len(copies) <= rogue.sent, (len(copies), rogue.sent)
+    # is a 10 V command.  The samples it took before it could tell them apart (the rogue's and
+    # the controller's) are copied aside as unattributed: every 10 V command recorded has a copy
+    # of one kind or the other, and the analysis leaves both out.
+    copies = _commands_V(bag, bag_analysis.foreign_copy_topic(contract.VALVE_COMMAND), raw=True)
+    unattributed = _commands_V(bag, bag_analysis.unattributed_copy_topic(contract.VALVE_COMMAND), raw=True)
+    assert copies and {volts for volts, _ in copies} == {10.0} and len(copies) <= rogue.sent, (len(copies), rogue.sent)
+    aside = {raw for _, raw in copies + unattributed}
+    recorded_rogue = [raw for volts, raw in _commands_V(bag, contract.VALVE_COMMAND, raw=True) if volts == 10.0]
+    assert recorded_rogue and all(raw in aside for raw in recorded_rogue), \
+        (len(recorded_rogue), len(copies), len(unattributed))
     assert any(n.startswith('foreign samples left out') for n in run.notes), run.notes
-    import re
-
-    left_out = [int(m.group(1)) for n in run.notes if n.startswith('steps left out (NaN)')
-                for m in [re.search(re.escape(contract.VALVE_COMMAND) + r': (\d+)', n)] if m]
-    assert sum(left_out) <= rogue.sent - len(copies), (left_out, rogue.sent, len(copies), run.notes)
     assert _tracking_error_rad(run) < 1 * DEG   # the 10 V rogue would have put it on the 45 deg stop
 
 

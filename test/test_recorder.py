@@ -293,7 +293,7 @@ def test_a_second_publisher_with_our_nodes_name_is_marked_foreign():
         endpoints = [SimpleNamespace(node_namespace='/', node_name=name, endpoint_gid=bytes([index + 1] * 16))
                      for index, name in enumerate(names)]
         return SimpleNamespace(publishers_seen={}, foreign_publishers={}, _several_publishers={}, _attributing={},
-                               _recording_subscriptions={},
+                               _recording_subscriptions={}, _attributions={},
                                get_logger=lambda: SimpleNamespace(warning=warnings.append),
                                get_publishers_info_by_topic=lambda topic: endpoints)
 

@@ -66,7 +66,10 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ehra_ros.ros import cdr, contract, messages
-from ehra_ros.offline.bag_analysis import FOREIGN_COPIES_KEY, FOREIGN_PUBLISHERS_KEY, foreign_copy_topic
+from ehra_ros.offline.bag_analysis import (FOREIGN_COPIES_KEY, FOREIGN_PUBLISHERS_KEY, UNATTRIBUTED_COPIES_KEY,
+                                           foreign_copy_topic, unattributed_copy_topic)
+from ehra_ros.ros.attribution import LoopTopicAttribution
+from ehra_ros.ros.graph_io import endpoint_node_name
 from ehra_ros.offline.bag_writer import BagWriter
 from ehra_ros.ros.life_cycle import request_shutdown, run_node
 from ehra_ros.ros.parameters import ParameterSpec, declare_parameters
@@ -228,6 +231,10 @@ class Recorder(Node):
         # loop topic -> the SourcedSubscription that copies its foreign samples (foreign_copy_topic)
         self._attributing: Dict[str, object] = {}
         self.foreign_copies: Dict[str, str] = {}
+        # recorded stamped loop topic -> which of its samples can be attributed (ros.attribution);
+        # the ones that cannot are copied to unattributed_copy_topic(topic)
+        self._attributions: Dict[str, LoopTopicAttribution] = {}
+        self.unattributed_copies: Dict[str, str] = {}
 
         wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.params['discovery_period_s'], self.discover_topics,
@@ -248,30 +255,36 @@ class Recorder(Node):
         """Subscribe to every recorded topic that has a publisher and no subscription yet, and
         note every publisher seen on the loop topics (foreign ones are marked in the bag)."""
         for topic, types in self.get_topic_names_and_types():
-            if topic in LOOP_TOPICS:
+            if topic not in self._recording_subscriptions and is_recorded_topic(topic):
+                self._discovered(topic, types)
+            if topic in LOOP_TOPICS:   # after subscribing: the first poll of a topic counts too
                 self._note_publishers(topic)
-            if topic in self._recording_subscriptions or not is_recorded_topic(topic):
-                continue
-            publishers = self.get_publishers_info_by_topic(topic)
-            if not publishers:
-                continue  # only subscribers so far: wait for a publisher (and its QoS)
-            msgtype = types[0]
-            if len(types) > 1:
-                self._skip_once(topic, f'has several types {types}; recording {msgtype} only')
-            try:
-                self._subscribe(topic, msgtype, publishers)
-            except Exception as error:  # noqa: BLE001 - unknown type etc.: keep recording the rest
-                self._skip_once(topic, f'cannot be recorded: {error}')
+
+    def _discovered(self, topic: str, types: List[str]) -> None:
+        publishers = self.get_publishers_info_by_topic(topic)
+        if not publishers:
+            return  # only subscribers so far: wait for a publisher (and its QoS)
+        msgtype = types[0]
+        if len(types) > 1:
+            self._skip_once(topic, f'has several types {types}; recording {msgtype} only')
+        try:
+            self._subscribe(topic, msgtype, publishers)
+        except Exception as error:  # noqa: BLE001 - unknown type etc.: keep recording the rest
+            self._skip_once(topic, f'cannot be recorded: {error}')
 
     def _note_publishers(self, topic: str) -> None:
         """Remember the publishers of a loop topic; two or more at once (the contract has one
         producer per topic) are foreign, said once in the log and kept for metadata.yaml.
         Publishers are told apart by GID, not name: a second node named /controller is foreign
         too (listed twice by name)."""
-        names = {bytes(info.endpoint_gid): f'{info.node_namespace.rstrip("/")}/{info.node_name}'
-                 for info in self.get_publishers_info_by_topic(topic)
-                 if info.node_name != '_NODE_NAME_UNKNOWN_'}   # discovery has not named it yet: next poll
+        infos = self.get_publishers_info_by_topic(topic)
+        names = {bytes(info.endpoint_gid): endpoint_node_name(info)
+                 for info in infos if info.node_name != '_NODE_NAME_UNKNOWN_'}   # not named yet: next poll
+        gids = [bytes(info.endpoint_gid) for info in infos]   # named or not
         self.publishers_seen.setdefault(topic, set()).update(names.values())
+        attribution = self._attributions.get(topic)
+        if attribution is not None and attribution.on_poll(gids):
+            self._attribute_foreign_samples(topic, infos, attribution)
         if len(names) < 2:
             return
         several = self._several_publishers.setdefault(topic, {})
@@ -280,27 +293,29 @@ class Recorder(Node):
                                       'contract has one; recording all of them, marked in the bag metadata')
         several.update(names)
         self.foreign_publishers[topic] = sorted(several.values())
-        if topic not in self._attributing and topic in self._recording_subscriptions:
-            self._attribute_foreign_samples(topic, names)
 
-    def _attribute_foreign_samples(self, topic: str, names: Dict[bytes, str]) -> None:
-        """From now on copy each sample of ``topic`` that a publisher other than the contract's
-        producer sent (per-sample GID) to foreign_copy_topic(topic), so the analysis can leave
-        those out; the topic itself keeps recording every sample.  Not possible (nothing done)
-        when the producer's node name is not unique among the publishers, or the rcl libraries
-        for per-sample GIDs cannot be loaded."""
+    def _attribute_foreign_samples(self, topic: str, infos, attribution: LoopTopicAttribution) -> None:
+        """From now on copy each sample of ``topic`` that a publisher other than the graph's own
+        sent (per-sample GID) to foreign_copy_topic(topic), so the analysis can leave those out;
+        the topic itself keeps recording every sample.  The own publisher is found as the
+        plant's GraphIo finds it: the topic's only publisher before the others came, else the
+        one named as the contract's producer.  Not possible when neither tells it, or the rcl
+        libraries for per-sample GIDs cannot be loaded: the topic's samples stay unattributed."""
         from ehra_ros.ros.publisher_identity import AVAILABLE, make_sourced_subscription
 
         entry = contract.BY_NAME.get(topic)
-        own = [gid for gid, name in names.items() if entry is not None and name == f'/{entry.producer}']
-        if len(own) != 1 or not AVAILABLE:
+        announced = {endpoint_node_name(i) for i in self.get_publishers_info_by_topic(contract.RUN_INFO)}
+        own_gid = attribution.own_publisher([(bytes(i.endpoint_gid), endpoint_node_name(i)) for i in infos],
+                                            f'/{entry.producer}' if entry is not None else '', announced)
+        if own_gid is None or not AVAILABLE:
+            why = ("the graph's own publisher cannot be told apart" if own_gid is None
+                   else 'no per-sample publisher GID here (the rcl libraries did not load)')
+            self.get_logger().warning(f'{topic}: its samples cannot be attributed from now on ({why}): copied to '
+                                      f'{unattributed_copy_topic(topic)}')
             return
-        own_gid = own[0]
         msgtype = self._channel_specs[topic][0]
         copy_topic = foreign_copy_topic(topic)
-        copy = self.writer.add_connection(copy_topic, *self._channel_specs[topic], serialization_format='cdr')
-        self._connections[copy_topic] = copy
-        self.message_counts[copy_topic] = 0
+        copy = self._copy_connection(topic, copy_topic)
         self.foreign_copies[topic] = copy_topic
         write = self._guarded_write()
         log_time = self._log_time(topic, msgtype)   # the original topic's stamp rule: the same log time
@@ -310,10 +325,35 @@ class Recorder(Node):
                 return
             write(copy, log_time(raw), raw)
             self.message_counts[copy_topic] += 1
+            attribution.on_foreign_copy(raw)
         self._attributing[topic] = make_sourced_subscription(
             self, import_message_class(msgtype), topic, self._recording_qos[topic], on_sample)
+        own_name = next((endpoint_node_name(i) for i in infos if bytes(i.endpoint_gid) == own_gid), '?')
         self.get_logger().warning(f'{topic}: copying the samples of its foreign publisher(s) to {copy_topic} '
-                                  f'(by publisher GID; the own one is {names[own_gid]})')
+                                  f'(by publisher GID; the own one is {own_name}); the samples until that works '
+                                  f'cannot be attributed: copied to {unattributed_copy_topic(topic)}')
+
+    def _copy_connection(self, topic: str, copy_topic: str):
+        """The channel beside ``topic`` for copies of some of its samples (its type and QoS)."""
+        copy = self._connections.get(copy_topic)
+        if copy is None:
+            copy = self.writer.add_connection(copy_topic, *self._channel_specs[topic], serialization_format='cdr')
+            self._connections[copy_topic] = copy
+            self.message_counts[copy_topic] = 0
+        return copy
+
+    def _unattributed_marker(self, topic: str):
+        """``(log time, raw) -> None`` copying a sample of ``topic`` that cannot be attributed to
+        unattributed_copy_topic(topic) (its channel made at the first)."""
+        write = self._guarded_write()
+        copy_topic = unattributed_copy_topic(topic)
+
+        def mark(log_time_ns: int, raw: bytes) -> None:
+            copy = self._copy_connection(topic, copy_topic)
+            self.unattributed_copies[topic] = copy_topic
+            write(copy, log_time_ns, raw)
+            self.message_counts[copy_topic] += 1
+        return mark
 
     def _skip_once(self, topic: str, reason: str) -> None:
         if self._skipped_topics.get(topic) != reason:
@@ -336,6 +376,10 @@ class Recorder(Node):
             self._connections[topic] = channel
             self.message_counts[topic] = 0
         qos = self._recording_qos[topic] = subscription_qos(profiles, depth)
+        entry = contract.BY_NAME.get(topic)
+        if topic in LOOP_TOPICS and topic != CLOCK_TOPIC and entry is not None and entry.stamped_after is None:
+            # ('after:' topics are paired by order, not told apart by their bytes: not attributed)
+            self._attributions[topic] = LoopTopicAttribution(self._unattributed_marker(topic))
         callback = (self._make_clock_callback(channel) if topic == CLOCK_TOPIC
                     else self._make_callback(topic, msgtype, channel))
         self._recording_subscriptions[topic] = self.create_subscription(
@@ -441,10 +485,15 @@ class Recorder(Node):
                 counts[topic] += 1
             return on_follower
 
+        attribution = self._attributions.get(topic)
+        attribute = attribution.on_sample if attribution is not None else None
+
         def on_message(raw: bytes) -> None:
             stamp = log_time(raw)
             write(connection, stamp, raw)
             counts[topic] += 1
+            if attribute is not None:
+                attribute(stamp, raw)
             for follower, pairing in followers.items():
                 for paired_stamp, _, pending in pairing.add_stamp(stamp):
                     write(self._connections[follower], paired_stamp, pending)
@@ -578,6 +627,8 @@ class Recorder(Node):
                 self.writer.set_custom_data(FOREIGN_PUBLISHERS_KEY, json.dumps(self.foreign_publishers))
             if self.foreign_copies:
                 self.writer.set_custom_data(FOREIGN_COPIES_KEY, json.dumps(self.foreign_copies))
+            if self.unattributed_copies:
+                self.writer.set_custom_data(UNATTRIBUTED_COPIES_KEY, json.dumps(self.unattributed_copies))
             try:
                 self.writer.close()
             except OSError as error:

@@ -177,8 +177,10 @@ def read_bag(path: str | Path) -> RecordedRun:
     recovered = custom.get(RECOVERED_KEY)
     version = _contract_version(custom)
     foreign = _foreign_publishers(custom)
-    copies = _foreign_copies(custom)
+    copies = _copies(custom, FOREIGN_COPIES_KEY)
+    unattributed_copies = _copies(custom, UNATTRIBUTED_COPIES_KEY)
     attributed: dict[str, int] = {}   # loop topic -> its samples left out as a foreign publisher's
+    unattributed: dict[str, int] = {}   # loop topic -> its samples left out as not attributable
     run_info: dict[str, dict] = {}
     data: dict[str, _TopicData] = {}
     counts: dict[str, int] = {}
@@ -190,15 +192,15 @@ def read_bag(path: str | Path) -> RecordedRun:
         with Reader(path) as reader:
             decoders = {c.id: _decoder(c.topic, c.msgtype, version) for c in reader.connections}
             copy_topics = {copy: topic for topic, copy in copies.items()}
-            foreign_samples = _foreign_samples(reader, copy_topics)
+            unattributed_topics = {copy: topic for topic, copy in unattributed_copies.items()}
+            left_out = ((_copied_samples(reader, copy_topics), attributed),   # a foreign publisher's
+                        (_copied_samples(reader, unattributed_topics), unattributed))   # anyone's
             for connection, timestamp, raw in reader.messages():
                 topic = connection.topic
                 counts[topic] = counts.get(topic, 0) + 1
-                if topic in copy_topics:
+                if topic in copy_topics or topic in unattributed_topics:
                     continue
-                if foreign_samples.get(topic) and foreign_samples[topic].get(bytes(raw), 0) > 0:
-                    foreign_samples[topic][bytes(raw)] -= 1   # this sample is the foreign publisher's
-                    attributed[topic] = attributed.get(topic, 0) + 1
+                if _left_out(topic, bytes(raw), left_out):
                     continue
                 try:
                     if topic == contract.DIAGNOSTICS:
@@ -246,6 +248,10 @@ def read_bag(path: str | Path) -> RecordedRun:
     if attributed:
         run.notes.append('foreign samples left out of the analysis (the recorder copied them by publisher GID): '
                          + ', '.join(f'{t}: {n}' for t, n in sorted(attributed.items())))
+    if unattributed:
+        run.notes.append('samples left out of the analysis because the recorder could not attribute them (taken '
+                         'after a second publisher came, before it could tell them apart by GID): '
+                         + ', '.join(f'{t}: {n}' for t, n in sorted(unattributed.items())))
     if data:
         period_s = _control_period_s(run_info, path) if run_info else None
         run.series, run.present, out_of_run, ambiguous = _step_signals(data, period_s, _step_limit(run_info, data),
@@ -336,10 +342,22 @@ FOREIGN_PUBLISHERS_KEY = 'ehra.foreign_publishers'
 FOREIGN_COPIES_KEY = 'ehra.foreign_copies'
 
 
+#: metadata.yaml custom data: loop topic -> the topic holding a copy of each of its samples
+#: that the recorder could not attribute (taken after a second publisher came and before the
+#: per-GID copy worked: ehra_ros.ros.attribution); the analysis leaves them out too.
+UNATTRIBUTED_COPIES_KEY = 'ehra.unattributed_copies'
+
+
 def foreign_copy_topic(topic: str) -> str:
     """Where the recorder copies a loop topic's foreign samples: beside it, e.g.
     /ehra/valve_command/foreign."""
     return f'{topic}/foreign'
+
+
+def unattributed_copy_topic(topic: str) -> str:
+    """Where the recorder copies a loop topic's samples it cannot attribute, e.g.
+    /ehra/valve_command/unattributed."""
+    return f'{topic}/unattributed'
 
 
 def _custom_mapping(custom: dict, key: str) -> dict:
@@ -360,19 +378,36 @@ def _foreign_publishers(custom: dict) -> dict:
             if isinstance(names, list)}
 
 
-def _foreign_copies(custom: dict) -> dict[str, str]:
-    """loop topic -> the topic with the copies of its foreign samples (the recorder's mark)."""
-    return {str(t): str(c) for t, c in _custom_mapping(custom, FOREIGN_COPIES_KEY).items()}
+def _copies(custom: dict, key: str) -> dict[str, str]:
+    """loop topic -> the topic with the copies of some of its samples (the recorder's mark
+    ``key``: FOREIGN_COPIES_KEY or UNATTRIBUTED_COPIES_KEY)."""
+    return {str(t): str(c) for t, c in _custom_mapping(custom, key).items()}
 
 
-def _foreign_samples(reader, copy_topics: dict[str, str]) -> dict[str, dict[bytes, int]]:
-    """loop topic -> {raw sample: how many times} of the foreign samples the recorder copied."""
+def _copied_samples(reader, copy_topics: dict[str, str]) -> dict[str, dict[bytes, int]]:
+    """loop topic -> {raw sample: how many times} of the samples the recorder copied to
+    ``copy_topics`` (copy topic -> loop topic)."""
     connections = [c for c in reader.connections if c.topic in copy_topics]
     found: dict[str, dict[bytes, int]] = {}
     if connections:
         for connection, _, raw in reader.messages(connections=connections):
             samples = found.setdefault(copy_topics[connection.topic], {})
             samples[bytes(raw)] = samples.get(bytes(raw), 0) + 1
+    return found
+
+
+def _left_out(topic: str, raw: bytes, left_out) -> bool:
+    """True (and counted, under the first kind of copy that has it) if ``raw`` is a sample of
+    ``topic`` the recorder copied aside: a copy leaves out one recorded sample with the same
+    bytes.  A foreign sample taken before the GID copy worked has both copies, of one sample."""
+    found = False
+    for copied, counter in left_out:
+        samples = copied.get(topic)
+        if samples and samples.get(raw, 0) > 0:
+            samples[raw] -= 1
+            if not found:
+                counter[topic] = counter.get(topic, 0) + 1
+            found = True
     return found
 
 

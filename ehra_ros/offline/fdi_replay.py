@@ -79,7 +79,7 @@ def last_clock_s(bag: Path) -> float:
     try:
         with Reader(bag) as reader:
             clock = [c for c in reader.connections if c.topic == contract.CLOCK]
-            for _, _, raw in reader.messages(connections=clock):
+            for _, _, raw in (reader.messages(connections=clock) if clock else ()):   # [] would read all
                 try:
                     latest = read_stamp_ns(raw) * 1e-9
                 except CdrError:

@@ -104,6 +104,8 @@ class BagSource:
 
         checked = {c.id: c.topic in contract.BY_NAME and contract.topic(c.topic).msgtype == c.msgtype
                    for c in self.connections}
+        if not self.connections:
+            return   # (rosbags reads every connection when given none)
         stream = self.reader.messages(connections=self.connections)
         while True:
             try:

@@ -35,7 +35,7 @@ UNKNOWN_NODE_NAME = '_NODE_NAME_UNKNOWN_'
 NAMING_WAIT_S = 1.0
 
 
-def _full_name(info) -> str:
+def endpoint_node_name(info) -> str:
     """'/namespace/node' of a graph API TopicEndpointInfo."""
     namespace = info.node_namespace.rstrip('/')
     return f'{namespace}/{info.node_name}'
@@ -146,7 +146,7 @@ class GraphIo:
         infos = self.node.get_publishers_info_by_topic(name)
         if len(infos) != 1:
             return False
-        self.expected_publishers[name] = (_full_name(infos[0]), bytes(infos[0].endpoint_gid))
+        self.expected_publishers[name] = (endpoint_node_name(infos[0]), bytes(infos[0].endpoint_gid))
         return True
 
     def _foreign_publisher(self, name: str, state: dict) -> None:
@@ -162,21 +162,21 @@ class GraphIo:
             producer = contract.topic(name).producer
             own = [i for i in infos if i.node_name == producer]
             if len(own) == 1:
-                expected = self.expected_publishers[name] = (_full_name(own[0]), bytes(own[0].endpoint_gid))
+                expected = self.expected_publishers[name] = (endpoint_node_name(own[0]), bytes(own[0].endpoint_gid))
         foreign = [i for i in infos if expected is None or bytes(i.endpoint_gid) != expected[1]]
         new = [i for i in foreign if (name, bytes(i.endpoint_gid)) not in self.reported_foreign]
         if not new and (expected is not None or (name, None) in self.reported_foreign):
             return
         self.reported_foreign.update((name, bytes(i.endpoint_gid)) for i in new)
         self.reported_foreign.add((name, None))
-        nodes = ', '.join(f'{_full_name(i)} (gid {gid_text(i.endpoint_gid)})' for i in (new or foreign)) or '?'
+        nodes = ', '.join(f'{endpoint_node_name(i)} (gid {gid_text(i.endpoint_gid)})' for i in (new or foreign)) or '?'
         own = f'the graph\'s own is {expected[0]}' if expected else 'the graph\'s own cannot be told apart'
         lockstep = self.mode != 'realtime'
         message = (f'foreign publisher on {name}: {nodes}; {own}; its samples are dropped'
                    + ('; lockstep run stopped' if lockstep else ''))
         self.node.get_logger().error(message)
         self.report(DiagnosticStatus.ERROR, f'ehra/{self.role}/foreign_publisher', message, {
-            'topic': name, 'foreign_nodes': ','.join(_full_name(i) for i in foreign),
+            'topic': name, 'foreign_nodes': ','.join(endpoint_node_name(i) for i in foreign),
             'foreign_gids': ','.join(gid_text(i.endpoint_gid) for i in foreign),
             'expected_node': expected[0] if expected else '', 'mode': self.mode or 'unknown'})
         if lockstep:
