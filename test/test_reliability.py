@@ -327,6 +327,11 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
             time.sleep(0.01)
         assert clock and clock[-1][1] < 2.0, f'the /clock watch saw {clock[-1:]}:\n{rig.stderr}'
         controller = node_pid(domain_id, 'controller')
+        # At 500 Hz the graph needs about both cores: on a slow VM the controller's first commands
+        # can come late enough to trip the watchdog at start-up (CI: at t = 0.052 s, RTF 0.85).
+        # So freeze only once commands flow (every trip so far resumed), and take the first trip
+        # after the freeze began as its trip.
+        trips_before = _trips_resumed_so_far(rig, clock, deadline_s=20)
         # A freeze can catch the controller holding a Fast DDS shared-memory port lock, which then
         # stalls the plant's publication to it as well: no sim time passes, nothing to trip on
         # (docs/guarantees.md).  So freeze it up to three times, until the plant has tripped.
@@ -337,14 +342,17 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
             time.sleep(0.3)
             os.kill(controller, signal.SIGCONT)
             time.sleep(0.2)
-            if 'watchdog: no valve command' in (rig.logs / 'plant.log').read_text():
+            if (rig.logs / 'plant.log').read_text().count('watchdog: no valve command') > trips_before:
                 break
     finally:
         code = rig.finish()   # (also stops the /clock watch's thread)
     assert code == 0, rig.stderr  # realtime keeps running: the trips are in the bag
     statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']
     plant_log = (rig.logs / 'plant.log').read_text()
-    assert [s.level for s in statuses][:2] == [2, 0], f'{statuses}\n{rig.stderr}\n{plant_log}'  # ERROR, then OK
+    levels = [s.level for s in statuses]   # each trip (ERROR) followed by its resumption (OK)
+    assert levels == [2, 0] * (len(levels) // 2) and len(levels) > 2 * trips_before, \
+        f'{trips_before} trip(s) before the freeze; {statuses}\n{rig.stderr}\n{plant_log}'
+    statuses = statuses[2 * trips_before:]   # the freeze's trip, then its resumption
     values = {kv.key: kv.value for kv in statuses[0].values}
     assert values['silent_node'] == 'controller' and values['mode'] == 'realtime'
     # The README's 50 ms: it trips at the first plant step after 50 ms of sim time without a
@@ -381,6 +389,20 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
     assert set(recorded.log_time_offsets_ns) == set(contract.STEP_TOPICS)
     assert max(recorded.log_time_offsets_ns.values()) == 0, recorded.log_time_offsets_ns
     assert 'command latency over' in plant_log
+
+
+def _trips_resumed_so_far(rig: Rig, clock: list, deadline_s: float) -> int:
+    """The watchdog trips of the run so far, once each has resumed (the controller's commands
+    flow) and the run is past 0.4 s of sim time."""
+    deadline = time.monotonic() + deadline_s
+    while True:
+        log = (rig.logs / 'plant.log').read_text()
+        trips = log.count('watchdog: no valve command')
+        if trips == log.count('watchdog: valve commands resumed') and clock and clock[-1][1] >= 0.4:
+            return trips
+        assert time.monotonic() < deadline and rig.process.poll() is None, \
+            f'commands did not flow (trips {trips}, /clock {clock[-1:]}):\n{log[-2000:]}'
+        time.sleep(0.01)
 
 
 def _wait_for_exit(pid: int, timeout_s: float = 20.0) -> float:
