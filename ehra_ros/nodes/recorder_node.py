@@ -297,10 +297,11 @@ class Recorder(Node):
     def _attribute_foreign_samples(self, topic: str, infos, attribution: LoopTopicAttribution) -> None:
         """From now on copy each sample of ``topic`` that a publisher other than the graph's own
         sent (per-sample GID) to foreign_copy_topic(topic), so the analysis can leave those out;
-        the topic itself keeps recording every sample.  The own publisher is found as the
-        plant's GraphIo finds it: the topic's only publisher before the others came, else the
-        one named as the contract's producer.  Not possible when neither tells it, or the rcl
-        libraries for per-sample GIDs cannot be loaded: the topic's samples stay unattributed."""
+        the topic itself keeps recording every sample.  The own publisher: the one named as the
+        contract's producer, else the one whose node announced itself, else the topic's only
+        publisher before the others came (LoopTopicAttribution.own_publisher).  Not possible
+        when none tells it, or the rcl libraries for per-sample GIDs cannot be loaded: the
+        topic's samples stay unattributed."""
         from ehra_ros.ros.publisher_identity import AVAILABLE, make_sourced_subscription
 
         entry = contract.BY_NAME.get(topic)
