@@ -272,6 +272,7 @@ def test_a_missing_external_node_times_out_naming_it(tmp_path, ros_domain_id):
     assert_no_orphans(ros_domain_id)
 
 
+@pytest.mark.timing   # a realtime graph keeping pace: beside another test it answered 349 of 400 (CI)
 def test_external_controller_in_realtime_runs_to_the_end_and_exits_by_itself(tmp_path, ros_domain_id):
     """Realtime (200 Hz, 2 s): the plant steps on its wall-clock timer with the newest command;
     the external node keeps up, the run completes and the node ends by itself at the end."""
