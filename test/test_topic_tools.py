@@ -66,8 +66,10 @@ def ehra_topic(*arguments, timeout_s=30):
 
 @pytest.mark.timing
 def test_list_echo_hz_against_a_running_node(publisher):
-    # DDS discovery on this (loaded, shared) machine sometimes takes seconds: list again until
-    # the publisher shows up (at most 4 x 2.5 s); echo and hz wait for it by themselves.
+    # A node joining a running graph learns of it at the others' next participant announcement
+    # (0.5 s with config/fastdds_profile.xml; Fast DDS's 3 s made four 2.5 s lists in a row miss
+    # it once in CI): list again until the publisher shows up (at most 4 x 2.5 s); echo and hz
+    # wait for it by themselves.
     for _ in range(4):
         listing = ehra_topic('list', '-t', '--discovery-wait', '2.5')
         assert listing.returncode == 0, listing.stderr
