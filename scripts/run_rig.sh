@@ -189,6 +189,13 @@ interrupt() {  # names...: SIGINT (and SIGCONT, for a stopped node) to each runn
     done
 }
 
+# How long a node may take to stop on SIGINT before it is killed.  Each node bounds its own stop
+# (ehra_ros.ros.life_cycle: <= 2 s waiting for its samples to be acknowledged, <= 5 s of DDS
+# teardown, then it exits with its status), so these must leave room for that plus its finalize
+# on a loaded machine: with 10 s, a fault injector whose teardown was slow at RTF 0.17 was killed
+# after it had printed its last line, and a complete run ended with status 1.
+NODE_STOP_S=20 RECORDER_STOP_S=30
+
 stop_group() {  # timeout_s names...: SIGINT, wait, then SIGKILL
     local timeout="$1" name deadline resend; shift
     interrupt "$@"
@@ -210,8 +217,8 @@ stop_group() {  # timeout_s names...: SIGINT, wait, then SIGKILL
 }
 
 stop_all() {  # the graph first (each node waits until the recorder acknowledged its samples), recorder last
-    stop_group 10 "${SIM_NODES[@]}"
-    [ "$RECORD" = 1 ] && stop_group 15 recorder
+    stop_group "$NODE_STOP_S" "${SIM_NODES[@]}"
+    [ "$RECORD" = 1 ] && stop_group "$RECORDER_STOP_S" recorder
 }
 
 stepped() { grep -q 'all nodes ready: stepping' "$LOGS/plant.log" 2>/dev/null; }
@@ -291,11 +298,11 @@ if [ -z "$FAILED" ]; then
     if [ "$PLANT_CODE" = 0 ]; then
         # Run complete: stop the graph (samples acknowledged first), then let the recorder
         # finish by itself (it waits for the publishers to leave), SIGINT after 30 s.
-        stop_group 10 controller fdi fault_injector
+        stop_group "$NODE_STOP_S" controller fdi fault_injector
         if [ "$RECORD" = 1 ] && [ "$RECORDER_DONE" = 0 ]; then
             deadline=$((SECONDS + 30))
             while alive recorder && [ "$SECONDS" -lt "$deadline" ]; do sleep 0.05; done
-            stop_group 15 recorder
+            stop_group "$RECORDER_STOP_S" recorder
         fi
     else
         FAILED=plant

@@ -312,3 +312,44 @@ def test_a_live_participant_holds_its_segment_lock(ros_domain_id):
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+class _SlowTeardownNode:
+    """A stand-in for a node whose destroy_node (the DDS teardown) takes ``seconds``."""
+
+    def __init__(self, seconds: float):
+        self.seconds = seconds
+
+    def get_name(self) -> str:
+        return 'slow'
+
+    def destroy_node(self) -> None:
+        time.sleep(self.seconds)
+
+
+def test_a_slow_dds_teardown_is_said_and_a_hung_one_is_cut_short_with_the_nodes_status(monkeypatch, capsys):
+    """The node's own stop bound, which run_rig.sh's SIGINT grace must exceed: a teardown over
+    SLOW_TEARDOWN_S is said with its duration; one past TEARDOWN_TIMEOUT_S ends the process
+    with the node's exit status (in a child: it calls os._exit)."""
+    from ehra_ros.ros import life_cycle
+
+    monkeypatch.setattr(life_cycle.rclpy, 'try_shutdown', lambda: None)   # not this process's context
+    life_cycle._bounded_teardown(_SlowTeardownNode(0.0), 0)
+    assert capsys.readouterr().err == ''
+    life_cycle._bounded_teardown(_SlowTeardownNode(life_cycle.SLOW_TEARDOWN_S + 0.2), 0)
+    assert capsys.readouterr().err.strip() == '[slow] DDS teardown took 1.2 s'
+    child = textwrap.dedent('''
+        import time
+        from ehra_ros.ros import life_cycle
+        from test_life_cycle_and_parameters import _SlowTeardownNode
+        life_cycle.TEARDOWN_TIMEOUT_S = 0.5
+        life_cycle.rclpy.try_shutdown = lambda: None
+        life_cycle._bounded_teardown(_SlowTeardownNode(60.0), 3)
+        print('returned')
+    ''')
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, '-c', child], capture_output=True, text=True, timeout=30,
+                            cwd=os.path.dirname(__file__))
+    assert (result.returncode, result.stdout) == (3, ''), result
+    assert result.stderr.strip() == '[slow] DDS teardown did not return within 0.5 s: exiting with status 3 without it'
+    assert time.monotonic() - started < 20

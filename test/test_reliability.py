@@ -726,7 +726,7 @@ def test_soak_runs_no_hang_no_orphans_no_leaked_shm_identical_results(tmp_path):
         bag = tmp_path / f'run{index}'
         started = time.monotonic()
         # A hang in shutdown shows as a time-out here (a run takes ~5-10 s) or as a node killed
-        # by the script after its 10 s SIGINT grace ("did not stop on SIGINT"), never silently.
+        # by the script after its SIGINT grace ("did not stop on SIGINT"), never silently.
         result = run_rig(bag, '--case', '1', '--controller', 'pid', '--duration', '0.5', domain_id=domain_id,
                          timeout_s=60.0)
         assert result.returncode == 0, (index, result.stderr[-2000:])

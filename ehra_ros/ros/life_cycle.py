@@ -108,6 +108,8 @@ def wait_for_acknowledgements(node: Node, timeout_s: float = ACK_TIMEOUT_S) -> L
 
 #: Wall time [s] the DDS teardown of a stopping node may take (destroy_node, rclpy shutdown).
 TEARDOWN_TIMEOUT_S = 5.0
+#: A teardown slower than this [s] is said on the node's log.
+SLOW_TEARDOWN_S = 1.0
 
 
 def say(text: str) -> None:
@@ -138,12 +140,16 @@ def _bounded_teardown(node: Node, exit_code: int) -> None:
 
     name = node.get_name()  # before the teardown: the handle may be locked by it
     worker = threading.Thread(target=teardown, name='dds-teardown', daemon=True)
+    started = time.monotonic()
     worker.start()
     worker.join(TEARDOWN_TIMEOUT_S)
     if worker.is_alive():
         say(f'[{name}] DDS teardown did not return within {TEARDOWN_TIMEOUT_S} s: exiting '
             f'with status {exit_code} without it')
         os._exit(exit_code)
+    took_s = time.monotonic() - started
+    if took_s > SLOW_TEARDOWN_S:   # said: it usually takes ~0.05 s, and run_rig.sh's stop bound counts it
+        say(f'[{name}] DDS teardown took {took_s:.1f} s')
 
 
 def run_node(node_factory: Callable[[], Node], args: Optional[Sequence[str]] = None, *,
