@@ -50,7 +50,9 @@ def test_every_topic_is_produced_and_consumed_by_nodes_of_the_graph():
 
 
 def test_subscriber_counts_come_from_the_consumers():
-    assert contract.subscriber_count(contract.CLOCK, recording=True) == 5          # 4 graph nodes + recorder
+    # 4 graph nodes + the recorder's time source and its recording subscription
+    assert contract.subscriber_count(contract.CLOCK, recording=True) == 6
+    assert contract.subscriber_count(contract.CLOCK, recording=True, use_sim_time=False) == 1
     assert contract.subscriber_count(contract.CLOCK, recording=False, use_sim_time=False) == 0
     assert contract.subscriber_count(contract.MEASURED_JOINT_STATE, recording=True) == 3   # fdi, controller, recorder
     assert contract.subscriber_count(contract.TRUTH_FAULTS, recording=False) == 0

@@ -213,7 +213,7 @@ def test_live_graph_matches_the_contract_table(tmp_path, ros_domain_id):
 
 
 def _subscriber_nodes(entry) -> list[str]:
-    if entry.consumed_by_all:  # /clock: the recorder records it and its TimeSource reads it
-        return [*contract.GRAPH_NODES, contract.RECORDER, contract.RECORDER]
-    return [*entry.consumers, contract.RECORDER]
+    # What the start-up handshake counts (/clock: the recorder records it and its time source
+    # reads it), checked here against the live graph.
+    return contract.subscriber_nodes(entry.name, recording=True, use_sim_time=True)
 

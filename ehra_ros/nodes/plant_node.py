@@ -135,7 +135,7 @@ class Plant(Node):
                                    time.monotonic() + settings['startup_timeout_s'])
         self.create_subscription(String, contract.RUN_INFO, self.on_run_info, LATCHED_READER_QOS)
         # Every node runs with use_sim_time (the plant included), so /clock is matched when
-        # all of them and the recorder subscribe to it.
+        # all of them and the recorder (its time source and its recording) subscribe to it.
         self.own_requirements = self.io.requirements()
         self.started = False
         self.start_timer = self.create_timer(0.02, self.try_start, clock=steady_clock())

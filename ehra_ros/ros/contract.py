@@ -233,15 +233,24 @@ def subscribed_by(node: str) -> tuple[Topic, ...]:
     return tuple(t for t in TOPICS if node in t.consumers or (t.consumed_by_all and node != t.producer))
 
 
-def subscriber_count(name: str, recording: bool, use_sim_time: bool = True) -> int:
-    """Subscribers the producer of ``name`` waits for at start-up: its consumers (for /clock
-    every graph node, the plant included, when they use sim time) plus the recorder."""
+def subscriber_nodes(name: str, recording: bool, use_sim_time: bool = True) -> list[str]:
+    """The subscriptions the producer of ``name`` waits for at start-up, as their nodes' names
+    (one entry per subscription): its consumers (for /clock every graph node, the plant
+    included, when they use sim time: rclpy's time source reads it) plus the recorder, which
+    under sim time has two on /clock, its time source's and its recording one (counted once,
+    the handshake was met before the recording one existed and the first /clock was lost)."""
     t = BY_NAME[name]
     if t.consumed_by_all:
-        consumers = len(GRAPH_NODES) if use_sim_time else 0
+        consumers = list(GRAPH_NODES) if use_sim_time else []
+        recorder = [RECORDER, RECORDER] if use_sim_time else [RECORDER]
     else:
-        consumers = len(t.consumers)
-    return consumers + (1 if recording else 0)
+        consumers, recorder = list(t.consumers), [RECORDER]
+    return consumers + (recorder if recording else [])
+
+
+def subscriber_count(name: str, recording: bool, use_sim_time: bool = True) -> int:
+    """How many subscriptions the producer of ``name`` waits for at start-up (subscriber_nodes)."""
+    return len(subscriber_nodes(name, recording, use_sim_time))
 
 
 def is_recorded(name: str) -> bool:
