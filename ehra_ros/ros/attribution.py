@@ -87,8 +87,8 @@ class LoopTopicAttribution:
         announced itself (``announced``: the node names publishing /ehra/run_info; a user's
         controller has a name of its own), else the topic's only publisher before the others
         came, if it is still there."""
-        publishers = list(publishers)
-        for rule in (lambda name: name == producer, lambda name: name in set(announced)):
+        publishers, announced = list(publishers), set(announced)
+        for rule in (lambda name: name == producer, lambda name: name in announced):
             matching = [gid for gid, name in publishers if rule(name)]
             if len(matching) == 1:
                 return matching[0]
