@@ -22,6 +22,10 @@
       leakage_learning_rate: 1500.0         # Gamma2
       max_leakage_coefficient: 4.5e-10      # Ct bound behind the projection limits (eq 40)
       max_load_pressure_Pa: 2.0e+5          # |P_L| bound behind them (paper's literal: Ps - Pr = 9.9e+6)
+      input_gain_learning_rate: 0.0         # gamma_g: on-line input-gain estimate of the ABTSMC (ours; 0: off; 1.0e-6: docs/model_sensitivity.md)
+      min_input_gain_factor: 0.7            # ... its projection bounds on theta_hat
+      max_input_gain_factor: 1.5
+      virtual_control_derivative: nominal   # x2' model in the virtual controls' derivatives: nominal | with_disturbance_estimate (+ d_hat)
     flow_ftc:                               # ours, not in the paper (model.controllers.FlowFtc)
       position_error_gain_per_s: 50.0       # k_p: velocity demand per rad of position error
       position_integral_gain_per_s2: 400.0  # k_i

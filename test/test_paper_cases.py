@@ -264,3 +264,17 @@ def test_cli_sim_runs_any_scenario_file_and_rejects_a_bad_one_in_one_line(tmp_pa
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and done.stdout == ''
     assert done.stderr.count('\n') == 1 and 'ehra sim: error:' in done.stderr and 'phase_deg' in done.stderr
+
+
+def test_the_abtsmcs_input_gain_estimate_lowers_its_l2_in_every_paper_case(paper_runs):
+    """docs/model_sensitivity.md: the option (input_gain_learning_rate, the value the study uses)
+    does not cost the paper's table; the ABTSMC's L2 is lower with it in cases 1-3."""
+    from ehra_ros.sim.sensitivity import VARIANTS
+
+    kind, changes = VARIANTS['abtsmc_adaptive_gain']
+    for case in (1, 2, 3):
+        config = load_rig_config(f'case{case}', kind)
+        gains = dataclasses.replace(config.controller.backstepping, **changes)
+        adaptive = run(dataclasses.replace(config, controller=dataclasses.replace(config.controller,
+                                                                                  backstepping=gains)))
+        assert adaptive.metrics.l2_error_deg < paper_runs[(case, 'abtsmc')].metrics.l2_error_deg, case

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from ehra_ros.cli import readme_sections
+from ehra_ros.cli import readme_sections, section_digests
 from ehra_ros.cli.readme_sections import SECTIONS, difference
 
 REPO = Path(__file__).resolve().parents[1]
@@ -76,3 +76,19 @@ def test_cli_check_exits_0_when_fresh_and_names_unknown_sections():
     done = subprocess.run([sys.executable, '-m', 'ehra_ros.cli', 'readme', 'no-such-section'], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and done.stderr.count('\n') == 1 and 'no-such-section' in done.stderr
+
+
+@pytest.mark.parametrize('name', sorted(section_digests.DIGESTS))
+def test_slow_section_digest_is_the_pinned_one(name):
+    """The default suite's check of a slow section: its study code on a few short runs gives the
+    pinned text (a law, gain or metric change that moves the section moves this too)."""
+    fresh = section_digests.DIGESTS[name]().rstrip('\n') + '\n'
+    pinned = section_digests.pinned(name)
+    assert fresh == pinned, (f'the digest of slow section {name!r} differs from '
+                             f'{section_digests.digest_path(name).relative_to(REPO)} (if meant: `ehra readme --update '
+                             f'{name}` with EHRA_SLOW_TESTS-scale runs, or `ehra readme --update-digests {name}` after '
+                             f'checking the section itself)')
+
+
+def test_every_slow_section_has_a_digest():
+    assert set(section_digests.DIGESTS) == set(SLOW)

@@ -14,6 +14,7 @@
     ehra isolation [--json] [--update-readme] [--figure PNG] [--no-long-runs] [--reports] [--workers N]
     ehra readme [--update] [--slow] [--list] [SECTION ...]
     ehra robustness [--cases ...] [--controllers ...] [--corners ...] [--no-noise] [--delay N] [--update-readme]
+    ehra sensitivity [--cases ...] [--conditions ...] [--controllers ...] [--parameters ...] [--figure PNG] [--update-readme]
 """
 from __future__ import annotations
 
@@ -21,10 +22,11 @@ import argparse
 import sys
 
 from ..model.parameters import ConfigError
-from . import sim, sweep, isolation, contract, nuio, analyze, replay_fdi, topic, bag, faults, readme, robustness
+from . import (sim, sweep, isolation, contract, nuio, analyze, replay_fdi, topic, bag, faults, readme, robustness,
+               sensitivity)
 
 #: The verbs, in the order of `ehra --help`; each module has add_parser(sub) and run(args).
-VERBS = (sim, sweep, isolation, contract, nuio, analyze, replay_fdi, topic, bag, faults, readme, robustness)
+VERBS = (sim, sweep, isolation, contract, nuio, analyze, replay_fdi, topic, bag, faults, readme, robustness, sensitivity)
 
 
 def build_parser() -> argparse.ArgumentParser:

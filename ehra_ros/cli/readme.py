@@ -13,12 +13,14 @@ def add_parser(sub) -> None:
     mode.add_argument('--update', action='store_true', help='rewrite the sections from fresh runs')
     readme.add_argument('--slow', action='store_true', help='with no SECTION: the slow sections too (minutes)')
     readme.add_argument('--list', action='store_true', help='list the sections, their cost and their command')
+    readme.add_argument('--update-digests', action='store_true',
+                        help='rewrite the pinned digests of the slow sections (cli.section_digests) and exit')
     readme.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Check (default) or rewrite the README's generated sections."""
-    from . import readme_sections
+    from . import readme_sections, section_digests
 
     sections = readme_sections.SECTIONS
     if args.list:
@@ -29,6 +31,16 @@ def run(args) -> int:
     if unknown:
         print(f'ehra readme: error: unknown section(s) {unknown}; known: {list(sections)}', file=sys.stderr)
         return 2
+    if args.update_digests:
+        undigested = [name for name in args.names if name not in section_digests.DIGESTS]
+        if undigested:
+            print(f'ehra readme: error: no digest for {undigested}; digested: {list(section_digests.DIGESTS)}',
+                  file=sys.stderr)
+            return 2
+        for name in args.names or section_digests.DIGESTS:
+            path = section_digests.write(name, section_digests.DIGESTS[name]())
+            print(f'written: {path.relative_to(readme_sections.ROOT)}')
+        return 0
     names = args.names or [s.name for s in sections.values() if s.cost == 'cheap' or args.slow]
     stale = []
     for name in names:
@@ -37,6 +49,9 @@ def run(args) -> int:
         if args.update:
             document = readme_sections.replace_section(name, fresh)
             print(f'rewritten: {document.relative_to(readme_sections.ROOT)} section {name}')
+            if name in section_digests.DIGESTS:     # a slow section and its pinned digest change together
+                path = section_digests.write(name, section_digests.DIGESTS[name]())
+                print(f'rewritten: {path.relative_to(readme_sections.ROOT)}')
             continue
         diff = readme_sections.difference(name, fresh)
         if diff:

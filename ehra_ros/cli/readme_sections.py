@@ -247,6 +247,12 @@ def render_robustness() -> str:
 SWEEP_README_SCENARIOS, SWEEP_README_SEED = 500, 1
 
 
+def render_sensitivity() -> str:
+    from ..sim import sensitivity
+
+    return sensitivity.format_markdown(sensitivity.run_study())   # the defaults of `ehra sensitivity`
+
+
 def render_sweep_summary() -> str:
     """`ehra sweep --scenarios 500 --seed 1` as printed, without its last line (the wall time of
     this machine)."""
@@ -294,6 +300,7 @@ SECTIONS = {s.name: s for s in (
     Section('trapped-volumes', 'slow', render_trapped_volumes, 'ehra readme --update trapped-volumes'),
     Section('faults', 'slow', render_faults, 'ehra faults --update-readme'),
     Section('robustness', 'slow', render_robustness, 'ehra robustness --update-readme'),
+    Section('sensitivity', 'slow', render_sensitivity, 'ehra sensitivity --update-readme'),
     Section('sweep-summary', 'slow', render_sweep_summary, 'ehra readme --update sweep-summary'),
     Section('isolation', 'slow', render_isolation, 'ehra isolation --update-readme'),
 )}

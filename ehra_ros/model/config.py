@@ -96,12 +96,12 @@ PAPER_RBF_CENTRES_DEG = (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
 def literal_paper_choices(config: RigConfig) -> RigConfig:
     """``config`` with the paper's open choices taken literally, as this project took them before
     issue 13 (docs/paper_vs_ours.md): the f_a_hat projection bound from |P_L| <= Ps - Pr, the
-    paper's diagonal RBF centres with lambda_1 = 0.1, the PID derivative as the backward
+    paper's diagonal RBF centres with lambda_1 = 0.1, d_hat in the virtual controls' derivatives, the PID derivative as the backward
     difference of the error, and eq 23 evaluated every sample."""
     backstepping = dataclasses.replace(
         config.controller.backstepping, max_load_pressure_Pa=config.plant.supply_pressure_Pa - config.plant.return_pressure_Pa,
         rbf_centre_layout='diagonal', rbf_weight_decay=0.1, rbf_centres_deg=PAPER_RBF_CENTRES_DEG,
-        rbf_velocity_centres_deg_s=PAPER_RBF_CENTRES_DEG)
+        rbf_velocity_centres_deg_s=PAPER_RBF_CENTRES_DEG, virtual_control_derivative='with_disturbance_estimate')
     pid = dataclasses.replace(config.controller.pid, derivative_source='error_difference')
     controller = dataclasses.replace(config.controller, backstepping=backstepping, pid=pid)
     return dataclasses.replace(config, controller=controller, fdi=dataclasses.replace(config.fdi, flag_policy='literal'))

@@ -24,6 +24,8 @@ from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
 
 RBF_CENTRE_LAYOUTS = ('diagonal', 'grid')
+#: The model of x2' in the derivatives of the virtual controls (BacksteppingParameters).
+VIRTUAL_CONTROL_DERIVATIVES = ('nominal', 'with_disturbance_estimate')
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,13 @@ class BacksteppingParameters:
                                           '[m^4/(N^0.5 s)]', 0.0)
     max_load_pressure_Pa: float = info(2.0e5, 'largest operating |P_L| the projection bounds admit (the paper\'s '
                                        'literal bound: Ps - Pr = 9.9e6) [Pa]', 0.0, 1.0e9, exclusive_minimum=True)
+    input_gain_learning_rate: float = info(0.0, '[gamma_g] adaptation gain of the input-gain factor theta_hat '
+                                           '(ours, not in the paper; 0: off, theta_hat = 1)', 0.0)
+    min_input_gain_factor: float = info(0.7, 'projection bound: theta_hat >= this', 0.0, 1.0, exclusive_minimum=True)
+    max_input_gain_factor: float = info(1.5, 'projection bound: theta_hat <= this', 1.0, 10.0)
+    virtual_control_derivative: str = info('nominal', 'the model of x2\' in the derivatives of the virtual controls '
+                                           '(eqs 28-38, left open by the paper): nominal (x3 - (B/J) x2) or '
+                                           'with_disturbance_estimate (x3 - (B/J) x2 + d_hat)')
 
     def __post_init__(self):
         validate(self)
@@ -77,6 +86,9 @@ class BacksteppingParameters:
                               f'{", ".join(RBF_CENTRE_LAYOUTS)}')
         if self.rbf_centre_layout == 'diagonal' and len(self.rbf_centres_deg) != len(self.rbf_velocity_centres_deg_s):
             raise ConfigError('rbf_centre_layout diagonal needs as many rbf_velocity_centres_deg_s as rbf_centres_deg')
+        if self.virtual_control_derivative not in VIRTUAL_CONTROL_DERIVATIVES:
+            raise ConfigError(f'parameter virtual_control_derivative = {self.virtual_control_derivative!r}; '
+                              f'choose one of {", ".join(VIRTUAL_CONTROL_DERIVATIVES)}')
 
     def surface_polynomial(self) -> tuple[float, float]:
         """(k1s, k2s) of the C1 surface term below the singularity band (BacksteppingTsmc's doc)."""
@@ -160,9 +172,10 @@ class BacksteppingTerms:
 def backstepping_law(c, x1, x2, p1, p2, reference):
     """Eqs 24-44 up to the valve command (BacksteppingTsmc's docstring), for one controller
     (floats) or lanes (arrays): (u [V] before saturation, the surface s, the RBF weight rates
-    of eq 33 or None, d_hat).  ``c`` is the controller: gains, adaptive, terms
-    (BacksteppingTerms), weights, centre_angles and centre_velocities [deg] (broadcast against
-    x1), leakage_estimate, and the elementwise steps of its kind that must give the same bits
+    of eq 33 or None, d_hat, the modelled input gain g(x1) R of eq 8).  ``c`` is the controller:
+    gains, adaptive, terms (BacksteppingTerms), weights, centre_angles and centre_velocities
+    [deg] (broadcast against x1), leakage_estimate, input_gain_factor (theta_hat, read when
+    gains.input_gain_learning_rate > 0), and the elementwise steps of its kind that must give the same bits
     (model.numerics): surface_term(z2), power(base, exponent), sign(x) and total(terms) (a sum
     along axis 0 in index order)."""
     g, t = c.gains, c.terms
@@ -183,7 +196,12 @@ def backstepping_law(c, x1, x2, p1, p2, reference):
 
     z1 = x1 - r
     x2d = -k1 * z1 + r_d                                  # eq 26
-    accel = x3 - b_over_j * x2 + d_hat                    # model of x2'
+    # The model of x2' in the virtual controls' derivatives.  With d_hat in it, the network's
+    # estimate feeds back through x3d_dot a second time (a loop that a model error can
+    # destabilise), so the default leaves it out; d_hat still enters x3d (eq 29) once.
+    accel = x3 - b_over_j * x2
+    if g.virtual_control_derivative == 'with_disturbance_estimate':
+        accel = accel + d_hat
     x2d_dot = -k1 * (x2 - r_d) + r_dd
     z2 = x2 - x2d
     z2_dot = accel - x2d_dot
@@ -208,15 +226,22 @@ def backstepping_law(c, x1, x2, p1, p2, reference):
         * c.sign(s)
     # g(x1) u must equal this (eq 38); g > 0, so sign(u) = sign(demand) fixes R1, R2 (eq 8's g(x1)).
     demand = -f - c.leakage_estimate + x3d_dot - sigma_slope * z2_dot + reaching
-    u = demand / (t.input_gain * valve_root_sum(demand >= 0.0, p1, p2, v1, v2, t.ps, t.pr, t.floor))
-    return u, s, weight_rates, d_hat
+    modelled_gain = t.input_gain * valve_root_sum(demand >= 0.0, p1, p2, v1, v2, t.ps, t.pr, t.floor)
+    if g.input_gain_learning_rate > 0.0:
+        u = demand / (modelled_gain * c.input_gain_factor)
+    else:
+        u = demand / modelled_gain
+    return u, s, weight_rates, d_hat, modelled_gain
 
 
 class BacksteppingTsmc:
     """ABTSMC (eqs 24-44) with RBF network and projection law; TSMC without them.
 
     Reference derivatives are analytic; the unknown acceleration terms in the derivatives
-    of the virtual controls use the model x2' = x3 + h(x2) + d_hat.  Eq 44 as printed is
+    of the virtual controls use the nominal model x2' = x3 + h(x2) by default, or
+    x3 + h(x2) + d_hat (``virtual_control_derivative``: the paper leaves this open).  With
+    d_hat there, a d_hat learnt against a model error (k_t over-estimated) feeds back
+    through the derivative as a second loop through the network.  Eq 44 as printed is
     not continuous at |z2| = Lambda_s (it mixes nu with alpha and drops Lambda); we use
     the C1 version Lambda (k1s z2 + k2s z2^2 sign z2), k1s = (2 - alpha) Ls^(alpha-1),
     k2s = (alpha - 1) Ls^(alpha-2), which equals Lambda |z2|^alpha sign(z2) and its slope
@@ -241,6 +266,7 @@ class BacksteppingTsmc:
         self.centre_velocities = np.array([v for _, v in self.centres], dtype=float)
         self.weights = np.zeros(len(self.centres))
         self.leakage_estimate = 0.0  # f_a_hat [rad/s^3]
+        self.input_gain_factor = 1.0  # theta_hat: the plant's input gain / the model's
         self.leakage_bound = self.terms.leakage_bound
         self._k1s, self._k2s = gains.surface_polynomial()
         self.last_disturbance_estimate = 0.0
@@ -268,9 +294,9 @@ class BacksteppingTsmc:
                 g.surface_gain * (self._k1s + 2.0 * self._k2s * magnitude))
 
     def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
-        u, s, weight_rates, d_hat = backstepping_law(self, fdi.selected_angle_rad, sample.velocity_rad_s,
-                                                     sample.chamber_1_pressure_Pa, sample.chamber_2_pressure_Pa,
-                                                     reference)
+        u, s, weight_rates, d_hat, modelled_gain = backstepping_law(
+            self, fdi.selected_angle_rad, sample.velocity_rad_s, sample.chamber_1_pressure_Pa,
+            sample.chamber_2_pressure_Pa, reference)
         limit = self.terms.saturation_V
         u = min(max(u, -limit), limit)
         if self.adaptive:
@@ -278,6 +304,11 @@ class BacksteppingTsmc:
             self.weights = self.weights + period * weight_rates
             estimate = self.leakage_estimate + period * self.gains.leakage_learning_rate * s     # eqs 39-40
             self.leakage_estimate = min(max(estimate, -self.leakage_bound), self.leakage_bound)
+            g = self.gains
+            if g.input_gain_learning_rate > 0.0:
+                # theta_hat' = gamma_g s g_model u (Lyapunov V = s^2 / 2 + theta_tilde^2 / (2 gamma_g)), projected.
+                factor = self.input_gain_factor + period * g.input_gain_learning_rate * s * modelled_gain * u
+                self.input_gain_factor = min(max(factor, g.min_input_gain_factor), g.max_input_gain_factor)
         self.last_disturbance_estimate = d_hat
         return u
 

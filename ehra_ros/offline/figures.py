@@ -355,3 +355,54 @@ def sweep_figures(result, out_dir: str | Path) -> list[Path]:
     plt.close(fig)
     written.append(path)
     return written
+
+
+def sensitivity_axes(rows) -> tuple:
+    """The figure of `ehra sensitivity`: L2 [deg] against the controller-model factor, one panel
+    per parameter (columns) and per (case, condition) (rows), one line per controller; a point
+    whose run reached an end stop is a cross.  ``rows``: sim.sensitivity.SensitivityRow.
+    Returns (figure, {(case, condition, parameter): axes})."""
+    plt = pyplot()
+    groups = list(dict.fromkeys((r.case, r.condition) for r in rows))
+    parameters = list(dict.fromkeys(r.parameter for r in rows))
+    fig, grid = plt.subplots(len(groups), len(parameters), figsize=(3.2 * len(parameters), 2.8 * len(groups) + 0.8),
+                             sharex=True, sharey=True, squeeze=False, layout='constrained')
+    panels = {}
+    controllers = sorted({r.controller for r in rows}, key=controller_rank)
+    for i, (case, condition) in enumerate(groups):
+        for j, parameter in enumerate(parameters):
+            ax = grid[i][j]
+            panels[(case, condition, parameter)] = ax
+            for controller in controllers:
+                line = sorted((r for r in rows if (r.case, r.condition, r.parameter, r.controller)
+                               == (case, condition, parameter, controller)), key=lambda r: r.factor)
+                factors = np.array([r.factor for r in line])
+                l2 = np.array([r.l2_error_deg for r in line])
+                # A study variant of a controller type (sim.sensitivity.VARIANTS): dashed, a colour of its own.
+                colour = CONTROLLER_COLOURS.get(controller, 'tab:brown')
+                style = '-' if controller in CONTROLLER_COLOURS else '--'
+                ax.plot(factors, l2, color=colour, linestyle=style, linewidth=1.2, marker='o', markersize=3,
+                        label=controller)
+                stops = np.array([r.end_stop for r in line], dtype=bool)
+                if stops.any():
+                    ax.plot(factors[stops], l2[stops], linestyle='none', marker='x', markersize=7, color=colour,
+                            label='_stop')
+            ax.set_yscale('log')
+            ax.axvline(1.0, color='0.5', linewidth=0.6)
+            ax.grid(True, which='both', alpha=0.25)
+            if i == 0:
+                ax.set_title(f'{parameter} (controller / plant)')
+            if j == 0:
+                ax.set_ylabel(f'{case}, {condition}\nL2 [deg]')
+            if i == len(groups) - 1:
+                ax.set_xlabel('factor')
+    handles, labels = grid[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc='outside lower center', ncol=min(len(controllers), 7), fontsize=9,
+               title='x: the vane reached an end stop')
+    return fig, panels
+
+
+def sensitivity_figure(rows, path) -> Path:
+    """`ehra sensitivity --figure PNG` (sensitivity_axes) as a PNG file."""
+    fig, _ = sensitivity_axes(rows)
+    return _finish(fig, Path(path))

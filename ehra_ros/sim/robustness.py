@@ -45,6 +45,7 @@ class StudyConditions:
     delay_steps: int = 1           # computation delay [control periods]
     noise_seed: int | None = 1     # None: no sensor noise
     control_period_s: float | None = None  # None: rig.yaml's
+    duration_s: float | None = None        # None: the case's own
 
     def __post_init__(self):
         if not 0.0 <= self.fraction < 1.0:
@@ -77,6 +78,8 @@ def study_config(case: str, controller: str, corner: str, conditions: StudyCondi
         scenario['description'] = 'case 3 without the sensor fault (disturbance and leakage only)'
     if conditions.noise_seed is not None:
         scenario['sensor_noise'] = {'seed': int(conditions.noise_seed)}
+    if conditions.duration_s is not None:
+        scenario['duration_s'] = conditions.duration_s
     signs = CORNERS[corner]
     model = mistuned_model(base.controller.model, ((name, 1.0 + sign * conditions.fraction)
                                                    for name, sign in zip(MISMATCHED_MODEL_FIELDS, signs)))

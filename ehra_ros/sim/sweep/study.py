@@ -280,6 +280,7 @@ def summary_table(result: SweepResult) -> str:
         end = np.sum((result.column('min_angle_rad', c) <= low) | (result.column('max_angle_rad', c) >= high))
         bad = int(np.sum(result.column('finite', c) == 0))
         lines.append(f'{c:<12} {_quantiles(l2)} {np.nanmean(l2):8.3f} {int(end):9d} {bad:10d}')
+    lines += end_stops_by_input_gain(result, controllers)
     faulty = lambda r: r['fault_class'] in POSITION_FAULT_CLASSES  # noqa: E731
     detectable = lambda r: faulty(r) and r['true_fault_crossing_s'] is not None  # noqa: E731
     fault_free = lambda r: bool(r['fault_free'])  # noqa: E731
@@ -329,6 +330,35 @@ def summary_table(result: SweepResult) -> str:
               f'Simulated {len(result.rows)} runs x {result.duration_s:g} s in {result.wall_s:.1f} s wall '
               f'({result.cpu_s:.1f} s CPU in {result.shards} shard(s), {result.workers} worker(s))']
     return '\n'.join(lines)
+
+
+#: The controller-model k_t factor (controller / plant) that splits the end-stop count: the
+#: backstepping laws divide by the modelled input gain, so an under-estimated k_t over-cancels
+#: the hydraulic stiffness and runs the vane onto a stop (docs/model_sensitivity.md).
+KT_STOP_BOUNDARY = 0.993
+KT_FACTOR_COLUMN = 'model_factor.valve_gain_m3_s_V_sqrtPa'
+
+
+def end_stops_by_input_gain(result: SweepResult, controllers) -> list[str]:
+    """Per controller: runs on an end stop / runs, with the controller's k_t below and at or above
+    KT_STOP_BOUNDARY of the plant's, and the fault-free runs of the latter."""
+    if not result.rows or KT_FACTOR_COLUMN not in result.rows[0]:
+        return []
+    low, high = result.end_stop_rad
+
+    def count(rows) -> str:
+        return f"{sum(r['min_angle_rad'] <= low or r['max_angle_rad'] >= high for r in rows)}/{len(rows)}"
+
+    b = KT_STOP_BOUNDARY
+    lines = ['', f'End stops against the controller\'s model of k_t (controller / plant): runs on a stop / runs',
+             f'{"controller":<12} {f"k_t < {b:g}":>12} {f"k_t >= {b:g}":>13} {"of them fault-free":>19}']
+    for c in controllers:
+        of_c = [r for r in result.rows if r['controller'] == c]
+        under = [r for r in of_c if r[KT_FACTOR_COLUMN] < b]
+        over = [r for r in of_c if r[KT_FACTOR_COLUMN] >= b]
+        free = [r for r in over if r['fault_free']]
+        lines.append(f'{c:<12} {count(under):>12} {count(over):>13} {count(free):>19}')
+    return lines
 
 
 def isolation_summary(result: SweepResult) -> list[str]:

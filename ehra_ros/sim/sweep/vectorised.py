@@ -563,9 +563,10 @@ class BacksteppingLanes:
         self.weights = np.zeros((len(centres), s))
         self.leakage_estimate = np.zeros(s)
         self.disturbance_estimate = np.zeros(s)
+        self.input_gain_factor = np.ones(s)
 
     def state_arrays(self) -> list[np.ndarray]:
-        return [self.weights, self.leakage_estimate, self.disturbance_estimate]
+        return [self.weights, self.leakage_estimate, self.disturbance_estimate, self.input_gain_factor]
 
     # The elementwise steps of model.controllers.backstepping_law on lane arrays.
     total = staticmethod(ordered_sum)     # in index order, as the scalar (model.numerics)
@@ -589,7 +590,7 @@ class BacksteppingLanes:
         return sigma, slope
 
     def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
-        u, s, weight_rates, d_hat = backstepping_law(self, selected, velocity, p1, p2, reference)
+        u, s, weight_rates, d_hat, modelled_gain = backstepping_law(self, selected, velocity, p1, p2, reference)
         limit = self.terms.saturation_V
         np.clip(u, -limit, limit, out=out)
         if self.adaptive:
@@ -598,6 +599,10 @@ class BacksteppingLanes:
             estimate = self.leakage_estimate + period * self.gains.leakage_learning_rate * s
             np.clip(estimate, -self.terms.leakage_bound, self.terms.leakage_bound, out=self.leakage_estimate)
             self.disturbance_estimate[...] = d_hat
+            g = self.gains
+            if g.input_gain_learning_rate > 0.0:
+                factor = self.input_gain_factor + period * g.input_gain_learning_rate * s * modelled_gain * out
+                np.clip(factor, g.min_input_gain_factor, g.max_input_gain_factor, out=self.input_gain_factor)
 
 
 class PidLanes:
