@@ -20,7 +20,7 @@ setup(
     # the apt install on a ROS machine, or from requirements-ros-pip.txt in our venv.
     install_requires=['setuptools', 'numpy', 'cvxpy', 'mcap', 'rosbags>=0.11.9', 'pyyaml'],
     # dask: `ehra sweep --dask-scheduler` (ehra_ros.sim.sweep.cluster), on the client and on every worker.
-    extras_require={'test': ['pytest', 'pytest-xdist', 'mcap-ros2-support'], 'figures': ['matplotlib'],
+    extras_require={'test': ['pytest', 'pytest-xdist', 'pytest-timeout>=2.1', 'mcap-ros2-support'], 'figures': ['matplotlib'],
                     'dask': ['dask[distributed]>=2024.1']},
     zip_safe=True,
     maintainer='ehra_ros developers',

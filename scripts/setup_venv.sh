@@ -37,7 +37,7 @@ venv_complete() {
 }
 
 # What the nodes and the tests need from the venv; the stamp is written only once this works.
-IMPORT_CHECK='import rclpy, rclpy.executors, std_msgs.msg, sensor_msgs.msg, rosgraph_msgs.msg, diagnostic_msgs.msg, rosbags, mcap, numpy, matplotlib, yaml, distributed, xdist, ehra_ros'
+IMPORT_CHECK='import rclpy, rclpy.executors, std_msgs.msg, sensor_msgs.msg, rosgraph_msgs.msg, diagnostic_msgs.msg, rosbags, mcap, numpy, matplotlib, yaml, distributed, xdist, pytest_timeout, ehra_ros'
 
 HASH="$(input_hash)"
 if venv_complete "$HASH"; then

@@ -7,7 +7,11 @@ runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (no traffic leaves loopback).
 
 import itertools
 import os
+import signal
 import subprocess
+import threading
+import time
+import uuid
 from pathlib import Path
 
 import pytest
@@ -85,15 +89,34 @@ def _group_for_xdist(items) -> None:
         item.add_marker(pytest.mark.xdist_group(root(module)))
 
 
+#: Per-test time limits [s] (pytest-timeout, signal method: the test fails with its stack and its
+#: fixtures' finalizers still run, so the processes it started are stopped).  setup.cfg's
+#: ``timeout`` is the in-process default; these apply unless a test sets its own
+#: ``@pytest.mark.timeout``.  A fixture's set-up counts in the first test that uses it.
+GRAPH_TEST_TIMEOUT_S = 600
+SLOW_TEST_TIMEOUT_S = 1800
+
+
+def _add_default_timeout(item) -> None:
+    if item.get_closest_marker('timeout') is not None:
+        return
+    if item.get_closest_marker('slow') is not None:
+        item.add_marker(pytest.mark.timeout(SLOW_TEST_TIMEOUT_S))
+    elif item.get_closest_marker('graph') is not None:
+        item.add_marker(pytest.mark.timeout(GRAPH_TEST_TIMEOUT_S))
+
+
 def pytest_collection_modifyitems(config, items):
     """`graph` implies `ros`; `slow` tests are deselected unless EHRA_SLOW_TESTS=1; the ROS
-    imports are checked once if any selected test needs them."""
+    imports are checked once if any selected test needs them; graph and slow tests get their
+    longer time limits."""
     if config.pluginmanager.hasplugin('xdist'):
         _group_for_xdist(items)
     selected, slow = [], []
     for item in items:
         if item.get_closest_marker('graph') is not None:
             item.add_marker('ros')
+        _add_default_timeout(item)
         (slow if item.get_closest_marker('slow') is not None and not slow_tests_enabled() else selected).append(item)
     if slow:
         config.hook.pytest_deselected(items=slow)
@@ -141,6 +164,200 @@ def pytest_sessionfinish(session, exitstatus):
         session.config.workeroutput['ehra_slow_deselected'] = getattr(session.config, '_ehra_slow_deselected', 0)
     if _unexpected_skips(session.config.pluginmanager.get_plugin('terminalreporter')):
         session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+# --- the processes a test starts -----------------------------------------------------------------
+# Every process started while a test runs carries PROCESS_TOKEN_ENV=<a token of that test> in its
+# environment (inherited, and added by the Popen wrapper below to an explicit ``env``); after the
+# test, whatever still holds the token is stopped (SIGTERM, then SIGKILL), passed or failed, hung
+# or timed out.  That reaches the nodes run_rig.sh starts in sessions of their own too.  Processes
+# of session and module fixtures carry the session's token instead, stopped at the session's end.
+PROCESS_TOKEN_ENV = 'EHRA_TEST_PROCESS_TOKEN'
+#: Node executables (setup.py's console scripts), as a path's last part or an `-m` module.
+NODE_EXECUTABLES = ('plant', 'fault_injector', 'fdi', 'controller', 'recorder', 'player')
+NODE_MODULE_PREFIX = 'ehra_ros.nodes.'
+#: Node processes of the tests themselves.
+TEST_NODE_SCRIPTS = ('rogue_node.py',)
+#: Seconds a leftover process gets to exit on SIGTERM before SIGKILL, and then to vanish.
+LEFTOVER_TERM_S, LEFTOVER_KILL_S = 3.0, 2.0
+#: How often a non-`graph` test's children are checked for node processes among their descendants.
+NODE_POLL_S = 0.05
+
+
+def is_node_command(argv) -> bool:
+    """True for the command line of a node process: a node executable (its path, or python
+    running it, or ``ros2 run ehra_ros <node>``), ``-m ehra_ros.nodes.<node>``, or a test's rogue node."""
+    argv = [str(arg) for arg in (argv if isinstance(argv, (list, tuple)) else [argv])]
+    head = argv[:4]
+    names = [Path(arg).name for arg in head]
+    if any(name in NODE_EXECUTABLES and ('/' in arg) for name, arg in zip(names, head)):
+        return True
+    if any(name in TEST_NODE_SCRIPTS for name in names):
+        return True
+    if any(arg.startswith(NODE_MODULE_PREFIX) for arg in head):
+        return True
+    return len(argv) >= 4 and names[0] == 'ros2' and argv[1] == 'run' and argv[2] == 'ehra_ros' \
+        and argv[3] in NODE_EXECUTABLES
+
+
+def processes_with_token(token: str) -> dict[int, list[str]]:
+    """{pid: command line} of the live processes whose environment holds ``token`` (zombies have none)."""
+    marker = f'{PROCESS_TOKEN_ENV}={token}'.encode()
+    found = {}
+    me = os.getpid()
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit() or int(entry) == me:
+            continue
+        try:
+            if marker not in (Path('/proc') / entry / 'environ').read_bytes().split(b'\0'):
+                continue
+            command = (Path('/proc') / entry / 'cmdline').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        found[int(entry)] = [part.decode(errors='replace') for part in command if part]
+    return found
+
+
+def stop_processes_with_token(token: str) -> dict[int, list[str]]:
+    """Stop every process holding ``token``: SIGTERM, LEFTOVER_TERM_S to exit, then SIGKILL.
+    Returns the ones found ({pid: command line})."""
+    found = processes_with_token(token)
+    if not found:
+        return found
+    for sig, grace in ((signal.SIGTERM, LEFTOVER_TERM_S), (signal.SIGKILL, LEFTOVER_KILL_S)):
+        for pid in processes_with_token(token):
+            try:
+                os.kill(pid, sig)
+            except OSError:
+                pass
+        deadline = time.monotonic() + grace
+        while processes_with_token(token) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not processes_with_token(token):
+            break
+    return found
+
+
+_original_popen_init = subprocess.Popen.__init__
+#: The test running now (None between tests): the Popen wrapper checks its markers.
+_current = {'item': None, 'watch': None}
+
+
+class _NodeWatch:
+    """While a test that is not `graph` runs, looks every NODE_POLL_S for a node process among the
+    processes holding its token (a node started by a child, e.g. `ehra replay-fdi` in a process
+    of its own); started by the first process that test starts."""
+
+    def __init__(self, token: str):
+        self.token, self.found = token, {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='ehra-node-watch', daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.check()
+            self._stop.wait(NODE_POLL_S)
+
+    def check(self) -> None:
+        for pid, command in processes_with_token(self.token).items():
+            if is_node_command(command):
+                self.found.setdefault(pid, command)
+
+    def close(self) -> dict:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.check()
+        return self.found
+
+
+class NodeInNonGraphTest(AssertionError):
+    """A test not marked `graph` started a node process (setup.cfg's markers)."""
+
+
+def _not_graph_message(item, command) -> str:
+    return (f'{item.nodeid} starts a node process but is not marked graph (setup.cfg: a test that '
+            f'starts node processes is `graph`): {" ".join(str(a) for a in command)[:300]}')
+
+
+def _popen_init(self, args, *positional, **keywords):
+    """subprocess.Popen.__init__ that keeps the test's token in an explicit ``env`` and refuses a
+    node process in a test that is not `graph`."""
+    token = os.environ.get(PROCESS_TOKEN_ENV)
+    if token is not None and keywords.get('env') is not None and PROCESS_TOKEN_ENV not in keywords['env']:
+        keywords['env'] = dict(keywords['env'], **{PROCESS_TOKEN_ENV: token})
+    item = _current['item']
+    if item is not None and item.get_closest_marker('graph') is None:
+        command = args if isinstance(args, (list, tuple)) else [args]
+        if is_node_command(command):
+            raise NodeInNonGraphTest(_not_graph_message(item, command))
+        if _current['watch'] is None and os.environ.get(PROCESS_TOKEN_ENV) is not None:
+            _current['watch'] = _NodeWatch(os.environ[PROCESS_TOKEN_ENV])
+    _original_popen_init(self, args, *positional, **keywords)
+
+
+subprocess.Popen.__init__ = _popen_init
+
+
+def _is_xdist_controller(config) -> bool:
+    return not hasattr(config, 'workerinput') and getattr(config.option, 'numprocesses', None) not in (None, 0)
+
+
+def pytest_configure(config):
+    """The session's token (each xdist worker its own), for the processes of session and module fixtures."""
+    if not _is_xdist_controller(config):
+        config._ehra_session_token = f'session-{uuid.uuid4().hex}'
+        os.environ[PROCESS_TOKEN_ENV] = config._ehra_session_token
+
+
+def pytest_unconfigure(config):
+    token = getattr(config, '_ehra_session_token', None)
+    if token is not None:
+        stop_processes_with_token(token)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _current['item'] = item
+    try:
+        yield
+    finally:
+        _current['item'] = None
+
+
+@pytest.fixture(autouse=True)
+def _processes_of_the_test(request):
+    """Gives the test's processes its token; afterwards stops those still running (a leftover of a
+    passed test also fails it) and fails a test not marked `graph` that had a node process
+    among them."""
+    before = os.environ.get(PROCESS_TOKEN_ENV)
+    token = f'test-{uuid.uuid4().hex}'
+    os.environ[PROCESS_TOKEN_ENV] = token
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(PROCESS_TOKEN_ENV, None)
+        else:
+            os.environ[PROCESS_TOKEN_ENV] = before
+        watch, _current['watch'] = _current['watch'], None
+        nodes = watch.close() if watch is not None else {}
+        left = stop_processes_with_token(token)
+    if nodes:
+        pytest.fail(_not_graph_message(request.node, next(iter(nodes.values()))), pytrace=False)
+    call = getattr(request.node, 'rep_call', None)
+    if left and call is not None and call.passed:
+        pytest.fail(f'{request.node.nodeid} left {len(left)} process(es) running (stopped now): '
+                    + '; '.join(f'{pid}: {" ".join(command)[:200]}' for pid, command in left.items()),
+                    pytrace=False)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Keeps each phase's report on the item (rep_setup, rep_call) for the fixture above."""
+    outcome = yield
+    report = outcome.get_result()
+    setattr(item, f'rep_{report.when}', report)
 
 
 # --- shared runs ----------------------------------------------------------------------------------
