@@ -18,6 +18,26 @@ from ehra_ros.model.parameters import DEG
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.ros, pytest.mark.graph]
 
+from test_reliability import close_rigs  # noqa: E402,F401 - autouse: a Rig is stopped after its test
+
+
+#: Seconds the rogue gets to create its endpoints and say ``ready``.
+READY_TIMEOUT_S = 60.0
+
+
+def _first_line(stream, timeout_s: float) -> str | None:
+    """The first line of ``stream`` (a child's stdout), or None if none came within ``timeout_s``;
+    read on a daemon thread, which reads no further (the rest stays for communicate())."""
+    import queue
+    import threading
+
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: lines.put(stream.readline()), daemon=True).start()
+    try:
+        return lines.get(timeout=timeout_s)
+    except queue.Empty:
+        return None
+
 
 class RogueProcess:
     """test/rogue_node.py on the rig's domain, in a process of its own: it answers every
@@ -34,9 +54,13 @@ class RogueProcess:
         self.process = subprocess.Popen([sys.executable, str(ROOT / 'test' / 'rogue_node.py'), *args],
                                         env=localhost_ros_env(domain_id), stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, text=True, start_new_session=True)
-        first = self.process.stdout.readline()
-        assert first.strip() == 'ready', first + self.process.stderr.read()
         self.answered: list[tuple[float, int]] = []
+        first = _first_line(self.process.stdout, READY_TIMEOUT_S)
+        if first is None or first.strip() != 'ready':
+            self.process.kill()
+            _, err = self.process.communicate(timeout=20)
+            raise AssertionError(f'the rogue did not say ready within {READY_TIMEOUT_S} s '
+                                 f'(first line {first!r}, status {self.process.returncode}): {err[-2000:]}')
 
     @property
     def sent(self) -> int:

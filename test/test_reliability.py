@@ -46,21 +46,59 @@ def node_pid(domain_id: int, node: str) -> int:
 
 
 class Rig:
-    """run_rig.sh in the background; stderr lines are timestamped as they arrive."""
+    """run_rig.sh in the background; stderr lines are timestamped as they arrive, stdout is read
+    on a thread of its own (no read of the child's output can block the test).  Every Rig is
+    stopped after its test, passed or failed (the module's ``close_rigs`` fixture: close())."""
+
+    #: Rigs started and not closed yet (close_rigs stops them after each test).
+    running: list['Rig'] = []
+    #: Seconds run_rig.sh gets to stop its nodes on SIGTERM in close() before they are all killed.
+    CLOSE_GRACE_S = 60.0
 
     def __init__(self, bag: Path, domain_id: int, *args: str):
         self.bag, self.domain_id = bag, domain_id
         self.logs = Path(f'{bag}.logs')
         self.process = subprocess.Popen(['bash', str(RUN_RIG), '--bag', str(bag), *args],
                                         env=localhost_ros_env(domain_id), stdout=subprocess.PIPE,
-                                        stderr=subprocess.PIPE, text=True)
+                                        stderr=subprocess.PIPE, text=True, start_new_session=True)
+        Rig.running.append(self)
         self.lines: list[tuple[float, str]] = []
+        self.stdout: str | None = None
+        self._stdout_parts: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
+        self._stdout_reader = threading.Thread(target=lambda: self._stdout_parts.append(self.process.stdout.read()),
+                                               daemon=True)
+        self._stdout_reader.start()
 
     def _read(self) -> None:
         for line in self.process.stderr:
             self.lines.append((time.monotonic(), line.rstrip('\n')))
+
+    def close(self) -> None:
+        """Stop the run if it is still going (SIGTERM: the script stops its nodes and closes the
+        bag; after CLOSE_GRACE_S its process group and every process on its domain are killed),
+        and the watch of its /clock."""
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=self.CLOSE_GRACE_S)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.process.pid, signal.SIGKILL)
+                self.process.wait(timeout=10)
+        for pid in processes_on_domain(self.domain_id):   # a node the script left (it was killed)
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        self._stop_watch()
+        if self in Rig.running:
+            Rig.running.remove(self)
+
+    def _stop_watch(self) -> None:
+        if getattr(self, '_watcher', None) is not None:
+            self._watching = False
+            self._watcher.join(timeout=5)
 
     def wait_stepping(self, timeout_s: float = 60.0, after_s: float = 0.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -123,13 +161,19 @@ class Rig:
         return seen
 
     def finish(self, timeout_s: float = 90.0) -> int:
-        # Not communicate(): it would also read stderr, racing the reader thread for lines.
-        self.stdout = self.process.stdout.read()
-        self.process.wait(timeout=timeout_s)
+        """The script's exit status once it has ended; a script still running after ``timeout_s``
+        is stopped (close()) and fails the test."""
+        try:
+            self.process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.close()
+            raise AssertionError(f'run_rig.sh did not end within {timeout_s} s (stopped):\n{self.stderr}') from None
         self._reader.join(timeout=5)
-        if getattr(self, '_watcher', None) is not None:
-            self._watching = False
-            self._watcher.join(timeout=5)
+        self._stdout_reader.join(timeout=5)
+        self.stdout = ''.join(self._stdout_parts)
+        self._stop_watch()
+        if self in Rig.running:
+            Rig.running.remove(self)
         return self.process.returncode
 
     @property
@@ -141,6 +185,14 @@ class Rig:
             if text in line:
                 return stamp
         raise AssertionError(f'{text!r} not in the script output:\n{self.stderr}')
+
+
+@pytest.fixture(autouse=True)
+def close_rigs():
+    """Every Rig a test started is stopped after it, also when an assertion failed."""
+    yield
+    while Rig.running:
+        Rig.running[-1].close()
 
 
 def run_rig(bag: Path, *args: str, domain_id: int | None = None, timeout_s: float = 120.0):

@@ -15,7 +15,7 @@ By hand, the same steps::
     PATH="$PWD/.venv/bin:$PATH" bash -c 'source /tmp/ws/install/setup.bash && scripts/run_rig.sh ...'
 
 One realtime run of the graph (RUN_DURATION_S at CONTROL_PERIOD_S, on a ROS_DOMAIN_ID of its own
-in DOMAIN_IDS) is shared by the module: once it steps, the ``cli`` fixture makes all the ``ros2``
+from pick_free_domain_id, 1..100) is shared by the module: once it steps, the ``cli`` fixture makes all the ``ros2``
 calls (at once) and each test checks one of their outputs; the last test ends the run with
 SIGINT, as a user ends a realtime run.  The topic names, types and fields checked come from
 ehra_ros.ros.contract.  Every ``ros2`` call has a timeout and uses ``--no-daemon`` (``topic hz``
@@ -43,7 +43,9 @@ if not VENDOR.is_dir():
 import yaml  # noqa: E402
 
 # the rig through ros2 run, inspected by ros2cli; timing: `topic hz` measures the realtime pace
-pytestmark = [pytest.mark.ros, pytest.mark.graph, pytest.mark.timing]
+# timeout: the first test also waits for the fixtures (ros2cli and colcon installed into .venv,
+# the package built) and the run of RUN_DURATION_S + RUN_MARGIN_S.
+pytestmark = [pytest.mark.ros, pytest.mark.graph, pytest.mark.timing, pytest.mark.timeout(1200)]
 
 from ehra_ros.ros import contract  # noqa: E402
 from helpers import assert_no_orphans, processes_on_domain  # noqa: E402
@@ -52,9 +54,6 @@ VENV = REPO / '.venv'
 RUN_RIG = REPO / 'scripts' / 'run_rig.sh'
 NODES = (*contract.GRAPH_NODES, contract.RECORDER)
 
-#: Outside the 1..100 that conftest.ros_domain_id and run_rig.sh hand out: this module's run
-#: cannot meet the other tests' graphs (nor a developer's run_rig.sh) even when they run at once.
-DOMAIN_IDS = range(150, 201)
 #: 200 Hz: the graph at 500 Hz takes most of a 2-core machine and starves the ros2 calls.
 CONTROL_PERIOD_S = 0.005
 #: Long enough for the ros2 calls on a loaded 2-core machine (one takes 2-10 s there).
@@ -164,15 +163,14 @@ def ament_prefix(tmp_path_factory) -> AmentPrefix:
 
 # --- the run -----------------------------------------------------------------------------
 def _free_domain_id() -> int:
-    from ehra_ros.ros.dds_env import bound_udp_ports, domain_id_in_use
+    """A domain id in 1..100 (their DDS ports lie below the kernel's ephemeral range) that no
+    process uses or names in its environment, as the other graph tests take theirs: this module's
+    run cannot meet their graphs (nor a developer's run_rig.sh) even when they run at once."""
+    from ehra_ros.ros.dds_env import pick_free_domain_id
 
-    ports = bound_udp_ports()
-    start = os.getpid() % len(DOMAIN_IDS)
-    for offset in range(len(DOMAIN_IDS)):
-        domain_id = DOMAIN_IDS[(start + offset) % len(DOMAIN_IDS)]
-        if not domain_id_in_use(domain_id, ports) and not processes_on_domain(domain_id):
-            return domain_id
-    pytest.fail(f'every ROS_DOMAIN_ID in {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} is in use')
+    domain_id = pick_free_domain_id()
+    assert not processes_on_domain(domain_id), f'ROS_DOMAIN_ID {domain_id} is in use'
+    return domain_id
 
 
 @dataclass

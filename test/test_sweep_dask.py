@@ -43,8 +43,7 @@ def local_pool_out(tmp_path_factory):
     return out
 
 
-@pytest.fixture(scope='module')
-def cluster_address(local_pool_out):
+def _two_worker_cluster():
     """A LocalCluster of two worker processes x one thread on 127.0.0.1 (no traffic leaves the host)."""
     distributed = _distributed()
     import dask
@@ -52,6 +51,19 @@ def cluster_address(local_pool_out):
     with dask.config.set({'distributed.scheduler.allowed-failures': ALLOWED_FAILURES}):   # read as the scheduler starts
         with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, **LOOPBACK) as cluster:
             yield cluster.scheduler_address
+
+
+@pytest.fixture(scope='module')
+def cluster_address(local_pool_out):
+    """The module's cluster, for the tests that leave its workers as they found them."""
+    yield from _two_worker_cluster()
+
+
+@pytest.fixture
+def own_cluster_address(local_pool_out):
+    """A cluster of the test's own, for a test that kills workers (the nannies restart them, in
+    their own time): the other tests find the module's two workers whatever the order."""
+    yield from _two_worker_cluster()
 
 
 def _free_port() -> int:
@@ -117,33 +129,45 @@ class _KillsWorkers:
         return _unpickled, (self.pid, self.marker)
 
 
-def test_a_worker_that_dies_costs_a_rerun_not_the_results(local_pool_out, cluster_address, tmp_path):
+def test_a_worker_that_dies_costs_a_rerun_not_the_results(local_pool_out, own_cluster_address, tmp_path):
     """The first worker to unpickle a shard dies; dask reruns that shard on another worker and the
     CSV is still the local pool's, byte for byte."""
-    result = run_sweep_on_cluster(cluster_address, 6, 3, duration_s=0.3, progress=False,
+    result = run_sweep_on_cluster(own_cluster_address, 6, 3, duration_s=0.3, progress=False,
                                   ranges=_KillsWorkers(os.getpid(), str(tmp_path / 'a worker died')))
     assert (tmp_path / 'a worker died').exists()
     write_results(result, tmp_path)
     assert (tmp_path / 'sweep_results.csv').read_bytes() == (local_pool_out / 'sweep_results.csv').read_bytes()
 
 
-def test_a_shard_whose_workers_all_die_stops_the_sweep_in_one_line(cluster_address):
+def test_a_shard_whose_workers_all_die_stops_the_sweep_in_one_line(own_cluster_address):
     """Dask reruns a shard whose worker died on another, ALLOWED_FAILURES times, then gives up: one
-    line says so.  (Last of the cluster's tests: the nannies restart the killed workers.)"""
+    line says so."""
     with pytest.raises(ClusterError, match=rf'a shard was lost: all {ALLOWED_FAILURES + 1} workers that ran it died '
                                            rf'.*\.allowed-failures = {ALLOWED_FAILURES} times\); the last was tcp://'):
-        run_sweep_on_cluster(cluster_address, 2, 0, duration_s=0.1, controllers=('pid',), progress=False,
+        run_sweep_on_cluster(own_cluster_address, 2, 0, duration_s=0.1, controllers=('pid',), progress=False,
                              ranges=_KillsWorkers(os.getpid()))
 
 
-def test_an_unreachable_scheduler_is_a_timeout_not_a_hang(capsys):
+def _unreachable_scheduler(capsys) -> float:
+    """Seconds `ehra sweep` takes to refuse a scheduler nobody listens at (--dask-timeout 1),
+    checked to end with status 2 and one error line."""
     _distributed()
     started = time.perf_counter()
     status = main(SWEEP_ARGS + ['--dask-scheduler', f'tcp://127.0.0.1:{_free_port()}', '--dask-timeout', '1'])
     elapsed = time.perf_counter() - started
     assert status == 2
     assert 'cannot reach the Dask scheduler at' in _single_error_line(capsys)
-    assert elapsed < 10.0
+    return elapsed
+
+
+@pytest.mark.timeout(60)
+def test_an_unreachable_scheduler_is_one_error_line(capsys):
+    _unreachable_scheduler(capsys)
+
+
+@pytest.mark.timing
+def test_an_unreachable_scheduler_is_a_timeout_not_a_hang(capsys):
+    assert _unreachable_scheduler(capsys) < 10.0
 
 
 def test_a_scheduler_without_workers_is_a_timeout_not_a_hang(capsys):

@@ -22,15 +22,41 @@ RTPS_DOMAIN_GAIN = 250
 #: Fast DDS profiles file in config/ (see the file for why).
 FASTDDS_PROFILE_NAME = 'fastdds_profile.xml'
 
-#: Domain ids we hand out: 1..100 (0 is everybody's default, avoid it).
+#: Domain ids we hand out: 1..100 (0 is everybody's default, avoid it).  Their ports end at
+#: 7400 + 250 * 101 - 1 = 32649, below Linux's default ephemeral range (32768-60999), from which
+#: the kernel hands out the source ports of other sockets: a domain there can find its port taken.
 DOMAIN_ID_MIN = 1
 DOMAIN_ID_MAX = 100
+
+#: Where Linux says which local ports it hands out to sockets bound to port 0.
+EPHEMERAL_PORT_RANGE_FILE = Path('/proc/sys/net/ipv4/ip_local_port_range')
 
 
 def domain_port_range(domain_id: int) -> range:
     """UDP ports that participants of ``domain_id`` bind."""
     first = RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * domain_id
     return range(first, first + RTPS_DOMAIN_GAIN)
+
+
+def ephemeral_port_range(path: Path = EPHEMERAL_PORT_RANGE_FILE) -> Optional[range]:
+    """The kernel's ephemeral port range (its first and last port, inclusive), or None where the
+    file does not exist (not Linux)."""
+    try:
+        first, last = (int(value) for value in path.read_text().split())
+    except (OSError, ValueError):
+        return None
+    return range(first, last + 1)
+
+
+def domain_ids_clear_of_ephemeral_ports(ephemeral: Optional[range]) -> range:
+    """The domain ids whose DDS ports all lie outside ``ephemeral`` (all ids without a range)."""
+    ids = range(0, 233)   # Fast DDS's domain ids
+    if ephemeral is None:
+        return ids
+    clear = [d for d in ids if not (domain_port_range(d).start < ephemeral.stop
+                                    and ephemeral.start < domain_port_range(d).stop)]
+    below = [d for d in clear if domain_port_range(d).stop <= ephemeral.start]
+    return range(below[0], below[-1] + 1) if below else range(0)
 
 
 def bound_udp_ports() -> set:
