@@ -178,16 +178,27 @@ NODE_EXECUTABLES = ('plant', 'fault_injector', 'fdi', 'controller', 'recorder', 
 NODE_MODULE_PREFIX = 'ehra_ros.nodes.'
 #: Node processes of the tests themselves.
 TEST_NODE_SCRIPTS = ('rogue_node.py',)
+#: Helpers this (pytest's) process starts at its first need and keeps until it exits, whichever
+#: test that was in: not a test's leftover.
+PROCESS_LIFETIME_HELPERS = ('from multiprocessing.resource_tracker import', 'from multiprocessing.forkserver import')
 #: Seconds a leftover process gets to exit on SIGTERM before SIGKILL, and then to vanish.
 LEFTOVER_TERM_S, LEFTOVER_KILL_S = 3.0, 2.0
 #: How often a non-`graph` test's children are checked for node processes among their descendants.
 NODE_POLL_S = 0.05
 
 
+#: What the code of a ``python -c`` child says when it makes a ROS node of its own.
+NODE_CODE_MARKS = ('create_node(', '(Node)', 'run_node(')
+
+
 def is_node_command(argv) -> bool:
     """True for the command line of a node process: a node executable (its path, or python
-    running it, or ``ros2 run ehra_ros <node>``), ``-m ehra_ros.nodes.<node>``, or a test's rogue node."""
+    running it, or ``ros2 run ehra_ros <node>``), ``-m ehra_ros.nodes.<node>``, a test's rogue
+    node, or ``python -c`` code that makes an rclpy node."""
     argv = [str(arg) for arg in (argv if isinstance(argv, (list, tuple)) else [argv])]
+    if len(argv) >= 3 and argv[1] == '-c' and Path(argv[0]).name.startswith('python') \
+            and any(mark in argv[2] for mark in NODE_CODE_MARKS):
+        return True
     head = argv[:4]
     names = [Path(arg).name for arg in head]
     if any(name in NODE_EXECUTABLES and ('/' in arg) for name, arg in zip(names, head)):
@@ -201,7 +212,8 @@ def is_node_command(argv) -> bool:
 
 
 def processes_with_token(token: str) -> dict[int, list[str]]:
-    """{pid: command line} of the live processes whose environment holds ``token`` (zombies have none)."""
+    """{pid: command line} of the live processes whose environment holds ``token`` (zombies have
+    none), but PROCESS_LIFETIME_HELPERS."""
     marker = f'{PROCESS_TOKEN_ENV}={token}'.encode()
     found = {}
     me = os.getpid()
@@ -214,7 +226,9 @@ def processes_with_token(token: str) -> dict[int, list[str]]:
             command = (Path('/proc') / entry / 'cmdline').read_bytes().split(b'\0')
         except OSError:
             continue
-        found[int(entry)] = [part.decode(errors='replace') for part in command if part]
+        command = [part.decode(errors='replace') for part in command if part]
+        if not any(helper in part for part in command for helper in PROCESS_LIFETIME_HELPERS):
+            found[int(entry)] = command
     return found
 
 

@@ -157,6 +157,7 @@ def test_every_controller_type_has_its_own_figure_colour():
 
 # --- a bag recorded by the node graph -------------------------------------------------------
 
+@pytest.mark.graph
 def test_project_bag_decodes_with_mcap_and_mcap_ros2_support(case1_abtsmc_graph_bag):
     """An independent reader (mcap + mcap-ros2-support, Foxglove's) sees the same messages as
     rosbags, in the contract's types, and every step message is logged at its sample time."""
@@ -201,6 +202,7 @@ def test_project_bag_decodes_with_mcap_and_mcap_ros2_support(case1_abtsmc_graph_
     assert sorted(run_info) == ['controller', 'fault_injector', 'fdi', 'plant']
 
 
+@pytest.mark.graph
 def test_bag_table_equals_the_sim_table_for_the_same_run(case1_abtsmc_graph_bag, capsys):
     """Lockstep graph run vs in-process runner, same 5 s: `ehra analyze` prints the table of `ehra sim`."""
     recorded = read_bag(case1_abtsmc_graph_bag)
@@ -216,6 +218,7 @@ def test_bag_table_equals_the_sim_table_for_the_same_run(case1_abtsmc_graph_bag,
     assert bag_table == sim_table
 
 
+@pytest.mark.graph
 def test_figures_from_a_graph_bag(case1_abtsmc_graph_bag, tmp_path):
     from ehra_ros.offline.figures import write_figures
 
@@ -252,6 +255,7 @@ def test_analyze_compare_puts_built_in_and_external_runs_side_by_side(known_bags
     assert (figures / 'fig5_case2_controllers.png').exists()   # the overlay of both
 
 
+@pytest.mark.graph
 def test_our_nodes_announce_by_the_join_protocol(case1_abtsmc_graph_bag):
     recorded = read_bag(case1_abtsmc_graph_bag)
     assert sorted(recorded.run_info) == sorted(contract.GRAPH_NODES)

@@ -76,6 +76,7 @@ def test_contract_1_measured_sample_becomes_the_three_contract_2_readings():
     assert not any(topic == contract_v1.MEASURED_SENSORS for topic, _ in out)
 
 
+@pytest.mark.graph
 @pytest.mark.ros
 def test_replay_fdi_on_a_contract_1_bag_reproduces_its_fdi_outputs(tmp_path, ros_domain_id, capsys):
     from ehra_ros.cli.main import main

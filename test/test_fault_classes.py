@@ -364,6 +364,7 @@ def test_cli_has_the_faults_command():
 
 # --- ROS: live retuning in the node, and a lockstep graph run ------------------------------------
 
+@pytest.mark.graph
 @pytest.mark.ros
 def test_new_sections_are_retuned_live_in_the_node(ros_domain_id):
     from helpers import FaultInjectorProbe

@@ -8,6 +8,7 @@ pytestmark = [pytest.mark.ros]
 from helpers import FaultInjectorProbe  # noqa: E402
 
 
+@pytest.mark.graph
 def test_faults_are_switched_and_retuned_live_and_bad_values_rejected(ros_domain_id):
     with FaultInjectorProbe(ros_domain_id) as probe:
         def measured_angle(sample_time_s, angle_rad=0.1):

@@ -140,6 +140,7 @@ def _read_all(stream) -> str:
     return stream.read()
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('stop_signal', [signal.SIGINT, signal.SIGTERM])
 def test_run_node_signal_finalizes_once(ros_domain_id, stop_signal):
     code, stdout, stderr = run_probe(stop_signal=stop_signal)
@@ -148,12 +149,14 @@ def test_run_node_signal_finalizes_once(ros_domain_id, stop_signal):
     assert 'Traceback' not in stderr
 
 
+@pytest.mark.graph
 def test_run_node_self_requested_stop_uses_exit_code(ros_domain_id):
     code, stdout, stderr = run_probe('stop_after_s:=0.2', 'exit_code_on_stop:=3')
     assert code == 3, stderr
     assert stdout.count('FINALIZED') == 1
 
 
+@pytest.mark.graph
 def test_run_node_parameter_error_exit_2(ros_domain_id):
     code, stdout, stderr = run_probe('exit_code_on_stop:=42')
     assert code == 2
@@ -172,6 +175,7 @@ LISTENER_SCRIPT = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.graph
 @pytest.mark.timing
 def test_samples_a_frozen_subscriber_never_acknowledged_are_reported_at_exit(ros_domain_id):
     """A node whose reliable samples are unacknowledged when it exits says so (data may be lost)."""
@@ -193,6 +197,7 @@ def test_samples_a_frozen_subscriber_never_acknowledged_are_reported_at_exit(ros
     assert '[probe] samples not acknowledged within 2.0 s on /probe/chatter' in stderr
 
 
+@pytest.mark.graph
 def test_fastdds_profile_is_used_and_parses(ros_domain_id):
     from ehra_ros.ros.dds_env import fastdds_profile_path, localhost_ros_env
 
@@ -231,6 +236,7 @@ LATE_JOINER_SCRIPT = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.graph
 @pytest.mark.timing
 def test_a_node_joining_a_running_graph_discovers_it_within_a_second(ros_domain_id):
     """The profile's 0.5 s participant announcement: a node started after the others (a CLI

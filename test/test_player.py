@@ -98,6 +98,7 @@ def play(bag, *parameters, timeout_s=60):
     return subprocess.run(command, capture_output=True, text=True, timeout=timeout_s)
 
 
+@pytest.mark.graph
 @pytest.mark.timing
 @pytest.mark.parametrize('rate', [1.0, 2.0])
 def test_replay_timing_and_order(ros_domain_id, timing_bag, rate):
@@ -117,6 +118,7 @@ def test_replay_timing_and_order(ros_domain_id, timing_bag, rate):
     assert np.median(gaps) == pytest.approx(PERIOD_S / rate, abs=0.003)
 
 
+@pytest.mark.graph
 def test_topic_selection_and_remapping(ros_domain_id, timing_bag):
     listener = Listener(['/ehra/test/a', '/ehra/test/b', '/ehra/test/c'])
     try:
@@ -131,6 +133,7 @@ def test_topic_selection_and_remapping(ros_domain_id, timing_bag):
     assert len(listener.values(contract.CLOCK)) == COUNT
 
 
+@pytest.mark.graph
 def test_player_rejects_topics_not_in_the_bag(ros_domain_id, timing_bag):
     result = play(timing_bag, "topics:=['/no/such/topic']", timeout_s=30)
     assert result.returncode == 2 and '/no/such/topic' in result.stderr
@@ -143,6 +146,7 @@ def test_playback_helpers():
     assert wall_offset_s(3_000_000_000, 1_000_000_000, 2.0) == pytest.approx(1.0)
 
 
+@pytest.mark.graph
 def test_fdi_replay_reproduces_the_recorded_flag_and_estimate(case1_abtsmc_graph_bag, tmp_path, capsys):
     """Recorded measured sensors -> fresh fdi with the recorded parameters -> new bag: identical outputs."""
     from ehra_ros.cli.main import main as ehra_main

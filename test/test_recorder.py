@@ -130,6 +130,7 @@ def read_with_rosbags(bag_path: Path) -> dict:
     return messages
 
 
+@pytest.mark.graph
 def test_records_counts_qos_and_decodes(source, tmp_path):
     bag_path = tmp_path / 'bag'
     recorder = start_recorder(bag_path, f'stop_after_clock_s:={STOP_AFTER_CLOCK_S}',
@@ -185,6 +186,7 @@ def test_records_counts_qos_and_decodes(source, tmp_path):
     assert independent_counts == {topic: len(items) for topic, items in messages.items()}
 
 
+@pytest.mark.graph
 def test_sigterm_finalizes_bag(source, tmp_path):
     bag_path = tmp_path / 'bag'
     recorder = start_recorder(bag_path)
@@ -204,6 +206,7 @@ def test_sigterm_finalizes_bag(source, tmp_path):
     assert len(read_with_rosbags(bag_path)[ARRAY_TOPIC]) == 5
 
 
+@pytest.mark.graph
 def test_wall_time_stamps_without_sim_time(source, tmp_path):
     """Without sim time a message is stamped with the wall time [ns] it was taken at."""
     bag_path = tmp_path / 'bag'
@@ -238,6 +241,7 @@ def _flushed_messages(mcap_path) -> int:
     return recovered
 
 
+@pytest.mark.graph
 def test_sigkill_leaves_flushed_chunks_readable(source, tmp_path):
     bag_path = tmp_path / 'bag'
     recorder = start_recorder(bag_path, 'chunk_flush_period_s:=0.1')
@@ -256,6 +260,7 @@ def test_sigkill_leaves_flushed_chunks_readable(source, tmp_path):
     assert _flushed_messages(next(bag_path.glob('*.mcap'))) >= 5 * 3
 
 
+@pytest.mark.graph
 def test_refuses_existing_bag_directory(ros_domain_id, tmp_path):
     bag_path = tmp_path / 'existing'
     bag_path.mkdir()
@@ -268,6 +273,7 @@ def test_refuses_existing_bag_directory(ros_domain_id, tmp_path):
     assert sorted(p.name for p in bag_path.iterdir()) == ['keep.txt']
 
 
+@pytest.mark.graph
 def test_out_of_range_parameter_is_a_clear_error(ros_domain_id, tmp_path):
     recorder = start_recorder(tmp_path / 'bag', 'discovery_period_s:=100.0')
     _, stderr = recorder.communicate(timeout=15)

@@ -64,6 +64,7 @@ def ehra_topic(*arguments, timeout_s=30):
                           text=True, timeout=timeout_s)
 
 
+@pytest.mark.graph
 @pytest.mark.timing
 def test_list_echo_hz_against_a_running_node(publisher):
     # A node joining a running graph learns of it at the others' next participant announcement
@@ -148,6 +149,7 @@ def test_sim_time_of_receipt_goes_by_reception_stamps_not_callback_order():
     assert len(stamper.clock_receipts_ns) == 1    # superseded clocks are dropped
 
 
+@pytest.mark.graph
 @pytest.mark.timing
 def test_hz_is_not_fooled_by_callbacks_run_late(publisher, monkeypatch):
     """A busy hz process (here: 0.3 s before its first spin) gets the backlog in one burst.
