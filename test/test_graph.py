@@ -164,6 +164,7 @@ def test_invalid_parameter_stops_the_node_with_a_message(ros_domain_id, node, pa
     assert error_lines and named in error_lines[-1], result.stderr
 
 
+@pytest.mark.timing   # a realtime 500 Hz graph: about both cores, so it runs alone
 def test_live_graph_matches_the_contract_table(tmp_path, ros_domain_id):
     """A running graph (realtime, so it lasts) seen through the rclpy graph API: every topic of
     the contract with its type, its producer as the only publisher, and its consumers plus the

@@ -1,6 +1,7 @@
 """ehra_ros.ros.parameters (declaration, validation), ehra_ros.ros.life_cycle (run_node, executors)."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -343,7 +344,9 @@ def test_a_slow_dds_teardown_is_said_and_a_hung_one_is_cut_short_with_the_nodes_
     life_cycle._bounded_teardown(_SlowTeardownNode(0.0), 0)
     assert capsys.readouterr().err == ''
     life_cycle._bounded_teardown(_SlowTeardownNode(life_cycle.SLOW_TEARDOWN_S + 0.2), 0)
-    assert capsys.readouterr().err.strip() == '[slow] DDS teardown took 1.2 s'
+    said = re.fullmatch(r'\[slow\] DDS teardown took (\d+\.\d) s', capsys.readouterr().err.strip())
+    # its duration as measured: at least the 1.2 s it slept (a loaded machine may add to it)
+    assert said and float(said.group(1)) >= life_cycle.SLOW_TEARDOWN_S + 0.2 - 0.05, said
     child = textwrap.dedent('''
         import time
         from ehra_ros.ros import life_cycle
@@ -353,9 +356,8 @@ def test_a_slow_dds_teardown_is_said_and_a_hung_one_is_cut_short_with_the_nodes_
         life_cycle._bounded_teardown(_SlowTeardownNode(60.0), 3)
         print('returned')
     ''')
-    started = time.monotonic()
+    # The child's teardown sleeps 60 s: ending within the 30 s timeout is its being cut short.
     result = subprocess.run([sys.executable, '-c', child], capture_output=True, text=True, timeout=30,
                             cwd=os.path.dirname(__file__))
     assert (result.returncode, result.stdout) == (3, ''), result
     assert result.stderr.strip() == '[slow] DDS teardown did not return within 0.5 s: exiting with status 3 without it'
-    assert time.monotonic() - started < 20

@@ -207,6 +207,7 @@ def test_sigterm_finalizes_bag(source, tmp_path):
 
 
 @pytest.mark.graph
+@pytest.mark.timing   # a stamp within 2 s of wall time of its publication
 def test_wall_time_stamps_without_sim_time(source, tmp_path):
     """Without sim time a message is stamped with the wall time [ns] it was taken at."""
     bag_path = tmp_path / 'bag'

@@ -64,19 +64,17 @@ def test_in_process_passes():
 
 @pytest.fixture(scope='module')
 def scratch_run(tmp_path_factory):
-    """(pytest's output, seconds, the pids the scratch tests started) of the scratch suite."""
+    """(pytest's output, the pids the scratch tests started) of the scratch suite."""
     directory = tmp_path_factory.mktemp('scratch_suite')
     shutil.copy(ROOT / 'test' / 'conftest.py', directory / 'conftest.py')
     (directory / 'test_scratch.py').write_text(SCRATCH_TESTS)
     env = {k: v for k, v in os.environ.items() if k != PROCESS_TOKEN_ENV}
     env['PYTHONPATH'] = os.pathsep.join([str(ROOT), str(ROOT / 'test')])
-    started = time.monotonic()
     done = subprocess.run([sys.executable, '-m', 'pytest', '-c', str(ROOT / 'setup.cfg'), '--rootdir', str(directory),
                            '-p', 'no:cacheprovider', '-p', 'no:xdist', '-q', '-rA', str(directory)],
                           cwd=directory, env=env, capture_output=True, text=True, timeout=240)
-    seconds = time.monotonic() - started
     pids = [int(line) for line in (directory / 'pids').read_text().split()]
-    return done.stdout + done.stderr, seconds, pids
+    return done.stdout + done.stderr, pids
 
 
 def _outcome(output: str, name: str) -> str:
@@ -86,23 +84,22 @@ def _outcome(output: str, name: str) -> str:
 
 
 def test_a_hanging_test_fails_at_its_time_limit_and_its_processes_are_gone(scratch_run):
-    output, seconds, pids = scratch_run
+    output, pids = scratch_run
     assert 'FAILED' in _outcome(output, 'test_hangs_on_a_child'), output[-3000:]
     assert 'Timeout (>3.0s) from pytest-timeout' in output, output[-3000:]
-    assert seconds < 120, seconds
     alive = [pid for pid in pids if Path(f'/proc/{pid}').exists()
              and Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0] != 'Z']
     assert alive == [], alive
 
 
 def test_a_process_left_by_a_passed_test_fails_it(scratch_run):
-    output, _, _ = scratch_run
+    output, _ = scratch_run
     assert 'ERROR' in _outcome(output, 'test_leaves_a_process_running'), output[-3000:]
     assert 'test_leaves_a_process_running left 1 process(es) running (stopped now)' in output
 
 
 def test_a_node_in_a_test_not_marked_graph_fails_it(scratch_run):
-    output, _, _ = scratch_run
+    output, _ = scratch_run
     assert 'FAILED' in _outcome(output, 'test_not_graph_starts_a_node_executable'), output[-3000:]
     assert 'ERROR' in _outcome(output, 'test_not_graph_starts_a_node_through_a_shell'), output[-3000:]
     assert output.count('starts a node process but is not marked graph') >= 2, output[-3000:]

@@ -105,9 +105,10 @@ def test_duplicate_keys_anchors_and_tags_are_refused(text, refused):
         load_yaml(text, 'f')
 
 
-def test_an_alias_bomb_in_a_scenario_is_refused_at_once(tmp_path):
-    """Nine levels of nine aliases inside an allowed key (description): PyYAML expanded it for
-    50 s and 3.4 GB before a MemoryError."""
+def _refuse_alias_bomb(tmp_path) -> float:
+    """Seconds load_scenario takes to refuse nine levels of nine aliases inside an allowed key
+    (description), checked to name the file: PyYAML expanded it for 50 s and 3.4 GB before a
+    MemoryError."""
     lines = ['name: bomb', 'duration_s: 1.0', 'reference: {amplitude_deg: 10.0}', 'l0: &l0 [x, x, x, x, x, x, x, x, x]']
     lines += [f'l{i}: &l{i} [' + ', '.join([f'*l{i - 1}'] * 9) + ']' for i in range(1, 9)]
     lines.append('description: *l8')
@@ -116,8 +117,19 @@ def test_an_alias_bomb_in_a_scenario_is_refused_at_once(tmp_path):
     started = time.monotonic()
     with pytest.raises(ConfigError, match='anchor') as raised:
         load_scenario(path)
-    assert time.monotonic() - started < 1.0
+    elapsed = time.monotonic() - started
     assert str(path) in str(raised.value)
+    return elapsed
+
+
+@pytest.mark.timeout(20)   # the expansion took 50 s
+def test_an_alias_bomb_in_a_scenario_is_refused_naming_the_file(tmp_path):
+    _refuse_alias_bomb(tmp_path)
+
+
+@pytest.mark.timing
+def test_an_alias_bomb_in_a_scenario_is_refused_at_once(tmp_path):
+    assert _refuse_alias_bomb(tmp_path) < 1.0
 
 
 def test_size_limit_and_non_utf8_name_the_file(tmp_path, monkeypatch):
