@@ -219,13 +219,38 @@ def test_bag_table_equals_the_sim_table_for_the_same_run(case1_abtsmc_graph_bag,
 
 
 @pytest.mark.graph
-def test_figures_from_a_graph_bag(case1_abtsmc_graph_bag, tmp_path):
-    from ehra_ros.offline.figures import write_figures
+def test_figures_from_a_graph_bag(case1_abtsmc_graph_bag, tmp_path, monkeypatch):
+    """Each figure of the graph's bag plots the bag's signals (the curves' data, taken from the
+    figure objects as they are saved), in the units on its axes."""
+    from pathlib import Path
 
-    written = write_figures([read_bag(case1_abtsmc_graph_bag)], tmp_path)
+    from ehra_ros.offline import figures
+
+    curves, original = {}, figures._finish
+
+    def keep(fig, path):
+        curves[Path(path).name] = {line.get_label(): (np.asarray(line.get_xdata(), dtype=float),
+                                                      np.asarray(line.get_ydata(), dtype=float))
+                                   for ax in fig.axes for line in ax.get_lines()}
+        return original(fig, path)
+
+    monkeypatch.setattr(figures, '_finish', keep)
+    written = figures.write_figures([read_bag(case1_abtsmc_graph_bag)], tmp_path)
     assert sorted(p.name for p in written) == ['fig3_case1_abtsmc.png', 'fig7_case1_abtsmc.png']
-    assert all(p.stat().st_size > 20_000 for p in written)
+    assert all(p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' for p in written)
     series = step_series(read_bag(case1_abtsmc_graph_bag))
+    expected = {'fig3_case1_abtsmc.png': {'true angle $q$': series.true_angle_rad / DEG,
+                                          'true fault $f_s$': series.true_sensor_fault_rad / DEG,
+                                          r'NUIO estimate $\hat f_s$': series.fault_estimate_rad / DEG,
+                                          'fault flag': series.fault_flag.astype(float)},
+                'fig7_case1_abtsmc.png': {'true disturbance $d$': series.true_disturbance_rad_s2,
+                                          r'RBFNN estimate $\hat d$': series.disturbance_estimate_rad_s2,
+                                          r'projection estimate $\hat f_a$': series.leakage_estimate_rad_s3}}
+    for name, wanted in expected.items():
+        for label, values in wanted.items():
+            x, y = curves[name][label]
+            np.testing.assert_allclose(x, series.time_s, atol=1e-12, err_msg=f'{name}: {label}')
+            np.testing.assert_allclose(y, values, atol=1e-12, equal_nan=True, err_msg=f'{name}: {label}')
     assert math.isclose(series.time_s[-1], 5.0 - 1e-3) and series.fault_flag[-1]
     assert abs(series.fault_estimate_rad[-1] - series.true_sensor_fault_rad[-1]) < 0.5 * DEG
 

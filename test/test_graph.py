@@ -38,11 +38,15 @@ def case1_graph_run(case1_abtsmc_graph):
     return case1_abtsmc_graph.bag, case1_abtsmc_graph.result
 
 
-def test_graph_run_exits_cleanly_and_prints_the_summary(case1_graph_run):
+def test_graph_run_prints_its_bag_and_the_in_process_table(case1_graph_run):
+    """run_rig.sh's summary (the fixture checked its status): the bag's path, then `ehra analyze`'s
+    table, which is `ehra sim`'s table of the same 5 s run."""
+    from ehra_ros.model.metrics import format_table
+
     bag, result = case1_graph_run
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert f'bag: {bag}' in result.stdout
-    assert 'abtsmc' in result.stdout and 'L2 [deg]' in result.stdout
+    assert result.stdout.splitlines()[0] == f'bag: {bag}', result.stdout[:500]
+    sim_table = format_table([in_process('case1', 'abtsmc', 5.0).metrics])
+    assert sim_table in result.stdout, (sim_table, result.stdout[:2000])
 
 
 def test_every_node_log_reports_its_cpu_after_start_up_for_the_bench(case1_graph_run):

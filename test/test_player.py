@@ -112,10 +112,16 @@ def test_replay_timing_and_order(ros_domain_id, timing_bag, rate):
     assert listener.values('/ehra/test/c') == [-float(k) for k in range(COUNT)]
     assert listener.values(contract.CLOCK) == pytest.approx([k * PERIOD_S for k in range(COUNT)])  # recorded /clock
     assert len(listener.values(contract.RUN_INFO)) == 1
+    # The pace: the wall time of arrival against the recorded time is a line of slope 1 / rate
+    # (a fit over all 101 messages: a few ms of delivery jitter move it by well under 1 %), the
+    # whole span and the typical gap as well.
+    arrived = np.array([t for t, _ in listener.received['/ehra/test/a']])
+    slope = np.polyfit(np.arange(COUNT) * PERIOD_S, arrived, 1)[0]
+    print(f'rate {rate}: slope {slope:.4f} (expected {1 / rate:.4f}), span {listener.span_s("/ehra/test/a"):.4f} s')
+    assert slope == pytest.approx(1 / rate, rel=0.02)
     expected_s = (COUNT - 1) * PERIOD_S / rate
-    assert listener.span_s('/ehra/test/a') == pytest.approx(expected_s, abs=0.15)
-    gaps = np.diff([t for t, _ in listener.received['/ehra/test/a']])
-    assert np.median(gaps) == pytest.approx(PERIOD_S / rate, abs=0.003)
+    assert listener.span_s('/ehra/test/a') == pytest.approx(expected_s, rel=0.05)
+    assert np.median(np.diff(arrived)) == pytest.approx(PERIOD_S / rate, rel=0.1)
 
 
 @pytest.mark.graph

@@ -691,27 +691,24 @@ def test_three_graphs_on_three_domains_match_the_runner_and_stay_on_loopback(tmp
     """No cross-talk: three concurrent runs (the README's "three graphs at once on two cores")
     each equal the in-process runner bit for bit.
 
-    Loopback: a raw capture on the machine's non-loopback interface (where permitted)
-    must see none of the nodes' UDP traffic; a multicast datagram sent on that interface
-    by the test itself proves the capture works.  Without a capture only the socket
-    inventory is checked (the nodes hold no TCP socket and no UDP socket connected
-    to a remote host); it is reported, not asserted, which sockets are bound to a
-    non-loopback address.  Where the capture cannot be opened (no CAP_NET_RAW) the smaller
-    check is said in a warning; in CI (EHRA_REQUIRE_ALL_TESTS=1) the capture is required.
+    Loopback: a raw capture on the machine's non-loopback interface must see none of the
+    nodes' UDP traffic; a multicast datagram sent on that interface by the test itself proves
+    the capture works.  The socket inventory is checked as well (the nodes hold no TCP
+    socket); which sockets are bound to a non-loopback address is printed.  A machine with no
+    non-loopback interface up has nowhere to leak to: the claim holds, said in the output.
+    Where the capture cannot be opened (no CAP_NET_RAW) the loopback claim is not checked:
+    the test ends as an optional skip saying so, after the other checks passed (a failure in
+    CI, EHRA_REQUIRE_ALL_TESTS=1, like every skip).
     """
     domains = []
     for _ in range(3):
         domains.append(pick_free_domain_id(exclude=domains))
-    capture, interface = None, _capture_interface()
+    capture, interface, capture_error = None, _capture_interface(), None
     if interface is not None:
         try:
             capture = UdpCapture(interface[0])
         except OSError as error:  # no CAP_NET_RAW
-            if os.environ.get('EHRA_REQUIRE_ALL_TESTS', '') not in ('', '0'):
-                raise AssertionError(f'raw capture on {interface[0]} unavailable in CI: {error}') from None
-            import warnings
-
-            warnings.warn(f'loopback check without a raw capture on {interface[0]} ({error}): sockets only')
+            capture_error = f'{type(error).__name__}: {error}'
     try:
         rigs = [Rig(tmp_path / f'bag{i}', domain, '--case', '1', '--controller', 'pid', '--duration', '2')
                 for i, domain in enumerate(domains)]
@@ -751,9 +748,14 @@ def test_three_graphs_on_three_domains_match_the_runner_and_stay_on_loopback(tmp
         assert ('239.255.0.1', 9) in {(dst, dport) for _, _, dst, dport in capture.packets}, 'capture saw nothing'
         leaked = [p for p in capture.packets if p[1] in node_ports or p[3] in node_ports]
         assert leaked == [], f'DDS packets on {interface[0]}: {leaked[:5]}'
+    if interface is None:
+        print(f'loopback check: no non-loopback interface is up (nowhere to leak to); {len(sockets)} node sockets')
+        return
+    if capture is None:
+        pytest.skip(f'optional: the loopback claim is not checked here: no raw capture on {interface[0]} '
+                    f'({capture_error}; needs CAP_NET_RAW); the graphs matched the runner')
     print(f'loopback check: {len(sockets)} node sockets, bound to a non-loopback address: {non_loopback}; '
-          f'capture on {interface[0] if capture else "(unavailable)"}: '
-          f'{len(capture.packets) if capture else "-"} UDP packet(s), none from or to the nodes')
+          f'capture on {interface[0]}: {len(capture.packets)} UDP packet(s), none from or to the nodes')
 
 
 # ---------------------------------------------------------------------------------- soak
