@@ -117,11 +117,12 @@ def test_output_error_lmi_solution_is_certified(design):
 
 
 def test_our_gain_equals_the_paper_gain_and_is_c_pinv_mu(design):
-    assert np.abs(design.L - PAPER_L).max() < 1e-5
+    # docs/modelling.md: to 1e-6, the paper's printed digits
+    assert np.abs(design.L - PAPER_L).max() < 1e-6
     c_pinv = C_MATRIX.T @ np.linalg.inv(C_MATRIX @ C_MATRIX.T)
     mu = NuioDesignParameters().output_error_decay_rate_per_s
-    assert np.abs(design.L - mu * c_pinv).max() < 1e-5
-    assert design.report['paper_comparison']['max_abs_L_difference'] < 1e-5
+    assert np.abs(design.L - mu * c_pinv).max() < 1e-6
+    assert design.report['paper_comparison']['max_abs_L_difference'] < 1e-6
     # The x1 and x4 rows split the angle innovation equally (C^+ of y1 = x1 + x4).
     assert design.L[0, 0] == pytest.approx(design.L[3, 0], abs=1e-9)
 
