@@ -173,6 +173,8 @@ def pytest_sessionfinish(session, exitstatus):
 # or timed out.  That reaches the nodes run_rig.sh starts in sessions of their own too.  Processes
 # of session and module fixtures carry the session's token instead, stopped at the session's end.
 PROCESS_TOKEN_ENV = 'EHRA_TEST_PROCESS_TOKEN'
+#: A test's token starts so (the session's with 'session-').
+TEST_TOKEN_PREFIX = 'test-'
 #: Node executables (setup.py's console scripts), as a path's last part or an `-m` module.
 NODE_EXECUTABLES = ('plant', 'fault_injector', 'fdi', 'controller', 'recorder', 'player')
 NODE_MODULE_PREFIX = 'ehra_ros.nodes.'
@@ -305,8 +307,8 @@ def _popen_init(self, args, *positional, **keywords):
         command = args if isinstance(args, (list, tuple)) else [args]
         if is_node_command(command):
             raise NodeInNonGraphTest(_not_graph_message(item, command))
-        if _current['watch'] is None and os.environ.get(PROCESS_TOKEN_ENV) is not None:
-            _current['watch'] = _NodeWatch(os.environ[PROCESS_TOKEN_ENV])
+        if _current['watch'] is None and (token or '').startswith(TEST_TOKEN_PREFIX):
+            _current['watch'] = _NodeWatch(token)
     _original_popen_init(self, args, *positional, **keywords)
 
 
@@ -345,7 +347,7 @@ def _processes_of_the_test(request):
     passed test also fails it) and fails a test not marked `graph` that had a node process
     among them."""
     before = os.environ.get(PROCESS_TOKEN_ENV)
-    token = f'test-{uuid.uuid4().hex}'
+    token = f'{TEST_TOKEN_PREFIX}{uuid.uuid4().hex}'
     os.environ[PROCESS_TOKEN_ENV] = token
     try:
         yield
