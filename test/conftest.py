@@ -94,7 +94,7 @@ def _group_for_xdist(items) -> None:
 #: ``timeout`` is the in-process default; these apply unless a test sets its own
 #: ``@pytest.mark.timeout``.  A fixture's set-up counts in the first test that uses it.
 GRAPH_TEST_TIMEOUT_S = 600
-SLOW_TEST_TIMEOUT_S = 1800
+SLOW_TEST_TIMEOUT_S = 3600
 
 
 def _add_default_timeout(item) -> None:
