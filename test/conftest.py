@@ -392,10 +392,21 @@ def case1_abtsmc_graph(tmp_path_factory) -> GraphRun:
     detection.  A failed script fails every test that uses it."""
     from ehra_ros.ros.dds_env import localhost_ros_env, pick_free_domain_id
 
+    from helpers import processes_on_domain
+
     bag = tmp_path_factory.mktemp('shared_graph') / 'case1_abtsmc'
-    result = subprocess.run(['bash', str(REPO / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'abtsmc',
-                             '--duration', str(GRAPH_RUN_DURATION_S), '--bag', str(bag)],
-                            env=localhost_ros_env(pick_free_domain_id()), capture_output=True, text=True, timeout=300)
+    domain_id = pick_free_domain_id()
+    try:
+        result = subprocess.run(['bash', str(REPO / 'scripts' / 'run_rig.sh'), '--case', '1', '--controller', 'abtsmc',
+                                 '--duration', str(GRAPH_RUN_DURATION_S), '--bag', str(bag)],
+                                env=localhost_ros_env(domain_id), capture_output=True, text=True, timeout=300)
+    except BaseException:   # a run cut short (its time-out, the test's) leaves no node of its own sessions behind
+        for pid in processes_on_domain(domain_id):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        raise
     assert result.returncode == 0 and (bag / 'metadata.yaml').exists(), \
         f'run_rig.sh exited {result.returncode}: {result.stdout[-2000:]}{result.stderr[-3000:]}'
     return GraphRun(bag, result)
