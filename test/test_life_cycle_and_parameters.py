@@ -1,6 +1,7 @@
 """ehra_ros.ros.parameters (declaration, validation), ehra_ros.ros.life_cycle (run_node, executors)."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -140,6 +141,7 @@ def _read_all(stream) -> str:
     return stream.read()
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('stop_signal', [signal.SIGINT, signal.SIGTERM])
 def test_run_node_signal_finalizes_once(ros_domain_id, stop_signal):
     code, stdout, stderr = run_probe(stop_signal=stop_signal)
@@ -148,12 +150,14 @@ def test_run_node_signal_finalizes_once(ros_domain_id, stop_signal):
     assert 'Traceback' not in stderr
 
 
+@pytest.mark.graph
 def test_run_node_self_requested_stop_uses_exit_code(ros_domain_id):
     code, stdout, stderr = run_probe('stop_after_s:=0.2', 'exit_code_on_stop:=3')
     assert code == 3, stderr
     assert stdout.count('FINALIZED') == 1
 
 
+@pytest.mark.graph
 def test_run_node_parameter_error_exit_2(ros_domain_id):
     code, stdout, stderr = run_probe('exit_code_on_stop:=42')
     assert code == 2
@@ -172,6 +176,7 @@ LISTENER_SCRIPT = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.graph
 @pytest.mark.timing
 def test_samples_a_frozen_subscriber_never_acknowledged_are_reported_at_exit(ros_domain_id):
     """A node whose reliable samples are unacknowledged when it exits says so (data may be lost)."""
@@ -193,6 +198,7 @@ def test_samples_a_frozen_subscriber_never_acknowledged_are_reported_at_exit(ros
     assert '[probe] samples not acknowledged within 2.0 s on /probe/chatter' in stderr
 
 
+@pytest.mark.graph
 def test_fastdds_profile_is_used_and_parses(ros_domain_id):
     from ehra_ros.ros.dds_env import fastdds_profile_path, localhost_ros_env
 
@@ -231,6 +237,7 @@ LATE_JOINER_SCRIPT = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.graph
 @pytest.mark.timing
 def test_a_node_joining_a_running_graph_discovers_it_within_a_second(ros_domain_id):
     """The profile's 0.5 s participant announcement: a node started after the others (a CLI
@@ -337,7 +344,9 @@ def test_a_slow_dds_teardown_is_said_and_a_hung_one_is_cut_short_with_the_nodes_
     life_cycle._bounded_teardown(_SlowTeardownNode(0.0), 0)
     assert capsys.readouterr().err == ''
     life_cycle._bounded_teardown(_SlowTeardownNode(life_cycle.SLOW_TEARDOWN_S + 0.2), 0)
-    assert capsys.readouterr().err.strip() == '[slow] DDS teardown took 1.2 s'
+    said = re.fullmatch(r'\[slow\] DDS teardown took (\d+\.\d) s', capsys.readouterr().err.strip())
+    # its duration as measured: at least the 1.2 s it slept (a loaded machine may add to it)
+    assert said and float(said.group(1)) >= life_cycle.SLOW_TEARDOWN_S + 0.2 - 0.05, said
     child = textwrap.dedent('''
         import time
         from ehra_ros.ros import life_cycle
@@ -347,9 +356,8 @@ def test_a_slow_dds_teardown_is_said_and_a_hung_one_is_cut_short_with_the_nodes_
         life_cycle._bounded_teardown(_SlowTeardownNode(60.0), 3)
         print('returned')
     ''')
-    started = time.monotonic()
+    # The child's teardown sleeps 60 s: ending within the 30 s timeout is its being cut short.
     result = subprocess.run([sys.executable, '-c', child], capture_output=True, text=True, timeout=30,
                             cwd=os.path.dirname(__file__))
     assert (result.returncode, result.stdout) == (3, ''), result
     assert result.stderr.strip() == '[slow] DDS teardown did not return within 0.5 s: exiting with status 3 without it'
-    assert time.monotonic() - started < 20

@@ -98,6 +98,7 @@ def play(bag, *parameters, timeout_s=60):
     return subprocess.run(command, capture_output=True, text=True, timeout=timeout_s)
 
 
+@pytest.mark.graph
 @pytest.mark.timing
 @pytest.mark.parametrize('rate', [1.0, 2.0])
 def test_replay_timing_and_order(ros_domain_id, timing_bag, rate):
@@ -111,12 +112,19 @@ def test_replay_timing_and_order(ros_domain_id, timing_bag, rate):
     assert listener.values('/ehra/test/c') == [-float(k) for k in range(COUNT)]
     assert listener.values(contract.CLOCK) == pytest.approx([k * PERIOD_S for k in range(COUNT)])  # recorded /clock
     assert len(listener.values(contract.RUN_INFO)) == 1
+    # The pace: the wall time of arrival against the recorded time is a line of slope 1 / rate
+    # (a fit over all 101 messages: a few ms of delivery jitter move it by well under 1 %), the
+    # whole span and the typical gap as well.
+    arrived = np.array([t for t, _ in listener.received['/ehra/test/a']])
+    slope = np.polyfit(np.arange(COUNT) * PERIOD_S, arrived, 1)[0]
+    print(f'rate {rate}: slope {slope:.4f} (expected {1 / rate:.4f}), span {listener.span_s("/ehra/test/a"):.4f} s')
+    assert slope == pytest.approx(1 / rate, rel=0.02)
     expected_s = (COUNT - 1) * PERIOD_S / rate
-    assert listener.span_s('/ehra/test/a') == pytest.approx(expected_s, abs=0.15)
-    gaps = np.diff([t for t, _ in listener.received['/ehra/test/a']])
-    assert np.median(gaps) == pytest.approx(PERIOD_S / rate, abs=0.003)
+    assert listener.span_s('/ehra/test/a') == pytest.approx(expected_s, rel=0.05)
+    assert np.median(np.diff(arrived)) == pytest.approx(PERIOD_S / rate, rel=0.1)
 
 
+@pytest.mark.graph
 def test_topic_selection_and_remapping(ros_domain_id, timing_bag):
     listener = Listener(['/ehra/test/a', '/ehra/test/b', '/ehra/test/c'])
     try:
@@ -131,6 +139,7 @@ def test_topic_selection_and_remapping(ros_domain_id, timing_bag):
     assert len(listener.values(contract.CLOCK)) == COUNT
 
 
+@pytest.mark.graph
 def test_player_rejects_topics_not_in_the_bag(ros_domain_id, timing_bag):
     result = play(timing_bag, "topics:=['/no/such/topic']", timeout_s=30)
     assert result.returncode == 2 and '/no/such/topic' in result.stderr
@@ -143,6 +152,7 @@ def test_playback_helpers():
     assert wall_offset_s(3_000_000_000, 1_000_000_000, 2.0) == pytest.approx(1.0)
 
 
+@pytest.mark.graph
 def test_fdi_replay_reproduces_the_recorded_flag_and_estimate(case1_abtsmc_graph_bag, tmp_path, capsys):
     """Recorded measured sensors -> fresh fdi with the recorded parameters -> new bag: identical outputs."""
     from ehra_ros.cli.main import main as ehra_main
