@@ -65,9 +65,12 @@ def from_mapping(cls, values: Mapping[str, Any], source: str = ''):
     """Build dataclass ``cls`` from a mapping, rejecting unknown keys and bad types."""
     known = {f.name: f for f in fields(cls)}
     where = f' in {source}' if source else ''
-    unknown = sorted(set(values) - set(known))
+    unknown = [key for key in values if key not in known]
     if unknown:
-        raise ConfigError(f'unknown parameter(s) {", ".join(unknown)}{where}; known: {", ".join(sorted(known))}')
+        from .input_files import describe_keys
+
+        raise ConfigError(f'unknown parameter(s) {describe_keys(unknown, "parameter")}{where}; '
+                          f'known: {", ".join(sorted(known))}')
     defaults = cls()
     kwargs = {}
     for name, value in values.items():
@@ -77,7 +80,7 @@ def from_mapping(cls, values: Mapping[str, Any], source: str = ''):
         if isinstance(default, tuple) and isinstance(value, list):
             value = tuple(value)
         if type(value) is not type(default):
-            raise ConfigError(f'parameter {name}{where} must be {type(default).__name__}, got {value!r}')
+            raise ConfigError(f'parameter {name}{where} must be {type(default).__name__}, got {_shown(value)}')
         kwargs[name] = value
     try:
         obj = cls(**kwargs)
@@ -85,6 +88,16 @@ def from_mapping(cls, values: Mapping[str, Any], source: str = ''):
     except ConfigError as exc:
         raise ConfigError(f'{exc}{where}') from None
     return obj
+
+
+def _shown(value) -> str:
+    """A value for an error line: numbers, booleans and identifier-like strings as they are,
+    anything else only by its type (a file's content is not echoed)."""
+    from .input_files import quotable
+
+    if isinstance(value, (bool, int, float)) or quotable(value):
+        return repr(value)
+    return f'a {type(value).__name__}'
 
 
 def dataclass_subset(cls, values: Mapping[str, Any], source: str = ''):
@@ -95,9 +108,11 @@ def dataclass_subset(cls, values: Mapping[str, Any], source: str = ''):
 
 def reject_unknown(values: Mapping[str, Any], known: set[str], source: str) -> None:
     """ConfigError naming any key of ``values`` outside ``known`` (catches typos in files)."""
-    unknown = sorted(set(values) - known)
+    unknown = [key for key in values if key not in known]
     if unknown:
-        raise ConfigError(f'{source}: unknown parameter(s) {", ".join(unknown)}')
+        from .input_files import describe_keys
+
+        raise ConfigError(f'{source}: unknown parameter(s) {describe_keys(unknown, "parameter")}')
 
 
 

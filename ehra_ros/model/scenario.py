@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from .parameters import DEG, ConfigError, from_mapping, info
+from .input_files import describe_keys
 from .yaml_files import load_yaml_file
 
 
@@ -293,9 +294,13 @@ def scenario_from_dict(data: Any, source: str = '<scenario>') -> Scenario:
     if not isinstance(data, Mapping):
         raise ConfigError(f'{source}: a scenario must be a mapping, got {type(data).__name__}')
     allowed = {'name', 'description', 'duration_s', *_SECTIONS}
-    unknown = sorted(set(data) - allowed)
+    unknown = [key for key in data if key not in allowed]
+    if unknown and len(unknown) == len(data):
+        # Not one key of a scenario: no scenario at all, whose content is not ours to echo.
+        raise ConfigError(f'{source}: not a scenario file (none of its {len(data)} top-level key(s) is a scenario '
+                          f'key; allowed: {", ".join(sorted(allowed))})')
     if unknown:
-        raise ConfigError(f'{source}: unknown key(s) {", ".join(unknown)}; allowed: {", ".join(sorted(allowed))}')
+        raise ConfigError(f'{source}: unknown key(s) {describe_keys(unknown)}; allowed: {", ".join(sorted(allowed))}')
     for required in ('name', 'duration_s', 'reference'):
         if required not in data:
             raise ConfigError(f'{source}: missing required key {required!r}')

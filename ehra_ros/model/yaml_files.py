@@ -32,6 +32,7 @@ from pathlib import Path
 
 import yaml
 
+from .input_files import describe_keys, quotable, read_regular_file, refuse_control_characters
 from .parameters import ConfigError
 
 #: Largest YAML file read [bytes]: ours are a few kB, a bag's metadata.yaml tens of kB.
@@ -153,30 +154,27 @@ _Loader.add_constructor('tag:yaml.org,2002:map', _Loader.construct_mapping)
 
 
 def read_text(path: str | Path, what: str = 'file') -> str:
-    """The UTF-8 text of ``path`` (at most MAX_FILE_BYTES); ConfigError naming the file otherwise."""
+    """The UTF-8 text of the regular file ``path`` (at most MAX_FILE_BYTES, no control
+    characters); ConfigError naming the file otherwise (``input_files``: FIFOs, devices and
+    directories are refused before anything is read)."""
     path = Path(path)
     max_bytes = MAX_FILE_BYTES
-    try:
-        with open(path, 'rb') as handle:
-            data = handle.read(max_bytes + 1)
-    except FileNotFoundError:
-        raise ConfigError(f'{what} {path} does not exist') from None
-    except IsADirectoryError:
-        raise ConfigError(f'{what} {path} is a directory, not a file') from None
-    except OSError as exc:
-        raise ConfigError(f'{what} {path} cannot be read: {exc.strerror or exc}') from None
+    data = read_regular_file(path, max_bytes, what)
     if len(data) > max_bytes:
         raise ConfigError(f'{what} {path} is larger than {max_bytes} bytes: refused')
     try:
-        return data.decode('utf-8')
+        text = data.decode('utf-8')
     except UnicodeDecodeError as exc:
         raise ConfigError(f'{what} {path} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})') \
             from None
+    refuse_control_characters(text, f'{what} {path}')
+    return text
 
 
 def load_yaml(text: str, source: str, rcl: bool = False):
     """Parse one YAML document by the rules in the module docstring; ConfigError (one line,
     naming ``source``) when it breaks one."""
+    refuse_control_characters(text, source)   # PyYAML's reader would raise a traceback's error
     loader = _Loader(text)
     loader.rcl, loader.source = rcl, source
     try:
@@ -214,7 +212,8 @@ def read_parameter_file(path: str | Path, nodes: tuple[str, ...]) -> dict:
     ((key, section),) = data.items()
     if not isinstance(key, str) or not all(_node_key_matches(key, node) for node in nodes):
         readers = ', '.join(nodes)
-        raise ConfigError(f"parameter file {path} is keyed {key!r}, which {'not every one of' if len(nodes) > 1 else ''}"
+        shown = repr(key) if quotable(key) else 'with a key that is no node name'
+        raise ConfigError(f"parameter file {path} is keyed {shown}, which {'not every one of' if len(nodes) > 1 else ''}"
                           f" the node{'s' if len(nodes) > 1 else ''} reading it ({readers}) matches: rcl would ignore "
                           f"it; key it '/**'" + (f" or '{nodes[0]}'" if len(nodes) == 1 else ''))
     if not isinstance(section, dict) or set(section) != {'ros__parameters'} or \

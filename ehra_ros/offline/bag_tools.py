@@ -57,7 +57,30 @@ def check_bag_directory(path: str | Path) -> Path:
         hint = f' (its bag is the directory {path.parent})' if path.suffix == '.mcap' else ''
         raise BagToolError(f'{path} is a file, not a bag: a bag is a directory holding metadata.yaml and '
                            f'.mcap files{hint}')
+    refuse_non_regular_bag_files(path)
     return path
+
+
+def refuse_non_regular_bag_files(path: Path, names=()) -> None:
+    """BagToolError naming the first of the bag's files (metadata.yaml, *.mcap, a reindex's
+    original, and ``names``) that is not a regular file: a FIFO would block its reader for
+    good, a device stream forever.  Nothing is opened."""
+    import stat
+
+    from ..model.input_files import file_kind
+
+    candidates = [p for p in path.iterdir()
+                  if p.name == 'metadata.yaml' or p.name.endswith(('.mcap', '.mcap' + UNCLOSED_SUFFIX))]
+    candidates += [path / name for name in names]
+    for candidate in candidates:
+        try:
+            mode = candidate.stat().st_mode
+        except FileNotFoundError:
+            continue   # named by metadata.yaml but absent: the reader says so
+        except OSError as exc:
+            raise BagToolError(f'bag file {candidate} cannot be read: {os_error_text(exc)}') from None
+        if not stat.S_ISREG(mode):
+            raise BagToolError(f'bag file {candidate} is {file_kind(mode)}, not a regular file: refused')
 
 
 def read_metadata(path: str | Path) -> dict:
@@ -75,6 +98,9 @@ def read_metadata(path: str | Path) -> dict:
     if not isinstance(section, dict):
         raise BagToolError(f'bag metadata {metadata} is no rosbag2 metadata (no rosbag2_bagfile_information '
                            'mapping)')
+    files = section.get('relative_file_paths')
+    if isinstance(files, list):
+        refuse_non_regular_bag_files(Path(path), [f for f in files if isinstance(f, str) and '/' not in f])
     return section
 
 
