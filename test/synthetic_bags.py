@@ -137,7 +137,8 @@ def known_signals(step: int) -> dict:
 
 def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2', drop=(),
                     external: dict | None = None, plant: PlantParameters | None = None,
-                    rogue_command_steps=(), rogue_as_recorded: tuple | None = None) -> Path:
+                    rogue_command_steps=(), rogue_as_recorded: tuple | None = None,
+                    scenario_file: str | None = None) -> Path:
     """A bag as our recorder writes it, with the signals of ``known_signals``; ``drop``: (topic, step)
     pairs whose message is left out (a message the recorder lost); ``external``: role -> name of a
     user's node whose bare announcement (the join protocol's fields only) replaces ours; ``plant``: the
@@ -146,7 +147,8 @@ def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2
     ``rogue_as_recorded`` = (unattributed steps, copied steps): a /rogue's 10 V commands with the
     marks our recorder writes (ehra_ros.ros.attribution): at the first steps the controller's
     command came for the even ones only (an overloaded run) and every command is copied to
-    /ehra/valve_command/unattributed; at the second the rogue's is copied to .../foreign."""
+    /ehra/valve_command/unattributed; at the second the rogue's is copied to .../foreign;
+    ``scenario_file``: the announced rig.scenario_file (default ``<scenario>.yaml``)."""
     bag = BagBuilder(path, drop)
     rogue_command_steps = set(rogue_command_steps)
     unattributed_steps, copied_steps = (set(steps) for steps in (rogue_as_recorded or ((), ())))
@@ -158,7 +160,7 @@ def write_known_run(path: Path, controller: str = 'pidc', scenario: str = 'case2
     if rogue_command_steps or rogue_as_recorded:
         bag.writer.set_custom_data('ehra.foreign_publishers', json.dumps({contract.VALVE_COMMAND: ['/controller',
                                                                                                   '/rogue']}))
-    rig = {'control_period_s': PERIOD_S, 'scenario_file': f'{scenario}.yaml', 'duration_s': STEPS * PERIOD_S,
+    rig = {'control_period_s': PERIOD_S, 'scenario_file': scenario_file or f'{scenario}.yaml', 'duration_s': STEPS * PERIOD_S,
            'recording': True}
     infos = [
         {'node': 'fault_injector', 'rig': rig, 'scenario': {

@@ -183,7 +183,8 @@ def test_a_foreign_file_as_a_scenario_is_refused_without_quoting_it(tmp_path):
 def test_a_foreign_file_as_a_parameter_file_is_refused_without_quoting_it(tmp_path):
     config = tmp_path / 'config'
     shutil.copytree(CONFIG, config)
-    (config / 'controller.yaml').write_text(SHADOW_TEXT[:SHADOW_TEXT.index('\n') + 1])
+    # A shadow line as a parameter name (before: `unknown parameter(s) rootuser$6$...` quoted it).
+    (config / 'controller.yaml').write_text('/**:\n  ros__parameters:\n    rootuser$6$Zq0secretsalt$Hq3hashhashhash: 1\n')
     line = _one_error_line(_rig_check('--scenario', 'case1', '--config-dir', str(config)), 'check: error:', 2)
     assert 'controller.yaml' in line and not [secret for secret in SHADOW_SECRETS if secret in line], line
 

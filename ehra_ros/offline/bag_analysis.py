@@ -15,7 +15,9 @@ A message that does not decode is skipped and counted (``RecordedRun.notes``).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -531,60 +533,107 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
     """The paper's metrics of a recorded run (same function as the in-process runner).
 
     The steps analysed run from the first to the last with the true state and the true
-    faults (the plant's and the injector's record of what happened); one of them missing at
-    a step in between (a message lost or malformed) takes the previous step's values, noted,
-    so one bad message does not cut the run short.  A step whose command, flag or f_s_hat is
-    missing from the bag (a message the recorder lost, or a sample a realtime consumer gave
-    up) takes the previous step's value, as the plant holds a command, and a note says how
-    many were filled."""
-    truth_signals = (TRUTH, TRUTH_FAULTS)
-    filled_signals = (COMMAND, FAULT_FLAG, FAULT_ESTIMATE)
-    missing = [t for t in truth_signals + filled_signals if t not in run.series]
-    if missing:
-        raise BagError(f'bag {run.path} lacks the step signal(s) {", ".join(missing)}')
-    n = complete_steps(run, truth_signals)
+    faults (the plant's and the injector's record of what happened); a bag that misses its
+    first steps (the recording began late) is analysed from its first such step, noted with
+    the time it starts at.  One of them missing at a step in between (a message lost or
+    malformed) takes the previous step's values, noted, so one bad message does not cut the
+    run short.  A step whose command, flag or f_s_hat is missing from the bag (a message the
+    recorder lost, or a sample a realtime consumer gave up) takes the previous step's value,
+    as the plant holds a command, and a note says how many were filled.  A signal the bag
+    lacks altogether (or before its first message) is noted and the metrics that need it
+    are left out (NaN, or none for the detection); without the true state there is nothing
+    to analyse (BagError, one line)."""
+    with warnings.catch_warnings():
+        # A bag no rule here foresaw must give one line, never numpy's warning text.
+        warnings.simplefilter('error', RuntimeWarning)
+        return _run_metrics(run)
+
+
+def _run_metrics(run: RecordedRun) -> RunMetrics:
+    period = run.control_period_s
+    if TRUTH not in run.series:
+        raise BagError(f'bag {run.path} cannot be analysed: it holds no true state ({", ".join(contract.RAW_SENSOR_TOPICS)}'
+                       f' and {contract.REFERENCE}, the plant\'s): the recording lost every one of them')
     truth = run.series[TRUTH]
-    faults = run.series[TRUTH_FAULTS]
-    if n > 0:   # the gaps after the first complete prefix: held, up to the last step with both
-        both = ~np.isnan(truth[:, 0][:len(faults)]) & ~np.isnan(faults[:len(truth), 0])
-        last = int(np.flatnonzero(both)[-1]) + 1
-        if last > n:
-            truth, truth_gaps = _hold_rows(truth[:last], both[:last], run.control_period_s)
-            faults, _ = _hold_rows(faults[:last], both[:last], run.control_period_s)
-            run.notes.append(f'true state / true faults: {truth_gaps} step(s) without one of them (a message lost '
-                             'or malformed) took the previous step\'s values')
-            n = last
+    if TRUTH_FAULTS in run.series:
+        faults = run.series[TRUTH_FAULTS]
+    else:
+        run.notes.append(f'the bag holds no {contract.TRUTH_FAULTS}: the true sensor fault is unknown, so the f_s_hat '
+                         'RMSE is left out')
+        faults = np.full((len(truth), len(contract.LAYOUTS[contract.TRUTH_FAULTS])), math.nan)
+        faults[:, 0] = np.arange(len(truth)) * period
+    steps = min(len(truth), len(faults))
+    truth, faults = truth[:steps], faults[:steps]
+    faults_known = TRUTH_FAULTS in run.series
+    both = ~np.isnan(truth[:, 0]) & (~np.isnan(faults[:, 0]) if faults_known else True)
+    if not both.any():
+        raise BagError(f'bag {run.path} cannot be analysed: no step has both the true state and the true faults '
+                       f'({contract.TRUTH_FAULTS})')
+    first = int(np.flatnonzero(both)[0])
+    last = int(np.flatnonzero(both)[-1]) + 1
+    if first > 0:
+        run.notes.append(f'the bag misses its first {first} step(s) (t < {first * period:.6g} s: the recording '
+                         f'began late or lost them): metrics from t = {first * period:.6g} s')
+    truth, faults, window = truth[first:last], faults[first:last], both[first:last]
+    if not window.all():
+        truth, truth_gaps = _hold_rows(truth, window, period, first)
+        faults, _ = _hold_rows(faults, window, period, first)
+        run.notes.append(f'true state / true faults: {truth_gaps} step(s) without one of them (a message lost '
+                         'or malformed) took the previous step\'s values')
+    n = len(truth)
     expected = _expected_steps(run)
-    if expected is not None and n < expected:
-        run.notes.append(f'incomplete bag: only {n} of {expected} steps are complete (messages were lost '
-                         f'while recording, or the run was cut short); metrics of the first {n}')
+    if expected is not None and first + n < expected:
+        run.notes.append(f'incomplete bag: only steps {first} to {first + n - 1} of {expected} are there (messages were '
+                         f'lost while recording, or the run was cut short); metrics of those {n}')
     filled = {}
-    for name in filled_signals:
-        values, gaps = _hold_last(run.series[name][:n], run.present[name][:n])
-        if len(values) < n:
-            raise BagError(f'bag {run.path}: {name} ends at step {len(values)} of {n}')
+    for name, topic in ((COMMAND, contract.VALVE_COMMAND), (FAULT_FLAG, contract.FAULT_FLAG),
+                        (FAULT_ESTIMATE, contract.FAULT_ESTIMATE)):
+        if name not in run.series:
+            run.notes.append(f'the bag holds no {topic} at all: the metrics of {name} are left out')
+            filled[name] = np.full(n, math.nan)
+            continue
+        series = np.full(first + n, math.nan)
+        present = np.zeros(first + n, dtype=bool)
+        recorded = run.series[name][:first + n]
+        series[:len(recorded)] = recorded
+        present[:len(recorded)] = run.present[name][:first + n]
+        values, gaps = _hold_last(series, present)
+        values = values[first:]
         filled[name] = values
         if gaps:
             run.notes.append(f'{name}: {gaps} step(s) without a message took the previous value')
-    truth = truth[:n]
-    faults = faults[:n]
-    contacts = end_stop_contacts(run, truth[:, 1])
+        before = int(np.argmax(present[first:])) if present[first:].any() else n
+        if before:
+            run.notes.append(f'{name}: no message for the first {before} step(s) analysed (t = {first * period:.6g} '
+                             f'to {(first + before - 1) * period:.6g} s): left out there')
+    contacts = end_stop_contacts(run, truth[:, 1], first)
     if contacts is not None and contacts[0]:
-        count, steps, first_s, stop_rad = contacts
+        count, on_steps, first_s, stop_rad = contacts
         run.notes.append(f'the vane ran onto its end stop (+-{math.degrees(stop_rad):.4g} deg) {count} time(s), '
-                         f'first at t = {first_s:.6g} s; {steps} step(s) on a stop')
-    if np.abs(truth[:, 0] - faults[:, 0]).max(initial=0.0) > 1e-9:
+                         f'first at t = {first_s:.6g} s; {on_steps} step(s) on a stop')
+    if faults_known and np.abs(truth[:, 0] - faults[:, 0]).max(initial=0.0) > 1e-9:
         raise BagError(f'bag {run.path}: truth topics are not aligned by sample time')
     onset = run.scenario.get('sensor_fault', {}).get('onset_s') if run.scenario.get('sensor_fault') else None
-    return compute_metrics(
+    command = filled[COMMAND]
+    flag = filled[FAULT_FLAG]
+    metrics = compute_metrics(
         time_s=truth[:, 0], true_angle_rad=truth[:, 1], reference_rad=truth[:, 5],
-        command_V=filled[COMMAND], fault_flag=filled[FAULT_FLAG] > 0.5,
+        command_V=np.nan_to_num(command, nan=0.0), fault_flag=np.nan_to_num(flag, nan=0.0) > 0.5,
         fault_estimate_rad=filled[FAULT_ESTIMATE], true_sensor_fault_rad=faults[:, 1],
-        sample_period_s=run.control_period_s, sensor_fault_onset_s=onset,
+        sample_period_s=period, sensor_fault_onset_s=onset,
         scenario_name=str(run.scenario.get('name', '?')), controller=run.controller_type)
+    # What the bag lacks is left out, not read as 0 V or "no alarm".
+    finite_command = np.abs(command[np.isfinite(command)])
+    changes = {'max_abs_command_V': float(finite_command.max()) if finite_command.size else math.nan}
+    if FAULT_FLAG not in run.series:
+        changes.update(detection_time_s=None, max_abs_error_after_recovery_deg=None)
+    if (not faults_known or FAULT_ESTIMATE not in run.series or metrics.fault_estimate_rmse_deg is not None
+            and not math.isfinite(metrics.fault_estimate_rmse_deg)):
+        changes['fault_estimate_rmse_deg'] = None
+    return dataclasses.replace(metrics, **changes)
 
 
-def end_stop_contacts(run: RecordedRun, true_angle_rad: np.ndarray):
+def end_stop_contacts(run: RecordedRun, true_angle_rad: np.ndarray, first_step: int = 0):
     """(contacts, steps on a stop, time of the first contact [s], stop angle [rad]) from the
     true angle and the plant's announced end_stop_angle_rad; None when the plant announced
     none (bags before the end stops)."""
@@ -593,7 +642,7 @@ def end_stop_contacts(run: RecordedRun, true_angle_rad: np.ndarray):
         return None
     on_stop = np.abs(np.nan_to_num(true_angle_rad)) >= stop
     starts = np.flatnonzero(on_stop & ~np.concatenate(([False], on_stop[:-1])))
-    first_s = float(starts[0] * run.control_period_s) if len(starts) else math.nan
+    first_s = float((first_step + starts[0]) * run.control_period_s) if len(starts) else math.nan
     return len(starts), int(on_stop.sum()), first_s, float(stop)
 
 
@@ -612,14 +661,15 @@ def _hold_last(values: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, int
     return held, int(filled.sum())
 
 
-def _hold_rows(rows: np.ndarray, present: np.ndarray, period_s: float) -> tuple[np.ndarray, int]:
-    """``rows`` (time first) with each row not ``present`` replaced by the previous present one,
-    its time kept at step k * period; and the number replaced (the first row must be present)."""
+def _hold_rows(rows: np.ndarray, present: np.ndarray, period_s: float, first_step: int = 0) -> tuple[np.ndarray, int]:
+    """``rows`` (time first; row i is step ``first_step`` + i) with each row not ``present``
+    replaced by the previous present one, its time kept at step k * period; and the number
+    replaced (the first row must be present)."""
     index = np.where(present, np.arange(len(rows)), 0)
     np.maximum.accumulate(index, out=index)
     held = rows[index].copy()
     gaps = ~present
-    held[gaps, 0] = np.flatnonzero(gaps) * period_s
+    held[gaps, 0] = (first_step + np.flatnonzero(gaps)) * period_s
     return held, int(gaps.sum())
 
 

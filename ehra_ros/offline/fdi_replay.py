@@ -113,6 +113,9 @@ def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), 
         run = read_bag(bag)
     except BagError as exc:
         raise FdiReplayError(str(exc)) from None
+    lacking = [t for t in contract.MEASURED_SENSOR_TOPICS if not run.counts.get(t)]
+    if lacking:
+        raise FdiReplayError(f'bag {bag} holds no {", ".join(lacking)}: the FDI has nothing to replay')
     for override in overrides:
         if ':=' not in override:
             raise FdiReplayError(f"parameter override {override!r} is not NAME:=VALUE")
@@ -148,7 +151,10 @@ def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), 
                 processes[name] = subprocess.Popen(commands[name], env=env, stdout=log, stderr=subprocess.STDOUT,
                                                    stdin=subprocess.DEVNULL, start_new_session=True)
         budget = timeout_s if timeout_s is not None else 60.0 + 5.0 * end_clock_s / rate
-        code = _wait(processes['player'], time.monotonic() + budget)
+        code = _wait(processes['player'], time.monotonic() + budget, watched=processes['fdi'])
+        if code == 'fdi':
+            raise FdiReplayError(f'the fdi exited with {processes["fdi"].returncode} before the replay ended: '
+                                 f'{_last_error(logs / "fdi.log")} (see {logs / "fdi.log"})')
         if code != 0:
             raise FdiReplayError(f'player exited with {code}; see {logs / "player.log"}:\n'
                                  + _tail(logs / 'player.log'))
@@ -172,11 +178,27 @@ def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), 
     return out_bag
 
 
-def _wait(process, deadline: float):
+def _wait(process, deadline: float, watched=None):
+    """``process``'s exit status, 'timeout' at ``deadline``, or 'fdi' when ``watched`` (the fdi,
+    which the player waits for) exits first: the replay cannot go on without it."""
+    while True:
+        try:
+            return process.wait(timeout=max(min(deadline - time.monotonic(), 0.1), 0.01))
+        except subprocess.TimeoutExpired:
+            if watched is not None and watched.poll() is not None:
+                return 'fdi'
+            if time.monotonic() >= deadline:
+                return 'timeout'
+
+
+def _last_error(path: Path) -> str:
+    """The last line of a node log that says 'error' (else its last line), on one line."""
     try:
-        return process.wait(timeout=max(deadline - time.monotonic(), 0.1))
-    except subprocess.TimeoutExpired:
-        return 'timeout'
+        lines = [line.strip() for line in path.read_text(errors='replace').splitlines() if line.strip()]
+    except OSError:
+        return '(no log)'
+    errors = [line for line in lines if 'error' in line.lower()]
+    return ' '.join((errors or lines or ['(empty log)'])[-1].split())
 
 
 def _tail(path: Path, lines: int = 8) -> str:
