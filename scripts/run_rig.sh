@@ -26,7 +26,9 @@
 # written; also an option without its value, or an empty --bag); 1 a node failed, died or
 # was stopped during the run (named on stderr; the others are stopped cleanly and the bag
 # is closed; a bag the recorder cannot write, the disk full say, is named with the reason;
-# in lockstep a foreign publisher on a loop topic stops the run, named on one line);
+# in lockstep a foreign publisher on a loop topic stops the run, named on one line; a run
+# that completed with watchdog trips, with the vane on an end stop, or without any valve
+# command reaching the plant, says so on one line, its bag kept);
 # 130 the script got SIGINT/SIGTERM.
 set -uo pipefail
 
@@ -295,7 +297,11 @@ done
 if [ -z "$FAILED" ]; then
     reap plant
     PLANT_CODE="${CODES[plant]}"
-    if [ "$PLANT_CODE" = 0 ]; then
+    # A run that completed but is not sound (watchdog trips, an end stop, no valve command:
+    # ehra_ros.ros.watchdog.run_end_status) ends like a complete one, bag closed, then status 1.
+    UNSOUND=""
+    [ "$PLANT_CODE" != 0 ] && UNSOUND="$(grep -m1 -o 'run ended non-zero: .*' "$LOGS/plant.log" 2>/dev/null)"
+    if [ "$PLANT_CODE" = 0 ] || [ -n "$UNSOUND" ]; then
         # Run complete: stop the graph (samples acknowledged first), then let the recorder
         # finish by itself (it waits for the publishers to leave), SIGINT after 30 s.
         stop_group "$NODE_STOP_S" controller fdi fault_injector
@@ -304,6 +310,7 @@ if [ -z "$FAILED" ]; then
             while alive recorder && [ "$SECONDS" -lt "$deadline" ]; do sleep 0.05; done
             stop_group "$RECORDER_STOP_S" recorder
         fi
+        [ -z "$UNSOUND" ] || echo "run_rig.sh: node 'plant' failed (status $PLANT_CODE): ${UNSOUND#run ended non-zero: }; see $LOGS/plant.log" >&2
     else
         FAILED=plant
         case "$PLANT_CODE" in
@@ -323,12 +330,15 @@ tidy_bag
 
 STATUS=0
 [ -n "$FAILED" ] && STATUS=1
+[ -n "${UNSOUND:-}" ] && STATUS=1
 for name in "${ALL_NODES[@]}"; do
     code="${CODES[$name]:-}"
     # A node we stopped with SIGINT after another failed exits 130 (the plant: run incomplete): a clean stop.
     [ -n "$FAILED" ] && [ -n "${STOPPED[$name]:-}" ] && [ "$code" = 130 ] && continue
+    [ -n "${UNSOUND:-}" ] && [ "$name" = plant ] && continue
     if [ "$code" != 0 ] && [ "$name" != "$FAILED" ]; then
-        echo "run_rig.sh: node '$name' exited with $(describe_code "$code"); see $LOGS/$name.log" >&2
+        reason="$(grep -m1 -o 'dropped every one of its .*' "$LOGS/$name.log" 2>/dev/null)"
+        echo "run_rig.sh: node '$name' exited with $(describe_code "$code")${reason:+: $reason}; see $LOGS/$name.log" >&2
         STATUS=1
     fi
 done

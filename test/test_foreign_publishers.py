@@ -243,7 +243,7 @@ def test_a_foreign_0V_publisher_cannot_keep_the_realtime_watchdog_quiet(tmp_path
         code = rig.finish()
     finally:
         rogue.close()
-    assert code == 0, rig.stderr
+    assert code == 1 and "node 'plant' failed (status 5): the watchdog tripped" in rig.stderr, rig.stderr
     log = plant_log.read_text()
     assert _dropped_foreign(log, contract.VALVE_COMMAND) >= 0.9 * rogue.sent, log[-2000:]
     trips = _watchdog_trips_resumed(rig.bag, log)
@@ -278,7 +278,9 @@ def test_realtime_drops_foreign_commands_and_goes_on(tmp_path):
                                        '--duration', '3')
     assert rogue.sent > 100
     plant_log = (tmp_path / 'bag.logs' / 'plant.log').read_text()
-    assert result.returncode == 0, result.stderr[-3000:] + plant_log[-2000:]
+    # (A loaded VM may add a watchdog trip, which ends the run non-zero, saying so.)
+    assert result.returncode == 0 or (result.returncode == 1 and "failed (status 5): the watchdog tripped" in
+                                      result.stderr), result.stderr[-3000:] + plant_log[-2000:]
     assert f'foreign publisher on {contract.VALVE_COMMAND}' in plant_log and '/rogue' in plant_log
     assert _dropped_foreign(plant_log, contract.VALVE_COMMAND) >= 0.9 * rogue.sent, plant_log[-2000:]
     # The controller's commands never stopped for good (before: a trip at the rogue's detection

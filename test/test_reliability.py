@@ -346,7 +346,8 @@ def test_realtime_watchdog_applies_zero_volts_and_recovers(tmp_path):
                 break
     finally:
         code = rig.finish()   # (also stops the /clock watch's thread)
-    assert code == 0, rig.stderr  # realtime keeps running: the trips are in the bag
+    # Realtime keeps running (the trips are in the bag) and ends non-zero, saying so.
+    assert code == 1 and "node 'plant' failed (status 5): the watchdog tripped" in rig.stderr, rig.stderr
     statuses = [s for array in _diagnostics(rig.bag) for s in array.status if s.name == 'ehra/plant/watchdog']
     plant_log = (rig.logs / 'plant.log').read_text()
     levels = [s.level for s in statuses]   # each trip (ERROR) followed by its resumption (OK)

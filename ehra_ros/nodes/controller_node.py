@@ -31,6 +31,7 @@ from ..model.plant import SensorSample
 from ..ros.announcement import Announcer
 from ..ros.graph_io import GraphIo
 from ..ros.life_cycle import run_node
+from ..ros.node_reports import report_every_sample_dropped
 from ..ros.parameters import (ParameterSpec, dataclass_specs, declare_dataclass, declare_parameters,
                               declare_rig_parameters)
 
@@ -67,12 +68,17 @@ class Controller(Node):
         self.io.subscribe(contract.FAULT_FLAG, self.on_flag)
         self.io.subscribe(contract.REFERENCE, self.on_reference)
         self.input_valid = True
+        self.steps_computed = 0
         io_report = self.io.exit_report
         self.exit_report = lambda: io_report() + (
             [f'{self.controller.output_faults} non-finite command(s) computed and not sent (held / 0 V instead; the '
              'controller restarted from its initial state)'] if self.controller.output_faults else [])
         self.announcer = Announcer(self, self.rig, self.io.requirements(), {'controller': config},
                                    name=config.controller_type)
+
+    def finalize(self) -> None:
+        """A controller that dropped every input sample says so and exits non-zero."""
+        report_every_sample_dropped(self)
 
     def on_reference(self, raw: bytes) -> None:
         stamp, reference, implausible = messages.decode_reference(raw)
@@ -95,6 +101,7 @@ class Controller(Node):
             self.feed('fdi', stamp, (estimate, detected), contract.ESTIMATED_ANGLE)
 
     def compute(self, time_s: float, parts: dict) -> None:
+        self.steps_computed += 1
         sample = messages.sample_of(time_s, parts)
         estimate, detected = parts['fdi']
         fdi = FdiOutput(sample.time_s, estimate, float('nan'), detected,

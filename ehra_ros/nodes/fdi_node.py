@@ -19,6 +19,7 @@ from ..model.parameters import PlantParameters
 from ..ros.life_cycle import run_node
 from ..ros.announcement import Announcer
 from ..ros.graph_io import GraphIo
+from ..ros.node_reports import report_every_sample_dropped
 from ..ros.parameters import declare_dataclass, declare_rig_parameters
 
 
@@ -37,6 +38,7 @@ class Fdi(Node):
         self.estimate_pub = self.io.publishers[contract.FAULT_ESTIMATE]
         self.io.subscribe_readings(contract.MEASURED_SENSOR_TOPICS, self.step)
         self.detected = False
+        self.steps_computed = 0
         self.announcer = Announcer(self, self.rig, self.io.requirements(), {
             'fdi': fdi_params, 'nuio_design': design_params, 'model': model, 'design_report': design.report,
             'L': design.L.tolist(), 'N': design.N.tolist(), 'M': design.M.tolist()}, name=contract.BUILT_IN_FDI_NAME)
@@ -44,8 +46,10 @@ class Fdi(Node):
     def finalize(self) -> None:
         """The flag policy's result in one line (the bag has every flag; this is for the log)."""
         self.get_logger().info(f'fault flag ({self.nuio.params.flag_policy}): {self.nuio.flag_rises} rise(s)')
+        report_every_sample_dropped(self)
 
     def step(self, time_s: float, parts: dict) -> None:
+        self.steps_computed += 1
         sample = messages.sample_of(time_s, parts)
         out = self.nuio.update(sample)
         # The controller waits for the angle and the flag: publish those first.

@@ -24,8 +24,10 @@ Watchdog (fail safe and loud):
     exits with status 5.
     realtime: when no valve command arrived for ``watchdog_sim_s`` of sim time the plant
     applies 0 V (instead of holding the stale command) and publishes the ERROR diagnostic; it
-    keeps stepping, and uses commands again (publishing an OK diagnostic) once they resume.
-    The run still ends normally (status 0); the trips are in the bag's /diagnostics.
+    keeps stepping, and uses commands again (publishing an OK diagnostic) once fresh ones
+    resume (a command stamped more than ``watchdog_sim_s`` before the current sample is
+    stale: dropped and counted).  The run completes with status 5; the trips are in the
+    bag's /diagnostics.
     The silent node is the owner of the missing input (controller: valve command,
     fault_injector: actuator faults), or, if some node's outputs have no publisher left in
     the ROS graph, that node (the root cause upstream).
@@ -39,9 +41,11 @@ So the watchdog sees the controller's own stamped commands only: nothing else ke
 End stops: the vane stops inelastically at +-end_stop_angle_rad (PlantParameters); each
 contact is a WARN 'ehra/plant/end_stop' on /diagnostics (OK when it leaves the stop).
 
-Exit status: 0 run complete, 3 start-up timed out, 5 watchdog (lockstep), 7 a foreign
-publisher on an input (lockstep), 128 + signal number when SIGINT/SIGTERM stopped an
-unfinished run.
+Exit status: 0 run complete, 3 start-up failed or timed out, 5 watchdog (lockstep: the run
+stopped; realtime: it tripped during the completed run), 7 a foreign publisher on an input
+(lockstep), 8 the vane ran onto an end stop, 9 no valve command ever reached the plant (the
+run completed; one line ``run ended non-zero: ...`` says why: ros.watchdog.run_end_status),
+128 + signal number when SIGINT/SIGTERM stopped an unfinished run.
 """
 from __future__ import annotations
 
@@ -66,7 +70,7 @@ from ..ros.parameters import ParameterSpec, declare_dataclass, declare_parameter
 from ..ros.qos import LATCHED_READER_QOS
 from ..ros.startup import STARTUP_FAILED_EXIT_CODE, StartupGate
 from ..ros.watchdog import (WATCHDOG_EXIT_CODE, WATCHDOG_STATUS_NAME, LockstepWatchdog, RealtimeWatchdog,
-                            missing_inputs, silent_nodes, trip_report)
+                            missing_inputs, run_end_status, silent_nodes, trip_report)
 
 MODES = RUN_MODES
 
@@ -106,6 +110,10 @@ class Plant(Node):
         self.lockstep_watchdog = LockstepWatchdog(settings['watchdog_wall_s'])
         self.realtime_watchdog = RealtimeWatchdog(settings['watchdog_sim_s'])
         self.watchdog_trips = 0
+        self.first_trip_s = None
+        self.commands_applied = 0       # valve commands of the graph's controller the plant used
+        self.stale_commands = 0         # realtime: commands older than the watchdog bound, dropped
+        self.first_end_stop_s = None
         self.complete = False
         self.io = GraphIo(self, self.rig, 'plant')
         self.io.mode = self.mode
@@ -232,8 +240,14 @@ class Plant(Node):
             self.command_latencies_s.append(time.perf_counter() - sent)
         if self.mode == 'lockstep':
             self.lockstep_input('command', stamp, command_V)
+        elif self.realtime_watchdog.is_stale(stamp * 1e-9, self.plant.time_s):
+            self.stale_commands += 1
+            self.io.count(self.unanswerable, contract.VALVE_COMMAND, f'command stamped {stamp} ns, older than the '
+                          f'watchdog bound ({self.realtime_watchdog.sim_s:g} s) at t = {self.plant.time_s:.6g} s: '
+                          'stale, dropped')
         elif stamp > self.latest_command_stamp:
             self.latest_command_V, self.latest_command_stamp = command_V, stamp
+            self.commands_applied += 1
             self.realtime_watchdog.command_received(self.plant.time_s)
 
     def on_actuator_faults(self, raw: bytes) -> None:
@@ -266,6 +280,7 @@ class Plant(Node):
                                       f't = {expected * 1e-9:.9g} s: not used')
             return
         self.latest_faults = inputs['faults']
+        self.commands_applied += 1
         self.step(inputs['command'], inputs['faults'])
 
     def realtime_step(self) -> None:
@@ -296,6 +311,8 @@ class Plant(Node):
     def trip_watchdog(self, silence: str, missing: list[str]) -> None:
         """Centre the valve, log and publish the ERROR diagnostic."""
         self.watchdog_trips += 1
+        if self.first_trip_s is None:
+            self.first_trip_s = self.plant.time_s
         self.latest_command_V = 0.0
         gone, direct = silent_nodes(missing, self.count_publishers)
         message, values = trip_report(silence, missing, gone, direct, self.plant.time_s, self.mode)
@@ -310,6 +327,8 @@ class Plant(Node):
         if side:
             message = f'vane on its {"+" if side > 0 else "-"}{stop_deg:.4g} deg end stop at t = {t:.6g} s'
             self.get_logger().warning(message)
+            if self.first_end_stop_s is None:
+                self.first_end_stop_s = t
         else:
             message = f'vane off its end stop at t = {t:.6g} s'
         self.publish_diagnostic(DiagnosticStatus.WARN if side else DiagnosticStatus.OK, message, {
@@ -359,7 +378,12 @@ class Plant(Node):
                 'command_latency_max_us': f'{latency.max_s * 1e6:.1f}'}, name=contract.RUN_SUMMARY_STATUS)
             if self.watchdog_trips:
                 self.get_logger().warning(node_reports.watchdog_trips_line(self.watchdog_trips))
-            self.finish(0)
+            code, line = run_end_status(self.steps, self.commands_applied, self.watchdog_trips, self.first_trip_s,
+                                        self.plant.end_stop_contacts, self.first_end_stop_s,
+                                        math.degrees(self.plant.params.end_stop_angle_rad), self.stale_commands)
+            if code:
+                self.get_logger().error(line)
+            self.finish(code)
 
     def finish(self, code: int) -> None:
         self.exit_code = code

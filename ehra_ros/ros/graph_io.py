@@ -65,6 +65,7 @@ class GraphIo:
         # publishers"): topic -> (node name, GID) of the publisher this node acts on.
         self.expected_publishers: dict[str, tuple[str, bytes]] = {}
         self.foreign: dict[str, int] = {}          # topic -> foreign (or unattributable) samples dropped
+        self.received: dict[str, int] = {}         # topic -> samples taken, before any check
         self.reported_foreign: set = set()          # (topic, gid) already on /diagnostics
         self.mode = None if role != 'plant' else 'lockstep'   # the plant's mode (its announcement)
         for entry in contract.published_by(role):
@@ -118,6 +119,7 @@ class GraphIo:
         def only_publisher(raw: bytes) -> None:
             if state['sourced']:
                 return   # retiring (realtime): the sourced subscription beside it takes every sample
+            self.received[name] = self.received.get(name, 0) + 1
             if state['subscription'].get_publisher_count() > 1 or not self._expects_the_only_publisher(name):
                 self.foreign[name] = self.foreign.get(name, 0) + 1
                 self._foreign_publisher(name, state)
@@ -125,6 +127,7 @@ class GraphIo:
             act(raw)
 
         def sourced(raw: bytes, gid: bytes) -> None:
+            self.received[name] = self.received.get(name, 0) + 1
             expected = self.expected_publishers.get(name)
             if expected is None or gid != expected[1]:
                 self.foreign[name] = self.foreign.get(name, 0) + 1
@@ -275,6 +278,15 @@ class GraphIo:
                 lines.append(f'samples from {name.rsplit("/", 1)[0]}: {assembler.late} late, {assembler.given_up} '
                              f'given up (incomplete), {assembler.duplicates} duplicate part(s) dropped')
         return lines
+
+    def every_sample_dropped(self, steps_computed: int) -> str | None:
+        """node_reports.every_sample_dropped_line of this node's inputs."""
+        from .node_reports import every_sample_dropped_line
+
+        given_up = sum(a.given_up + a.late for a in self.assemblers.values())
+        return every_sample_dropped_line(self.received, steps_computed, {
+            'of a foreign publisher': sum(self.foreign.values()), 'malformed': sum(self.malformed.values()),
+            'off the control grid': sum(self.off_grid.values()), 'incomplete or late': given_up})
 
     def requirements(self) -> list[tuple]:
         """(publisher, subscribers it needs) for the start-up handshake."""

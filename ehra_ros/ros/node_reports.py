@@ -6,6 +6,10 @@ format and their parser, so the two cannot drift apart.  No ROS import.
 * The plant, when a run completes: ``run complete: <steps> steps, t = <s> s in <s> s wall
   (<us> us/step, real-time factor <x>)`` and, if its watchdog tripped, ``watchdog tripped <n>
   time(s) during the run``.
+* A controller or FDI that took input samples but used none of them (every one dropped: a
+  foreign publisher it could not tell from the graph's own, malformed, off the grid):
+  ``dropped every one of its <n> input sample(s) ...`` (:func:`every_sample_dropped_line`),
+  and it exits with DROPPED_EVERY_SAMPLE_EXIT_CODE.
 """
 from __future__ import annotations
 
@@ -64,3 +68,28 @@ def parse_watchdog_trips(text: str) -> int:
     """The trips the plant reported (0 when it reported none)."""
     match = _WATCHDOG_TRIPS.search(text)
     return int(match.group(1)) if match else 0
+
+
+#: Exit status of a controller or FDI that dropped every input sample of the run.
+DROPPED_EVERY_SAMPLE_EXIT_CODE = 10
+
+
+def every_sample_dropped_line(received: dict[str, int], steps_computed: int, dropped: dict[str, int]) -> str | None:
+    """The line of a node that received input samples (topic -> count) but computed no step
+    from them, naming what it dropped (reason -> count); None when it computed one or got none."""
+    total = sum(received.values())
+    if steps_computed or not total:
+        return None
+    why = ', '.join(f'{reason}: {count}' for reason, count in dropped.items() if count) or 'none complete'
+    return (f'dropped every one of its {total} input sample(s) ({why}): it computed no step and sent nothing '
+            f'for the whole run')
+
+
+def report_every_sample_dropped(node) -> None:
+    """At a controller's or FDI's exit (``node.io``: its GraphIo, ``node.steps_computed``):
+    the line of :func:`every_sample_dropped_line` as an error, and the exit status, if it holds."""
+    line = node.io.every_sample_dropped(node.steps_computed)
+    if line is not None:
+        node.get_logger().error(line)
+        if not getattr(node, 'exit_code', 0):
+            node.exit_code = DROPPED_EVERY_SAMPLE_EXIT_CODE
