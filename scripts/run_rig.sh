@@ -125,6 +125,12 @@ COMMON=(--ros-args --params-file "$PARAM_DIR/rig.yaml" -p "scenario:=$SCENARIO")
 [ -z "$PERIOD" ] || COMMON+=(-p "control_period_s:=$PERIOD")
 [ -z "$DURATION" ] || COMMON+=(-p "duration_s:=$DURATION")
 
+# The run's token: each node of ours proves its announcement with it (ehra_ros.ros.startup), so
+# the plant counts only this run's nodes, not a foreign process's or a second graph's.  Handed
+# through the environment (not the command line, which every user can read).
+RUN_TOKEN="$(od -An -N16 -tx1 /dev/urandom | tr -d ' \n')"
+[ -n "$RUN_TOKEN" ] || die "cannot read /dev/urandom for the run's token"
+
 declare -A PIDS=() CODES=()
 SIM_NODES=()
 for name in controller fdi fault_injector plant; do is_external "$name" || SIM_NODES+=("$name"); done
@@ -137,7 +143,7 @@ start_node() {  # name, extra args...; own session so a signal reaches its whole
     local enclave=()
     # SROS2 (apt install with a keystore, README "SROS2"): each node in its enclave /ehra/<node>.
     [ "${ROS_SECURITY_ENABLE:-}" = true ] && enclave=(--enclave "/ehra/$name")
-    setsid $(node_cmd "$name") "${COMMON[@]}" "${enclave[@]}" "$@" >"$LOGS/$name.log" 2>&1 < /dev/null &
+    EHRA_RUN_TOKEN="$RUN_TOKEN" setsid $(node_cmd "$name") "${COMMON[@]}" "${enclave[@]}" "$@" >"$LOGS/$name.log" 2>&1 < /dev/null &
     PIDS[$name]=$!
 }
 
@@ -249,8 +255,10 @@ is_external controller && WHO="external controller"
 is_external fdi && WHO="$WHO, external fdi"
 echo "ehra rig: $SCENARIO, $WHO, $MODE, ROS_DOMAIN_ID=$ROS_DOMAIN_ID, bag $BAG" >&2
 echo "ehra rig: nodes started as '$(node_cmd '<node>')', parameters from $PARAM_DIR" >&2
+RECORDER_ARGS=()
+[ "${#EXTERNAL[@]}" = 0 ] || RECORDER_ARGS+=(-p "external_nodes:=[$(IFS=,; echo "${EXTERNAL[*]}")]")
 [ "$RECORD" = 1 ] && start_node recorder -p "bag_path:=$BAG" -p "run_label:=$LABEL" \
-    -p "stop_after_clock_s:=$RUN_SECONDS" -p "stop_wait_for_publishers_s:=20.0"
+    -p "stop_after_clock_s:=$RUN_SECONDS" -p "stop_wait_for_publishers_s:=20.0" "${RECORDER_ARGS[@]}"
 is_external controller || start_node controller --params-file "$PARAM_DIR/controller.yaml" -p "controller_type:=$CONTROLLER"
 is_external fdi || start_node fdi --params-file "$PARAM_DIR/fdi.yaml"
 start_node fault_injector --params-file "$PARAM_DIR/plant.yaml"
@@ -316,7 +324,8 @@ if [ -z "$FAILED" ]; then
         case "$PLANT_CODE" in
             5) why="its watchdog stopped the run: $(grep -m1 'watchdog:' "$LOGS/plant.log" | sed 's/^.*\]: //')" ;;
             7) why="it stopped the run: $(grep -m1 -o 'foreign publisher on .*' "$LOGS/plant.log")" ;;
-            3) why="$(grep -m1 'start-up timed out\|start-up failed' "$LOGS/plant.log" | sed 's/^.*\]: //')" ;;
+            3) why="$(grep -m1 'start-up timed out\|start-up failed\|start-up refused' "$LOGS/plant.log" | sed 's/^.*\]: //')" ;;
+            11) why="$(grep -m1 -o 'second graph on this domain: .*' "$LOGS/plant.log")" ;;   # ros.startup.SECOND_GRAPH_EXIT_CODE
             2) why="invalid configuration: $(grep -m1 'error' "$LOGS/plant.log")" ;;
             130|143) why="it was stopped by signal $((PLANT_CODE - 128)) before the run completed" ;;
             *) why="$(describe_code "$PLANT_CODE") before the run completed" ;;

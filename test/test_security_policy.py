@@ -25,7 +25,9 @@ def test_each_node_may_publish_and_subscribe_exactly_its_contract_topics(capsys)
     for topic in contract.TOPICS:
         publishers = {n for n in NODES if topic.name in _allowed(root, n, 'publish')}
         subscribers = {n for n in NODES if topic.name in _allowed(root, n, 'subscribe')}
-        if topic.producer == '*':
+        if topic.name == contract.RUN_INFO:   # the recorder announces its readiness (start-up handshake)
+            assert publishers == {*contract.GRAPH_NODES, contract.RECORDER}, topic.name
+        elif topic.producer == '*':
             assert publishers == set(contract.GRAPH_NODES), topic.name
         else:
             assert publishers == {topic.producer}, topic.name   # nobody else may write a loop topic

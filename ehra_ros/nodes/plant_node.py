@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import collections
 import math
+import os
 import sys
 import time
 
@@ -59,16 +60,18 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from ..ros import contract, messages, node_reports
+from ..ros import cdr, contract, messages, node_reports
 from ..model.rig import RUN_MODES
 from ..model.parameters import PlantParameters
 from ..model.plant import ActuatorFaults, EhraPlant
 from ..ros.announcement import Announcer
-from ..ros.graph_io import GraphIo
+from ..ros.graph_io import UNKNOWN_NODE_NAME, GraphIo, endpoint_node_name
+from ..ros.publisher_identity import AVAILABLE as PUBLISHER_IDENTITY_AVAILABLE
+from ..ros.publisher_identity import gid_text, make_sourced_subscription
 from ..ros.life_cycle import request_shutdown, run_node, steady_clock
 from ..ros.parameters import ParameterSpec, declare_dataclass, declare_parameters, declare_rig_parameters
 from ..ros.qos import LATCHED_READER_QOS
-from ..ros.startup import STARTUP_FAILED_EXIT_CODE, StartupGate
+from ..ros.startup import RUN_TOKEN_ENV, STARTUP_FAILED_EXIT_CODE, Sender, StartupGate, missing_subscribers
 from ..ros.watchdog import (WATCHDOG_EXIT_CODE, WATCHDOG_STATUS_NAME, LockstepWatchdog, RealtimeWatchdog,
                             missing_inputs, run_end_status, silent_nodes, trip_report)
 
@@ -77,6 +80,8 @@ MODES = RUN_MODES
 END_STOP_STATUS_NAME = 'ehra/plant/end_stop'
 #: Samples whose publish time is kept for the command latency (realtime: a late command).
 LATENCY_WINDOW = 1000
+#: Wall time a run info sample waits for discovery to name its publisher's node [s].
+RUN_INFO_NAMING_WAIT_S = 5.0
 
 
 class Plant(Node):
@@ -140,8 +145,17 @@ class Plant(Node):
         self.io.subscribe(contract.ACTUATOR_FAULTS, self.on_actuator_faults)
 
         self.startup = StartupGate([n for n in settings['external_nodes'] if n], period, self.rig.recording,
-                                   time.monotonic() + settings['startup_timeout_s'])
-        self.create_subscription(String, contract.RUN_INFO, self.on_run_info, LATCHED_READER_QOS)
+                                   time.monotonic() + settings['startup_timeout_s'],
+                                   token=os.environ.get(RUN_TOKEN_ENV, ''), recorder_announces=True)
+        # Run info with each sample's publisher (node and GID): the start-up counts the rig's own only.
+        self.pending_run_info: list[tuple[float, bytes, bytes]] = []
+        if PUBLISHER_IDENTITY_AVAILABLE:
+            self.run_info_subscription = make_sourced_subscription(self, String, contract.RUN_INFO,
+                                                                   LATCHED_READER_QOS, self.on_run_info_sample)
+            self.naming_timer = self.create_timer(0.02, self.name_pending_run_info, clock=steady_clock())
+        else:
+            self.create_subscription(String, contract.RUN_INFO, lambda msg: self.on_run_info(msg.data, None),
+                                     LATCHED_READER_QOS)
         # Every node runs with use_sim_time (the plant included), so /clock is matched when
         # all of them and the recorder (its time source and its recording) subscribe to it.
         self.own_requirements = self.io.requirements()
@@ -151,25 +165,59 @@ class Plant(Node):
         self.announcer = Announcer(self, self.rig, [], {'plant': params, 'mode': self.mode,
                                                         'real_time_factor': self.real_time_factor,
                                                         'clock_period_s': self.clock_every * period})
+        self.startup.instance = self.announcer.instance
         self.get_logger().info(f'plant ready: {self.mode}, T = {period} s, {self.steps} steps, '
                                f'scenario {self.rig.scenario.name}')
 
     # --- start-up -------------------------------------------------------------------
-    def on_run_info(self, msg: String) -> None:
+    def on_run_info_sample(self, raw: bytes, gid: bytes) -> None:
+        self.pending_run_info.append((time.monotonic(), bytes(raw), bytes(gid)))
+        self.name_pending_run_info()
+
+    def name_pending_run_info(self) -> None:
+        """Hand each run info sample to the start-up once discovery names its publisher's node
+        (it delivers an endpoint before its node's name); one it never names within
+        RUN_INFO_NAMING_WAIT_S is taken without a sender."""
+        if not self.pending_run_info:
+            return
+        names = {bytes(i.endpoint_gid): endpoint_node_name(i)
+                 for i in self.get_publishers_info_by_topic(contract.RUN_INFO) if i.node_name != UNKNOWN_NODE_NAME}
+        waiting = []
+        for received, raw, gid in self.pending_run_info:
+            node = names.get(gid)
+            if node is None and time.monotonic() - received < RUN_INFO_NAMING_WAIT_S:
+                waiting.append((received, raw, gid))
+                continue
+            try:
+                text = cdr.decode_string(raw)
+            except cdr.CdrError:
+                self.get_logger().warning(f'{contract.RUN_INFO}: a malformed message from '
+                                          f'{node or "an unnamed node"} (gid {gid_text(gid)}) ignored')
+                continue
+            self.on_run_info(text, Sender(node, gid_text(gid)) if node is not None else None)
+        self.pending_run_info = waiting
+
+    def on_run_info(self, text: str, sender: Sender | None) -> None:
         """An announcement of the join protocol (ros.startup.StartupGate says what it means)."""
         log = self.get_logger()
-        for event in self.startup.on_run_info(msg.data, self.started):
+        for event in self.startup.on_run_info(text, self.started, sender):
             if event.fail and self.exit_code is not None:
                 continue
             {'info': log.info, 'warning': log.warning, 'error': log.error}[event.level](event.text)
             if event.fail:
-                self.finish(STARTUP_FAILED_EXIT_CODE)
+                self.finish(event.code)
 
     def try_start(self) -> None:
         if self.started or self.exit_code is not None:
             return
-        unmatched = [(pub.topic_name, pub.get_subscription_count(), need)
-                     for pub, need in self.own_requirements if pub.get_subscription_count() < need]
+        unmatched = []
+        aliases = self.startup.aliases()
+        for pub, need in self.own_requirements:
+            count = pub.get_subscription_count()
+            present = [i.node_name for i in self.get_subscriptions_info_by_topic(pub.topic_name)]
+            lacking = missing_subscribers(self.io.subscriber_nodes(pub.topic_name), present, aliases)
+            if count < need or lacking:
+                unmatched.append((pub.topic_name, count, need, lacking))
         state, line = self.startup.check(time.monotonic(), unmatched)
         if state == 'timeout':
             self.get_logger().error(line)

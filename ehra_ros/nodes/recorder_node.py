@@ -68,7 +68,11 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from ehra_ros.ros import cdr, contract, messages
 from ehra_ros.offline.bag_analysis import (FOREIGN_COPIES_KEY, FOREIGN_PUBLISHERS_KEY, UNATTRIBUTED_COPIES_KEY,
                                            foreign_copy_topic, unattributed_copy_topic)
+from std_msgs.msg import String
+
+from ehra_ros.ros.announcement import identity_fields
 from ehra_ros.ros.attribution import LoopTopicAttribution
+from ehra_ros.ros.qos import LATCHED_QOS
 from ehra_ros.ros.graph_io import endpoint_node_name
 from ehra_ros.offline.bag_writer import BagWriter
 from ehra_ros.ros.life_cycle import request_shutdown, run_node
@@ -109,6 +113,8 @@ PARAMETERS = (
     ParameterSpec('subscription_depth', 1000, 'Keep-last depth [messages] of every recording '
                   'subscription (large: a briefly busy recorder must not drop).', min=1,
                   max=1_000_000),
+    ParameterSpec('external_nodes', [''], 'roles played by a user\'s node (controller, fdi): their '
+                  'record-only topics are not waited for before the recorder says it is ready'),
     ParameterSpec('chunk_flush_period_s', 1.0, 'Wall-time period [s] at which the pending MCAP '
                   'chunk is closed and flushed to disk (bounds data lost on SIGKILL); '
                   '0 = only when a chunk exceeds 1 MiB.', min=0.0, max=3600.0),
@@ -239,6 +245,13 @@ class Recorder(Node):
         wall_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.params['discovery_period_s'], self.discover_topics,
                           clock=wall_clock)
+        # The start-up handshake: once every step topic's recording subscription has matched its
+        # publisher, say so on /ehra/run_info (the plant steps only then: no first sample lost).
+        external = [n for n in self.params['external_nodes'] if n]
+        self.ready_topics = [t.name for t in contract.TOPICS if (t.is_step or t.name == CLOCK_TOPIC)
+                             and not (t.producer in external and not t.consumers)]
+        self.ready_publisher = self.create_publisher(String, contract.RUN_INFO, LATCHED_QOS)
+        self.ready_timer = self.create_timer(0.02, self.announce_when_ready, clock=wall_clock)
         if self.params['chunk_flush_period_s'] > 0:
             if self.writer.can_flush_chunks:
                 self.create_timer(self.params['chunk_flush_period_s'], self.flush_chunk,
@@ -249,6 +262,18 @@ class Recorder(Node):
                                f"(use_sim_time={self.use_sim_time}, "
                                f"stop_after_clock_s={self.params['stop_after_clock_s']})")
         self.discover_topics()
+
+    def announce_when_ready(self) -> None:
+        """The recorder's announcement (``node`` 'recorder', with the identity fields of
+        ros.announcement) once each of ``ready_topics`` has a matched publisher."""
+        if any(topic not in self._recording_subscriptions
+               or self._recording_subscriptions[topic].get_publisher_count() < 1 for topic in self.ready_topics):
+            return
+        self.ready_timer.cancel()
+        info = {'node': contract.RECORDER, 'name': contract.RECORDER, 'contract_version': contract.CONTRACT_VERSION,
+                'recording': str(self.bag_path), **identity_fields(contract.RECORDER)}
+        self.ready_publisher.publish(String(data=json.dumps(info)))
+        self.get_logger().info(f'matched every step topic ({len(self.ready_topics)}): ready')
 
     # ----------------------------------------------------------------- discovery
     def discover_topics(self) -> None:
@@ -549,7 +574,9 @@ class Recorder(Node):
         give_up_at = wall() + publisher_wait_s
 
         def publishers_left() -> list:
-            return [topic for topic in self._connections if self.count_publishers(topic) > 0]
+            # (its own readiness announcement on /ehra/run_info is no publisher to wait for)
+            return [topic for topic in self._connections
+                    if self.count_publishers(topic) > (1 if topic == contract.RUN_INFO else 0)]
 
         def stop_when_quiet() -> None:
             total = sum(self.message_counts.values())

@@ -213,6 +213,8 @@ def read_bag(path: str | Path) -> RecordedRun:
                         info = contract.parse_run_info(cdr.decode_string(raw))
                         if info is None or run_info_problem(info):
                             raise ValueError('not a run info announcement')
+                        if info['node'] == contract.RECORDER:
+                            continue   # the recorder's readiness (start-up), no run info of the graph
                         first = run_info.setdefault(info['node'], info)
                         if first != info:   # a second announcement of a role: one of them is not ours
                             conflicting.setdefault(info['node'], []).append(_announced_label(info))

@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import json
+import os
+import secrets
 import time
 
 from std_msgs.msg import String
@@ -28,6 +30,8 @@ class Announcer:
                              contract_version=contract.CONTRACT_VERSION, rig={
             'control_period_s': rig.control_period_s, 'scenario_file': rig.scenario_path,
             'duration_s': rig.scenario.duration_s, 'recording': rig.recording})
+        self.run_info.update(identity_fields(node.get_name()))
+        self.instance = self.run_info['instance']
         self.on_ready = on_ready
         self.ready = False
         self.timer = node.create_timer(0.02, self._check, clock=steady_clock())
@@ -52,3 +56,16 @@ def _jsonable(value):
 
         return asdict(value)
     raise TypeError(f'cannot serialise {value!r}')
+
+
+def identity_fields(role: str) -> dict:
+    """The fields that tie an announcement to this process and run (ros.startup): a random
+    ``instance`` of this process, and with the run's token in the environment (run_rig.sh) the
+    ``rig_proof`` of the role."""
+    from .startup import RUN_TOKEN_ENV, rig_proof
+
+    fields = {'instance': secrets.token_hex(8)}
+    token = os.environ.get(RUN_TOKEN_ENV, '')
+    if token:
+        fields['rig_proof'] = rig_proof(token, role)
+    return fields

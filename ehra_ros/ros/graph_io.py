@@ -288,6 +288,12 @@ class GraphIo:
             'of a foreign publisher': sum(self.foreign.values()), 'malformed': sum(self.malformed.values()),
             'off the control grid': sum(self.off_grid.values()), 'incomplete or late': given_up})
 
+    def subscriber_nodes(self, name: str) -> list[str]:
+        """The node names (one per subscription) the start-up waits for on ``name``."""
+        if contract.topic(name).producer == '*':
+            return [contract.RECORDER] if self.rig.recording else []   # /diagnostics: the recorder only
+        return contract.subscriber_nodes(name, self.rig.recording, self.use_sim_time)
+
     def requirements(self) -> list[tuple]:
         """(publisher, subscribers it needs) for the start-up handshake."""
         recording = self.rig.recording

@@ -31,7 +31,8 @@ NODES = (*contract.GRAPH_NODES, contract.RECORDER)
 def permitted_topics(node: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """(topics ``node`` may publish, topics it may subscribe to) by the contract table."""
     if node == contract.RECORDER:
-        return (), tuple(t.name for t in contract.TOPICS if contract.is_recorded(t.name))
+        # Its readiness on /ehra/run_info (the start-up handshake), nothing of the loop.
+        return (contract.RUN_INFO,), tuple(t.name for t in contract.TOPICS if contract.is_recorded(t.name))
     publish = [t.name for t in contract.published_by(node)] + [contract.RUN_INFO, contract.DIAGNOSTICS]
     subscribe = [t.name for t in contract.subscribed_by(node)] + [contract.CLOCK]   # use_sim_time, the plant too
     return tuple(dict.fromkeys(publish)), tuple(dict.fromkeys(subscribe))
