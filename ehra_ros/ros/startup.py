@@ -174,9 +174,10 @@ class StartupGate:
             return [Event('error', f'start-up refused: a foreign announcement of the {self.role_text(role)} on '
                                    f'{contract.RUN_INFO}{who or " (its publisher unknown)"}: not the rig\'s own node '
                                    f'of that role (a foreign process or a second graph on this domain)', fail=True)]
-        what = 'announcement' if valid else f'invalid announcement ({"; ".join(errors)})'
+        what = 'announcement' if valid else 'invalid announcement'
         self.rejected.append(text[:80] or what)
-        return [Event('warning', f'ignoring a foreign {what} of the {role} on {contract.RUN_INFO}{who}')]
+        problems = f' ({"; ".join(errors)})' if errors else ''
+        return [Event('warning', f'ignoring a foreign {what} of the {role} on {contract.RUN_INFO}{who}{problems}')]
 
     def missing(self) -> list[str]:
         return [n for n in contract.SIMULATION_NODES if n not in self.announced]
