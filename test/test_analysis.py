@@ -193,12 +193,14 @@ def test_project_bag_decodes_with_mcap_and_mcap_ros2_support(case1_abtsmc_graph_
                 run_info.append(json.loads(decoded.data)['node'])
     assert off_stamp == {}, f'messages not logged at their header stamp: {off_stamp}'
     assert flag_log_times == estimate_log_times  # the headerless flag is logged at its estimate's stamp
-    assert counts.pop(contract.RUN_INFO) == len(recorded.run_info) == 4
+    # The four announcements of the graph, and the recorder's readiness (which the analysis leaves out).
+    assert sorted(run_info) == sorted([*contract.GRAPH_NODES, contract.RECORDER]) and len(recorded.run_info) == 4
+    assert counts.pop(contract.RUN_INFO) == 5
     del recorded.counts[contract.RUN_INFO]
     assert counts == recorded.counts
     assert np.array_equal(np.array(angles), recorded.series[bag_analysis.TRUTH][:, 1])
     assert np.array_equal(np.array(flags, dtype=float), recorded.series[bag_analysis.FAULT_FLAG])
-    assert sorted(run_info) == ['controller', 'fault_injector', 'fdi', 'plant']
+    assert sorted(run_info) == ['controller', 'fault_injector', 'fdi', 'plant', 'recorder']
 
 
 def test_bag_table_equals_the_sim_table_for_the_same_run(case1_abtsmc_graph_bag, capsys):

@@ -194,7 +194,7 @@ def test_live_graph_matches_the_contract_table(tmp_path, ros_domain_id):
                     continue
                 producers = sorted(info.node_name for info in node.get_publishers_info_by_topic(name))
                 subscribers = sorted(info.node_name for info in node.get_subscriptions_info_by_topic(name))
-                wanted = {contract.RUN_INFO: ['controller', 'fault_injector', 'fdi', 'plant'],
+                wanted = {contract.RUN_INFO: ['controller', 'fault_injector', 'fdi', 'plant', 'recorder'],
                           contract.DIAGNOSTICS: ['controller', 'fault_injector', 'fdi', 'plant']}.get(name, [entry.producer])
                 if (seen[name], producers, subscribers) != ([entry.msgtype], wanted, sorted(_subscriber_nodes(entry))):
                     found[name] = (seen[name], producers, subscribers)

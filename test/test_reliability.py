@@ -692,7 +692,8 @@ def test_three_graphs_on_three_domains_match_the_runner_and_stay_on_loopback(tmp
         assert recorded.counts[contract.RAW_JOINT_STATE] == 2000
         assert np.array_equal(recorded.series[bag_analysis.TRUTH][:, 1], reference.trace['true_angle_rad'])
         assert np.array_equal(recorded.series[bag_analysis.COMMAND], reference.trace['command_V'])
-        assert recorded.counts[contract.RUN_INFO] == 4 and not recorded.foreign_publishers  # none from the others
+        # four announcements and the recorder's readiness, none from the others
+        assert recorded.counts[contract.RUN_INFO] == 5 and not recorded.foreign_publishers
     assert sockets and not any(table.startswith('tcp') for table, _, _ in sockets), sockets
     node_ports = {port for _, _, port in sockets}.union(*(domain_port_range(domain) for domain in domains))
     non_loopback = sorted((address, port) for _, address, port in sockets if address not in LOOPBACK_OR_ANY)
