@@ -45,7 +45,8 @@ Exit status: 0 run complete, 3 start-up failed or timed out, 5 watchdog (lockste
 stopped; realtime: it tripped during the completed run), 7 a foreign publisher on an input
 (lockstep), 8 the vane ran onto an end stop, 9 no valve command ever reached the plant (the
 run completed; one line ``run ended non-zero: ...`` says why: ros.watchdog.run_end_status),
-128 + signal number when SIGINT/SIGTERM stopped an unfinished run.
+11 a second graph's plant announced itself on the domain (ros.startup), 128 + signal number
+when SIGINT/SIGTERM stopped an unfinished run.
 """
 from __future__ import annotations
 

@@ -6,7 +6,9 @@ Start-up handshake (lockstep must not lose the first samples on volatile topics)
 node publishes its run info on the latched RUN_INFO topic only once every one of its
 publishers has matched the subscribers it expects (the recorder included when
 ``recording`` is true).  The plant starts stepping when it holds the run info of the
-fault injector, the FDI and the controller, and its own publishers are matched too.
+fault injector, the FDI and the controller from the rig's own nodes, the recorder's
+readiness, and its own publishers are matched by the rig's subscribers, node by node
+(ehra_ros.ros.startup).
 """
 from __future__ import annotations
 
