@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import warnings
 
 from .sim import TABLE_NOTE
 
@@ -33,8 +34,10 @@ def run(args) -> int:
             print(f'ehra analyze: skipping {path}: node logs, not a bag', file=sys.stderr)
             continue
         try:
-            run = read_bag(path)
-            metrics = run_metrics(run)
+            with warnings.catch_warnings():
+                warnings.simplefilter('error', RuntimeWarning)   # one error line, never numpy's warning text
+                run = read_bag(path)
+                metrics = run_metrics(run)
         except BagError as exc:
             print(f'ehra analyze: error: {" ".join(str(exc).split())}', file=sys.stderr)
             failed += 1
