@@ -190,8 +190,11 @@ def test_a_foreign_invalid_announcement_is_logged_and_the_run_goes_on(tmp_path):
     from graph_runs import GraphRun, Helper
 
     domain_id = _domain()
-    with Helper(domain_id, str(INTRUDER), '--invalid', 'controller'):
+    with Helper(domain_id, str(INTRUDER), '--invalid', 'controller') as intruder:   # there before the rig
         with GraphRun(tmp_path / 'bag', domain_id, '--case', '1', '--controller', 'pid', '--duration', '0.5') as run:
+            # (closed once the run is complete: the recorder would wait up to 20 s for its publisher to go)
+            run.wait_log('plant', 'run complete', 90)
+            intruder.close()
             code = run.finish()
     plant_log = run.log('plant')
     assert code == 0, run.stderr + plant_log[-2000:]
