@@ -79,9 +79,10 @@ class GraphRun:
     def __init__(self, bag: Path, domain_id: int, *args: str, env: dict | None = None):
         self.bag, self.domain_id = Path(bag), domain_id
         self.logs = Path(f'{bag}.logs')
-        self.process = subprocess.Popen(['bash', str(RUN_RIG), '--bag', str(bag), *args],
-                                        env=dict(localhost_ros_env(domain_id), EHRA_VENV_READY='1', **(env or {})), stdout=subprocess.PIPE,
-                                        stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
+        environment = dict(localhost_ros_env(domain_id), EHRA_VENV_READY='1', **(env or {}))
+        self.process = subprocess.Popen(['bash', str(RUN_RIG), '--bag', str(bag), *args], env=environment,
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                                        text=True)
         self._stderr = _Lines(self.process.stderr)
         self._stdout = _Lines(self.process.stdout)
         self.returncode: int | None = None

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import yaml
 
-from .input_files import describe_keys, quotable, read_regular_file, refuse_control_characters
+from .input_files import quotable, read_regular_file, refuse_control_characters
 from .parameters import ConfigError
 
 #: Largest YAML file read [bytes]: ours are a few kB, a bag's metadata.yaml tens of kB.

@@ -554,8 +554,9 @@ def run_metrics(run: RecordedRun) -> RunMetrics:
 def _run_metrics(run: RecordedRun) -> RunMetrics:
     period = run.control_period_s
     if TRUTH not in run.series:
-        raise BagError(f'bag {run.path} cannot be analysed: it holds no true state ({", ".join(contract.RAW_SENSOR_TOPICS)}'
-                       f' and {contract.REFERENCE}, the plant\'s): the recording lost every one of them')
+        topics = ', '.join(contract.RAW_SENSOR_TOPICS)
+        raise BagError(f'bag {run.path} cannot be analysed: it holds no true state ({topics} and '
+                       f'{contract.REFERENCE}, the plant\'s): the recording lost every one of them')
     truth = run.series[TRUTH]
     if TRUTH_FAULTS in run.series:
         faults = run.series[TRUTH_FAULTS]
@@ -585,8 +586,8 @@ def _run_metrics(run: RecordedRun) -> RunMetrics:
     n = len(truth)
     expected = _expected_steps(run)
     if expected is not None and first + n < expected:
-        run.notes.append(f'incomplete bag: only steps {first} to {first + n - 1} of {expected} are there (messages were '
-                         f'lost while recording, or the run was cut short); metrics of those {n}')
+        run.notes.append(f'incomplete bag: only steps {first} to {first + n - 1} of {expected} are there '
+                         f'(messages were lost while recording, or the run was cut short); metrics of those {n}')
     filled = {}
     for name, topic in ((COMMAND, contract.VALVE_COMMAND), (FAULT_FLAG, contract.FAULT_FLAG),
                         (FAULT_ESTIMATE, contract.FAULT_ESTIMATE)):
