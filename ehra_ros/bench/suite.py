@@ -57,7 +57,10 @@ def graph_run(record: bool, duration_s: float, case: int = 3, controller: str = 
         total_wall = time.perf_counter() - started
         logs = {p.stem: p.read_text() for p in Path(f'{bag}.logs').glob('*.log')}
         pace = node_reports.parse_run_complete(logs.get('plant', ''))
-        if result.returncode != 0 or pace is None:
+        # A realtime run that completed with watchdog trips ends with status 1 saying so
+        # (ros.watchdog.run_end_status): its figures still count, and so do its trips.
+        completed_unsound = result.returncode == 1 and 'run ended non-zero: ' in logs.get('plant', '')
+        if (result.returncode != 0 and not completed_unsound) or pace is None:
             return {'error': f'graph run failed (exit {result.returncode}): {result.stderr[-500:]}'}
         steps, wall = pace.steps, pace.wall_s
         usage = {name: figures for text in logs.values() for name, figures in node_reports.parse_resource_lines(text).items()}
