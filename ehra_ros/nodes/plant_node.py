@@ -24,8 +24,10 @@ Watchdog (fail safe and loud):
     exits with status 5.
     realtime: when no valve command arrived for ``watchdog_sim_s`` of sim time the plant
     applies 0 V (instead of holding the stale command) and publishes the ERROR diagnostic; it
-    keeps stepping, and uses commands again (publishing an OK diagnostic) once they resume.
-    The run still ends normally (status 0); the trips are in the bag's /diagnostics.
+    keeps stepping, and uses commands again (publishing an OK diagnostic) once fresh ones
+    resume (a command stamped more than ``watchdog_sim_s`` before the current sample is
+    stale: dropped and counted).  The run completes with status 5; the trips are in the
+    bag's /diagnostics.
     The silent node is the owner of the missing input (controller: valve command,
     fault_injector: actuator faults), or, if some node's outputs have no publisher left in
     the ROS graph, that node (the root cause upstream).
@@ -39,14 +41,18 @@ So the watchdog sees the controller's own stamped commands only: nothing else ke
 End stops: the vane stops inelastically at +-end_stop_angle_rad (PlantParameters); each
 contact is a WARN 'ehra/plant/end_stop' on /diagnostics (OK when it leaves the stop).
 
-Exit status: 0 run complete, 3 start-up timed out, 5 watchdog (lockstep), 7 a foreign
-publisher on an input (lockstep), 128 + signal number when SIGINT/SIGTERM stopped an
-unfinished run.
+Exit status: 0 run complete, 3 start-up failed or timed out, 5 watchdog (lockstep: the run
+stopped; realtime: it tripped during the completed run), 7 a foreign publisher on an input
+(lockstep), 8 the vane ran onto an end stop, 9 no valve command ever reached the plant (the
+run completed; one line ``run ended non-zero: ...`` says why: ros.watchdog.run_end_status),
+11 a second graph's plant announced itself on the domain (ros.startup), 128 + signal number
+when SIGINT/SIGTERM stopped an unfinished run.
 """
 from __future__ import annotations
 
 import collections
 import math
+import os
 import sys
 import time
 
@@ -55,24 +61,28 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from ..ros import contract, messages, node_reports
+from ..ros import cdr, contract, messages, node_reports
 from ..model.rig import RUN_MODES
 from ..model.parameters import PlantParameters
 from ..model.plant import ActuatorFaults, EhraPlant
 from ..ros.announcement import Announcer
-from ..ros.graph_io import GraphIo
+from ..ros.graph_io import UNKNOWN_NODE_NAME, GraphIo, endpoint_node_name
+from ..ros.publisher_identity import AVAILABLE as PUBLISHER_IDENTITY_AVAILABLE
+from ..ros.publisher_identity import gid_text, make_sourced_subscription
 from ..ros.life_cycle import request_shutdown, run_node, steady_clock
 from ..ros.parameters import ParameterSpec, declare_dataclass, declare_parameters, declare_rig_parameters
 from ..ros.qos import LATCHED_READER_QOS
-from ..ros.startup import STARTUP_FAILED_EXIT_CODE, StartupGate
+from ..ros.startup import RUN_TOKEN_ENV, STARTUP_FAILED_EXIT_CODE, Sender, StartupGate, missing_subscribers
 from ..ros.watchdog import (WATCHDOG_EXIT_CODE, WATCHDOG_STATUS_NAME, LockstepWatchdog, RealtimeWatchdog,
-                            missing_inputs, silent_nodes, trip_report)
+                            missing_inputs, run_end_status, silent_nodes, trip_report)
 
 MODES = RUN_MODES
 
 END_STOP_STATUS_NAME = 'ehra/plant/end_stop'
 #: Samples whose publish time is kept for the command latency (realtime: a late command).
 LATENCY_WINDOW = 1000
+#: Wall time a run info sample waits for discovery to name its publisher's node [s].
+RUN_INFO_NAMING_WAIT_S = 5.0
 
 
 class Plant(Node):
@@ -106,6 +116,10 @@ class Plant(Node):
         self.lockstep_watchdog = LockstepWatchdog(settings['watchdog_wall_s'])
         self.realtime_watchdog = RealtimeWatchdog(settings['watchdog_sim_s'])
         self.watchdog_trips = 0
+        self.first_trip_s = None
+        self.commands_applied = 0       # valve commands of the graph's controller the plant used
+        self.stale_commands = 0         # realtime: commands older than the watchdog bound, dropped
+        self.first_end_stop_s = None
         self.complete = False
         self.io = GraphIo(self, self.rig, 'plant')
         self.io.mode = self.mode
@@ -132,8 +146,17 @@ class Plant(Node):
         self.io.subscribe(contract.ACTUATOR_FAULTS, self.on_actuator_faults)
 
         self.startup = StartupGate([n for n in settings['external_nodes'] if n], period, self.rig.recording,
-                                   time.monotonic() + settings['startup_timeout_s'])
-        self.create_subscription(String, contract.RUN_INFO, self.on_run_info, LATCHED_READER_QOS)
+                                   time.monotonic() + settings['startup_timeout_s'],
+                                   token=os.environ.get(RUN_TOKEN_ENV, ''), recorder_announces=True)
+        # Run info with each sample's publisher (node and GID): the start-up counts the rig's own only.
+        self.pending_run_info: list[tuple[float, bytes, bytes]] = []
+        if PUBLISHER_IDENTITY_AVAILABLE:
+            self.run_info_subscription = make_sourced_subscription(self, String, contract.RUN_INFO,
+                                                                   LATCHED_READER_QOS, self.on_run_info_sample)
+            self.naming_timer = self.create_timer(0.02, self.name_pending_run_info, clock=steady_clock())
+        else:
+            self.create_subscription(String, contract.RUN_INFO, lambda msg: self.on_run_info(msg.data, None),
+                                     LATCHED_READER_QOS)
         # Every node runs with use_sim_time (the plant included), so /clock is matched when
         # all of them and the recorder (its time source and its recording) subscribe to it.
         self.own_requirements = self.io.requirements()
@@ -143,25 +166,59 @@ class Plant(Node):
         self.announcer = Announcer(self, self.rig, [], {'plant': params, 'mode': self.mode,
                                                         'real_time_factor': self.real_time_factor,
                                                         'clock_period_s': self.clock_every * period})
+        self.startup.instance = self.announcer.instance
         self.get_logger().info(f'plant ready: {self.mode}, T = {period} s, {self.steps} steps, '
                                f'scenario {self.rig.scenario.name}')
 
     # --- start-up -------------------------------------------------------------------
-    def on_run_info(self, msg: String) -> None:
+    def on_run_info_sample(self, raw: bytes, gid: bytes) -> None:
+        self.pending_run_info.append((time.monotonic(), bytes(raw), bytes(gid)))
+        self.name_pending_run_info()
+
+    def name_pending_run_info(self) -> None:
+        """Hand each run info sample to the start-up once discovery names its publisher's node
+        (it delivers an endpoint before its node's name); one it never names within
+        RUN_INFO_NAMING_WAIT_S is taken without a sender."""
+        if not self.pending_run_info:
+            return
+        names = {bytes(i.endpoint_gid): endpoint_node_name(i)
+                 for i in self.get_publishers_info_by_topic(contract.RUN_INFO) if i.node_name != UNKNOWN_NODE_NAME}
+        waiting = []
+        for received, raw, gid in self.pending_run_info:
+            node = names.get(gid)
+            if node is None and time.monotonic() - received < RUN_INFO_NAMING_WAIT_S:
+                waiting.append((received, raw, gid))
+                continue
+            try:
+                text = cdr.decode_string(raw)
+            except cdr.CdrError:
+                self.get_logger().warning(f'{contract.RUN_INFO}: a malformed message from '
+                                          f'{node or "an unnamed node"} (gid {gid_text(gid)}) ignored')
+                continue
+            self.on_run_info(text, Sender(node, gid_text(gid)) if node is not None else None)
+        self.pending_run_info = waiting
+
+    def on_run_info(self, text: str, sender: Sender | None) -> None:
         """An announcement of the join protocol (ros.startup.StartupGate says what it means)."""
         log = self.get_logger()
-        for event in self.startup.on_run_info(msg.data, self.started):
+        for event in self.startup.on_run_info(text, self.started, sender):
             if event.fail and self.exit_code is not None:
                 continue
             {'info': log.info, 'warning': log.warning, 'error': log.error}[event.level](event.text)
             if event.fail:
-                self.finish(STARTUP_FAILED_EXIT_CODE)
+                self.finish(event.code)
 
     def try_start(self) -> None:
         if self.started or self.exit_code is not None:
             return
-        unmatched = [(pub.topic_name, pub.get_subscription_count(), need)
-                     for pub, need in self.own_requirements if pub.get_subscription_count() < need]
+        unmatched = []
+        aliases = self.startup.aliases()
+        for pub, need in self.own_requirements:
+            count = pub.get_subscription_count()
+            present = [i.node_name for i in self.get_subscriptions_info_by_topic(pub.topic_name)]
+            lacking = missing_subscribers(self.io.subscriber_nodes(pub.topic_name), present, aliases)
+            if count < need or lacking:
+                unmatched.append((pub.topic_name, count, need, lacking))
         state, line = self.startup.check(time.monotonic(), unmatched)
         if state == 'timeout':
             self.get_logger().error(line)
@@ -232,8 +289,14 @@ class Plant(Node):
             self.command_latencies_s.append(time.perf_counter() - sent)
         if self.mode == 'lockstep':
             self.lockstep_input('command', stamp, command_V)
+        elif self.realtime_watchdog.is_stale(stamp * 1e-9, self.plant.time_s):
+            self.stale_commands += 1
+            self.io.count(self.unanswerable, contract.VALVE_COMMAND, f'command stamped {stamp} ns, older than the '
+                          f'watchdog bound ({self.realtime_watchdog.sim_s:g} s) at t = {self.plant.time_s:.6g} s: '
+                          'stale, dropped')
         elif stamp > self.latest_command_stamp:
             self.latest_command_V, self.latest_command_stamp = command_V, stamp
+            self.commands_applied += 1
             self.realtime_watchdog.command_received(self.plant.time_s)
 
     def on_actuator_faults(self, raw: bytes) -> None:
@@ -266,6 +329,7 @@ class Plant(Node):
                                       f't = {expected * 1e-9:.9g} s: not used')
             return
         self.latest_faults = inputs['faults']
+        self.commands_applied += 1
         self.step(inputs['command'], inputs['faults'])
 
     def realtime_step(self) -> None:
@@ -296,6 +360,8 @@ class Plant(Node):
     def trip_watchdog(self, silence: str, missing: list[str]) -> None:
         """Centre the valve, log and publish the ERROR diagnostic."""
         self.watchdog_trips += 1
+        if self.first_trip_s is None:
+            self.first_trip_s = self.plant.time_s
         self.latest_command_V = 0.0
         gone, direct = silent_nodes(missing, self.count_publishers)
         message, values = trip_report(silence, missing, gone, direct, self.plant.time_s, self.mode)
@@ -310,6 +376,8 @@ class Plant(Node):
         if side:
             message = f'vane on its {"+" if side > 0 else "-"}{stop_deg:.4g} deg end stop at t = {t:.6g} s'
             self.get_logger().warning(message)
+            if self.first_end_stop_s is None:
+                self.first_end_stop_s = t
         else:
             message = f'vane off its end stop at t = {t:.6g} s'
         self.publish_diagnostic(DiagnosticStatus.WARN if side else DiagnosticStatus.OK, message, {
@@ -359,7 +427,12 @@ class Plant(Node):
                 'command_latency_max_us': f'{latency.max_s * 1e6:.1f}'}, name=contract.RUN_SUMMARY_STATUS)
             if self.watchdog_trips:
                 self.get_logger().warning(node_reports.watchdog_trips_line(self.watchdog_trips))
-            self.finish(0)
+            code, line = run_end_status(self.steps, self.commands_applied, self.watchdog_trips, self.first_trip_s,
+                                        self.plant.end_stop_contacts, self.first_end_stop_s,
+                                        math.degrees(self.plant.params.end_stop_angle_rad), self.stale_commands)
+            if code:
+                self.get_logger().error(line)
+            self.finish(code)
 
     def finish(self, code: int) -> None:
         self.exit_code = code

@@ -6,7 +6,9 @@ Start-up handshake (lockstep must not lose the first samples on volatile topics)
 node publishes its run info on the latched RUN_INFO topic only once every one of its
 publishers has matched the subscribers it expects (the recorder included when
 ``recording`` is true).  The plant starts stepping when it holds the run info of the
-fault injector, the FDI and the controller, and its own publishers are matched too.
+fault injector, the FDI and the controller from the rig's own nodes, the recorder's
+readiness, and its own publishers are matched by the rig's subscribers, node by node
+(ehra_ros.ros.startup).
 """
 from __future__ import annotations
 
@@ -65,6 +67,7 @@ class GraphIo:
         # publishers"): topic -> (node name, GID) of the publisher this node acts on.
         self.expected_publishers: dict[str, tuple[str, bytes]] = {}
         self.foreign: dict[str, int] = {}          # topic -> foreign (or unattributable) samples dropped
+        self.received: dict[str, int] = {}         # topic -> samples taken, before any check
         self.reported_foreign: set = set()          # (topic, gid) already on /diagnostics
         self.mode = None if role != 'plant' else 'lockstep'   # the plant's mode (its announcement)
         for entry in contract.published_by(role):
@@ -118,6 +121,7 @@ class GraphIo:
         def only_publisher(raw: bytes) -> None:
             if state['sourced']:
                 return   # retiring (realtime): the sourced subscription beside it takes every sample
+            self.received[name] = self.received.get(name, 0) + 1
             if state['subscription'].get_publisher_count() > 1 or not self._expects_the_only_publisher(name):
                 self.foreign[name] = self.foreign.get(name, 0) + 1
                 self._foreign_publisher(name, state)
@@ -125,6 +129,7 @@ class GraphIo:
             act(raw)
 
         def sourced(raw: bytes, gid: bytes) -> None:
+            self.received[name] = self.received.get(name, 0) + 1
             expected = self.expected_publishers.get(name)
             if expected is None or gid != expected[1]:
                 self.foreign[name] = self.foreign.get(name, 0) + 1
@@ -275,6 +280,21 @@ class GraphIo:
                 lines.append(f'samples from {name.rsplit("/", 1)[0]}: {assembler.late} late, {assembler.given_up} '
                              f'given up (incomplete), {assembler.duplicates} duplicate part(s) dropped')
         return lines
+
+    def every_sample_dropped(self, steps_computed: int) -> str | None:
+        """node_reports.every_sample_dropped_line of this node's inputs."""
+        from .node_reports import every_sample_dropped_line
+
+        given_up = sum(a.given_up + a.late for a in self.assemblers.values())
+        return every_sample_dropped_line(self.received, steps_computed, {
+            'of a foreign publisher': sum(self.foreign.values()), 'malformed': sum(self.malformed.values()),
+            'off the control grid': sum(self.off_grid.values()), 'incomplete or late': given_up})
+
+    def subscriber_nodes(self, name: str) -> list[str]:
+        """The node names (one per subscription) the start-up waits for on ``name``."""
+        if contract.topic(name).producer == '*':
+            return [contract.RECORDER] if self.rig.recording else []   # /diagnostics: the recorder only
+        return contract.subscriber_nodes(name, self.rig.recording, self.use_sim_time)
 
     def requirements(self) -> list[tuple]:
         """(publisher, subscribers it needs) for the start-up handshake."""
