@@ -219,4 +219,4 @@ def test_an_angle_read_out_failure_does_not_reach_flow_ftc():
     paper = _run_case3('abtsmc', True)
     centred = window & (failed.trace['time_s'] >= 5.02 + 1e-9)
     assert np.all(paper.trace['command_V'][centred] == 0.0)
-    assert paper.metrics.l2_error_deg > 1.5 * _run_case3('abtsmc', False).metrics.l2_error_deg  # 2.46 vs 1.18 deg
+    assert paper.metrics.l2_error_deg > 1.8 * _run_case3('abtsmc', False).metrics.l2_error_deg   # docs/flow_ftc.md

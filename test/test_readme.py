@@ -92,3 +92,19 @@ def test_slow_section_digest_is_the_pinned_one(name):
 
 def test_every_slow_section_has_a_digest():
     assert set(section_digests.DIGESTS) == set(SLOW)
+
+
+def test_the_suite_time_block_is_made_from_a_ci_log_and_refuses_a_failed_or_foreign_one():
+    log = ('== tests, part 1 of 2: all but the timing tests, 2 at a time\n'
+           '610 passed, 9 deselected in 351.20s (0:05:51)\n'
+           '== tests, part 2 of 2: the timing tests, one at a time\n'
+           '28 passed, 591 deselected in 150.02s (0:02:30)\n'
+           '== tests: part 1 passed in 352 s, part 2 passed in 151 s\n')
+    block = readme_sections.render_suite_time(log, date='2026-12-23')
+    assert 'part 1 (610 passed, 9 deselected) 352 s' in block and '(28 passed, 591 deselected) 151 s' in block
+    assert '8 min 23 s of tests' in block and '2026-12-23' in block
+    with pytest.raises(ValueError, match='did not pass'):
+        readme_sections.render_suite_time(log.replace('part 2 passed in', 'part 2 FAILED (pytest status 1) in'))
+    with pytest.raises(ValueError, match='not the output'):
+        readme_sections.render_suite_time('hello\n')
+    readme_sections.read_section('suite-time')      # the README has the block

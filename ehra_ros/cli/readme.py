@@ -13,6 +13,9 @@ def add_parser(sub) -> None:
     mode.add_argument('--update', action='store_true', help='rewrite the sections from fresh runs')
     readme.add_argument('--slow', action='store_true', help='with no SECTION: the slow sections too (minutes)')
     readme.add_argument('--list', action='store_true', help='list the sections, their cost and their command')
+    readme.add_argument('--suite-time', metavar='LOG', default=None,
+                        help='rewrite the suite-time block (README.md) from the output of a clean-clone .ci/run '
+                        'and exit')
     readme.add_argument('--update-digests', action='store_true',
                         help='rewrite the pinned digests of the slow sections (cli.section_digests) and exit')
     readme.set_defaults(func=run)
@@ -23,6 +26,15 @@ def run(args) -> int:
     from . import readme_sections, section_digests
 
     sections = readme_sections.SECTIONS
+    if args.suite_time:
+        try:
+            body = readme_sections.render_suite_time(open(args.suite_time, encoding='utf-8', errors='replace').read())
+        except (OSError, ValueError) as exc:
+            print(f'ehra readme: error: --suite-time {args.suite_time}: {exc}', file=sys.stderr)
+            return 2
+        document = readme_sections.replace_section('suite-time', body)
+        print(f'rewritten: {document.relative_to(readme_sections.ROOT)} section suite-time')
+        return 0
     if args.list:
         for section in sections.values():
             print(f'{section.name:22s} {section.cost:6s} {section.command}')

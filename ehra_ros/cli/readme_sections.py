@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -281,6 +282,33 @@ def render_announcement_schema() -> str:
     from ..ros import contract
 
     return contract.schema_markdown()
+
+
+# --- the suite's time (measured: rewritten by `ehra readme --suite-time LOG`, never compared) -------
+
+_PART_LINE = re.compile(r'== tests: part 1 (?P<first>.+?) in (?P<first_s>\d+) s, part 2 (?P<second>.+?) in '
+                        r'(?P<second_s>\d+) s')
+_PYTEST_SUMMARY = re.compile(r'^=*\s*(?P<counts>(?:\d+ \w+(?:, )?)+) in [\d.]+s', re.MULTILINE)
+
+
+def render_suite_time(log: str, date: str | None = None) -> str:
+    """The suite-time block from a `.ci/run` log (scripts/test.sh's closing line and pytest's
+    two summaries): tests run per part and the seconds each took."""
+    import datetime
+
+    part = _PART_LINE.search(log)
+    summaries = [m.group('counts') for m in _PYTEST_SUMMARY.finditer(log)]
+    if part is None or len(summaries) < 2:
+        raise ValueError('not the output of scripts/test.sh (its closing "== tests: part 1 ..." line and two '
+                         'pytest summaries)')
+    if part.group('first') != 'passed' or part.group('second') != 'passed':
+        raise ValueError(f'the run did not pass (part 1 {part.group("first")}, part 2 {part.group("second")})')
+    first_s, second_s = int(part.group('first_s')), int(part.group('second_s'))
+    total = first_s + second_s
+    date = date or datetime.date.today().isoformat()
+    return (f'Measured in the last clean-clone `.ci/run` on 2 cores ({date}): part 1 ({summaries[-2]}) {first_s} s, '
+            f'part 2, the timing tests ({summaries[-1]}) {second_s} s: {total // 60} min {total % 60} s of tests, '
+            f'after about a minute of venv set-up.  Rewritten by `ehra readme --suite-time LOG`.')
 
 
 @dataclass(frozen=True)
