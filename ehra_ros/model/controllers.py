@@ -18,10 +18,11 @@ import numpy as np
 
 from .hydraulics import chamber_volumes, valve_root_sum
 from .numerics import ordered_sum, power
-from .isolation import HEALTHY, IsolatingEstimator, IsolationParameters
+from .isolation import IsolatingEstimator, IsolationParameters
 from .observer import FdiOutput
 from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
+from .protocols import Controller, ControllerBase
 
 RBF_CENTRE_LAYOUTS = ('diagonal', 'grid')
 
@@ -212,7 +213,7 @@ def backstepping_law(c, x1, x2, p1, p2, reference):
     return u, s, weight_rates, d_hat
 
 
-class BacksteppingTsmc:
+class BacksteppingTsmc(ControllerBase):
     """ABTSMC (eqs 24-44) with RBF network and projection law; TSMC without them.
 
     Reference derivatives are analytic; the unknown acceleration terms in the derivatives
@@ -282,7 +283,7 @@ class BacksteppingTsmc:
         return u
 
 
-class Pid:
+class Pid(ControllerBase):
     """u = kp e + ki int(e) + kd de/dt, e = q_d - position [rad].
 
     ``use_observer`` True (PIDC): position = x_bar_1 of eq 23; False (PID): the measured
@@ -370,7 +371,7 @@ def flow_law_motion_rad(terms: FlowLawTerms, period_s: float, command_V, p1, p2,
     return period_s * (flow - terms.c0 * (p1 - p2)) / terms.area
 
 
-class FlowFtc:
+class FlowFtc(ControllerBase):
     """Fault-tolerant position control through the valve's flow (beyond the paper).
 
     The paper's backstepping makes the load pressure follow a designed acceleration, so
@@ -522,7 +523,7 @@ class SafeController:
     replaced by a fresh one (``rebuild``), counted in ``output_faults``.
     """
 
-    def __init__(self, inner, period_s: float, hold_s: float, delay_steps: int = 0, rebuild=None):
+    def __init__(self, inner: Controller, period_s: float, hold_s: float, delay_steps: int = 0, rebuild=None):
         self.inner = inner
         self._rebuild = rebuild
         self.output_faults = 0
@@ -532,10 +533,9 @@ class SafeController:
         self.input_valid = True
         # Computation delay: the command computed from sample k leaves at sample k + delay.
         self._pending_V = collections.deque([0.0] * delay_steps)
-        self._reads_angle = getattr(inner, 'reads_angle_channel', True)
-        self._reads_velocity = getattr(inner, 'reads_velocity_channel', True)
-        self._reads_fdi_estimate = getattr(inner, 'reads_fdi_estimate', True)
-        self._applied = getattr(inner, 'applied', None)
+        self._reads_angle = inner.reads_angle_channel
+        self._reads_velocity = inner.reads_velocity_channel
+        self._reads_fdi_estimate = inner.reads_fdi_estimate
 
     def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
         command = self._guarded(sample, fdi, reference)
@@ -544,12 +544,8 @@ class SafeController:
             pending.append(command)
             command = pending.popleft()
         if not self.input_valid:
-            # A controller that keeps its own account of the periods without a sample.
-            missed = getattr(self.inner, 'missed_sample', None)
-            if missed is not None:
-                missed(command)
-        if self._applied is not None:
-            self._applied(command, self.input_valid)
+            self.inner.missed_sample(command)
+        self.inner.applied(command, self.input_valid)
         return command
 
     def _guarded(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
@@ -571,20 +567,18 @@ class SafeController:
             self.output_faults += 1
             if self._rebuild is not None:
                 self.inner = self._rebuild()
-                self._applied = getattr(self.inner, 'applied', None)
         self.input_valid = False
         self.invalid_steps += 1
         return self.last_command_V if self.invalid_steps <= self.hold_steps else 0.0
 
     def estimates(self) -> tuple[float, float]:
         """(d_hat [rad/s^2], f_a_hat [rad/s^3]) of the ABTSMC; zeros for the others."""
-        return (getattr(self.inner, 'last_disturbance_estimate', 0.0), getattr(self.inner, 'leakage_estimate', 0.0))
+        return self.inner.estimates()
 
     def isolation(self) -> tuple[int, float]:
         """(sensor isolation code of model.isolation, its onset estimate [s] or NaN); (0, NaN) for a
         controller without an isolating estimator."""
-        isolation = getattr(self.inner, 'isolation', None)
-        return isolation() if isolation is not None else (HEALTHY, math.nan)
+        return self.inner.isolation()
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,7 @@ from typing import NamedTuple
 from .nuio_design import NuioDesign
 from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
+from .protocols import FdiBase
 
 FLAG_POLICIES = ('latched', 'hysteresis', 'literal')
 
@@ -117,7 +118,7 @@ class NuioTerms(NamedTuple):
             z[i] += period_s * value * innovation[j]
 
 
-class Nuio:
+class Nuio(FdiBase):
     """The observer with its fault detector; ``update(measured)`` once per sample."""
 
     def __init__(self, design: NuioDesign, params: FdiParameters, model: PlantParameters, period_s: float):

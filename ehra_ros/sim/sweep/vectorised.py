@@ -549,7 +549,45 @@ def model_array(models: list[PlantParameters], name: str) -> np.ndarray:
     return np.array([getattr(m, name) for m in models], dtype=float)
 
 
-class BacksteppingLanes:
+class LaneController:
+    """One controller on its lanes (S,): model.protocols.Controller on arrays, with the same optional
+    members and defaults (ControllerBase), for the sweep's loop.
+
+    ``compute(measured_angle, velocity, p1, p2, selected, estimated, reference, out)`` writes u [V]
+    of every lane into ``out``; on lanes with an invalid input the loop restores ``state_arrays()``
+    afterwards (then calls ``states_restored``) and applies SafeController's held command instead.
+    """
+
+    reads_angle_channel = True
+    reads_velocity_channel = True
+    reads_fdi_estimate = True
+    #: The isolating estimator whose alarms the sweep reports (ISOLATION_RESULTS), if any.
+    isolator: IsolatingEstimator | None = None
+    #: Per-lane signals recorded in the trace (model.protocols.Controller.estimates / isolation).
+    disturbance_estimate: np.ndarray | float = 0.0
+    leakage_estimate: np.ndarray | float = 0.0
+    sensor_isolation: np.ndarray | int = 0
+
+    def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
+        raise NotImplementedError
+
+    def state_arrays(self) -> list[np.ndarray]:
+        return []
+
+    def states_restored(self) -> None:
+        """Some lanes' states were just restored to before this sample."""
+        return None
+
+    def missed_samples(self, applied_command_V, missed) -> None:
+        """Controller.missed_sample on the lanes in ``missed``."""
+        return None
+
+    def applied(self, applied_command_V, input_valid) -> None:
+        """Controller.applied on the lanes."""
+        return None
+
+
+class BacksteppingLanes(LaneController):
     """model.controllers.BacksteppingTsmc on one controller's lanes (S,), per-scenario models."""
 
     def __init__(self, gains: BacksteppingParameters, models: list[PlantParameters], period_s: float,
@@ -600,7 +638,7 @@ class BacksteppingLanes:
             self.disturbance_estimate[...] = d_hat
 
 
-class PidLanes:
+class PidLanes(LaneController):
     """model.controllers.Pid on one controller's lanes (velocity or backward-difference derivative)."""
 
     def __init__(self, gains: PidParameters, models: list[PlantParameters], period_s: float, use_observer: bool):
@@ -614,6 +652,9 @@ class PidLanes:
 
     def state_arrays(self) -> list[np.ndarray]:
         return [self.integral, self.previous_error]
+
+    def states_restored(self) -> None:
+        self._first_pending = True   # a restored lane may still wait for its first sample
 
     def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
         position = selected if self.use_observer else measured_angle
@@ -634,7 +675,7 @@ class PidLanes:
         np.clip(u, -self.saturation_V, self.saturation_V, out=out)
 
 
-class FlowFtcLanes:
+class FlowFtcLanes(LaneController):
     """model.controllers.FlowFtc on one controller's lanes (the NUIO angle, trapezoid-corrected)."""
 
     reads_angle_channel = False  # as FlowFtc
@@ -653,6 +694,9 @@ class FlowFtcLanes:
 
     def state_arrays(self) -> list[np.ndarray]:
         return [self.position_error_integral, self.first_velocity_rad_s, self.last_chambers]
+
+    def states_restored(self) -> None:
+        self._first_pending = True   # a restored lane may still wait for its first sample
 
     def missed_samples(self, applied_command_V, missed) -> None:
         """FlowFtc.missed_sample on the lanes in ``missed`` (those with a last valid sample)."""
@@ -816,7 +860,7 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
     lane_controllers = [LANE_CONTROLLERS[c](base.controller, models, period) for c in controllers]
     hold_steps = round(base.controller.invalid_input_hold_s / period)
     # Computation delay (model.controllers.SafeController): the command of sample k leaves at k + d.
-    delay_steps = int(getattr(base.controller, 'computation_delay_steps', 0))
+    delay_steps = int(base.controller.computation_delay_steps)
     pending = np.zeros((delay_steps, n))
     reference = base.scenario.reference if not ordered else ordered[0].scenario.reference
     if any(sc.scenario.reference != reference for sc in ordered):
@@ -885,13 +929,9 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
                 np.copyto(u, tmp)
             if not valid:  # controllers that account for the periods without a sample
                 for c, controller in enumerate(lane_controllers):
-                    missed = getattr(controller, 'missed_samples', None)
-                    if missed is not None:
-                        missed(u_sc[:, c], ~good_sc[:, c])
+                    controller.missed_samples(u_sc[:, c], ~good_sc[:, c])
             for c, controller in enumerate(lane_controllers):   # the command applied over the period
-                applied = getattr(controller, 'applied', None)
-                if applied is not None:
-                    applied(u_sc[:, c], True if valid else good_sc[:, c])
+                controller.applied(u_sc[:, c], True if valid else good_sc[:, c])
             # Metrics of the true angle error at t_k (model.metrics.compute_metrics, online).
             np.subtract(x[0], ref[0], out=error_deg)
             error_deg /= DEG
@@ -950,9 +990,8 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
     for name, (attribute, none) in ISOLATION_RESULTS.items():
         values = np.full((s_count, c_count), none, dtype=float)
         for c, controller in enumerate(lane_controllers):
-            isolator = getattr(controller, 'isolator', None)
-            if isolator is not None:
-                values[:, c] = getattr(isolator, attribute)
+            if controller.isolator is not None:
+                values[:, c] = getattr(controller.isolator, attribute)
         metrics[name] = values.reshape(-1)
     inverse = np.argsort(order)
     metrics = {name: value.reshape(s_count, c_count)[inverse] for name, value in metrics.items()}
@@ -975,9 +1014,9 @@ def _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, 
     good_sc = np.empty(u_sc.shape, dtype=bool)
     for c, controller in enumerate(lane_controllers):
         good = pressures.copy()
-        for flag, channel in (('reads_angle_channel', angle), ('reads_velocity_channel', velocity),
-                              ('reads_fdi_estimate', estimate)):
-            if getattr(controller, flag, True):
+        for reads, channel in ((controller.reads_angle_channel, angle), (controller.reads_velocity_channel, velocity),
+                               (controller.reads_fdi_estimate, estimate)):
+            if reads:
                 good &= channel
         good_sc[:, c] = good.reshape(u_sc.shape)[:, c]
     good = good_sc.reshape(-1)
@@ -988,8 +1027,8 @@ def _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, 
         bad = ~good_sc[:, c]
         for now, before in zip(controller.state_arrays(), saved):
             now[..., bad] = before[..., bad]
-        if bad.any() and hasattr(controller, '_first_pending'):
-            controller._first_pending = True  # a restored lane may still wait for its first sample
+        if bad.any():
+            controller.states_restored()
     invalid_steps[good] = 0
     invalid_steps[~good] += 1
     np.copyto(last_command, u, where=good)
@@ -1027,4 +1066,4 @@ def _record(trace, k, t, x, ref, measured, u, nuio, fs, plant, leak_scen, dist_s
     for c, controller in enumerate(lane_controllers):
         d_hat[:, c] = controller.disturbance_estimate
         f_a[:, c] = controller.leakage_estimate
-        isolation[:, c] = getattr(controller, 'sensor_isolation', 0)
+        isolation[:, c] = controller.sensor_isolation
