@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Run the EHRA rig as a ROS 2 node graph, record it to an MCAP bag, print its summary.
 #
-#   scripts/run_rig.sh [--case 1|2|3 | --scenario NAME|FILE] [--controller abtsmc|tsmc|pidc|pid|flow_ftc|isolating_ftc]
-#                      [--duration S] [--mode lockstep|realtime] [--control-period S]
+#   scripts/run_rig.sh [--case 1|2|3 | --scenario NAME|FILE] [--controller abtsmc|tsmc|pidc|pid|flow_ftc|isolating_ftc|PLUGIN]
+#                      [--fdi nuio|PLUGIN] [--duration S] [--mode lockstep|realtime] [--control-period S]
 #                      [--config DIR] [--bag DIR] [--no-record]
 #                      [--external controller|fdi]... [--startup-timeout S]
 #
@@ -14,6 +14,9 @@
 # replaces the parameter files of config/ (rig, plant, fdi, controller .yaml).  The bag
 # directory must not exist (its parent is created); node logs go to <bag>.logs/.
 # --no-record runs without the recorder (benchmarks).
+# --controller / --fdi PLUGIN: a plugin class (package.module:Class, or an entry-point name of an
+# installed package) run inside our controller / fdi node (docs/your_algorithm.md); default
+# --fdi: fdi.yaml's fdi_type (nuio).  It is imported and built before any node starts.
 # --external ROLE (controller or fdi; repeat it, or 'controller,fdi', for both): do not start
 # our node of that role; the rig waits (--startup-timeout, default 30 s) for a user's node
 # to join by the contract's join protocol (README, "Bring your own node") on the printed
@@ -31,7 +34,7 @@
 set -uo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-CASE=3 CONTROLLER=abtsmc DURATION="" MODE=lockstep PERIOD="" BAG="" RECORD=1 SCENARIO="" PARAM_DIR="" STARTUP_TIMEOUT=""
+CASE=3 CONTROLLER=abtsmc FDI="" DURATION="" MODE=lockstep PERIOD="" BAG="" RECORD=1 SCENARIO="" PARAM_DIR="" STARTUP_TIMEOUT=""
 EXTERNAL=()
 
 usage() { awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "$0"; }
@@ -42,13 +45,14 @@ needs_value() {  # option, number of arguments left: an option at the end has no
 }
 while [ $# -gt 0 ]; do
     case "$1" in
-        --case|--scenario|--controller|--duration|--mode|--control-period|--config|--bag|--external|--startup-timeout)
+        --case|--scenario|--controller|--fdi|--duration|--mode|--control-period|--config|--bag|--external|--startup-timeout)
             needs_value "$1" $# ;;
     esac
     case "$1" in
         --case) CASE="$2"; shift 2 ;;
         --scenario) SCENARIO="$2"; shift 2 ;;
         --controller) CONTROLLER="$2"; shift 2 ;;
+        --fdi) FDI="$2"; shift 2 ;;
         --duration) DURATION="$2"; shift 2 ;;
         --mode) MODE="$2"; shift 2 ;;
         --control-period) PERIOD="$2"; shift 2 ;;
@@ -62,7 +66,8 @@ while [ $# -gt 0 ]; do
     esac
 done
 case "$CASE" in 1|2|3) ;; *) die "--case must be 1, 2 or 3, got '$CASE'" ;; esac
-# --controller is checked by rig_check below against model.controllers.CONTROLLER_TYPES (one list).
+# --controller and --fdi are checked by rig_check below (ours by model.controllers.CONTROLLER_TYPES, plugins
+# by importing and building them).
 case "$MODE" in lockstep|realtime) ;; *) die "--mode must be lockstep or realtime, got '$MODE'" ;; esac
 is_positive() { [[ "$1" =~ ^[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?$ ]] && awk "BEGIN{exit !($1 > 0)}"; }
 [ -z "$DURATION" ] || is_positive "$DURATION" || die "--duration must be a positive number of seconds, got '$DURATION'"
@@ -95,8 +100,9 @@ EHRA="$(node_cmd ehra)"
 [ -d "$PARAM_DIR" ] || die "config directory $PARAM_DIR does not exist"
 PARAM_DIR="$(cd "$PARAM_DIR" && pwd)"
 
-if is_external controller; then LABEL="$(basename "${SCENARIO%.*}")_external"; else LABEL="$(basename "${SCENARIO%.*}")_${CONTROLLER}"; fi
+if is_external controller; then LABEL="$(basename "${SCENARIO%.*}")_external"; else LABEL="$(basename "${SCENARIO%.*}")_${CONTROLLER//[:\/]/-}"; fi
 is_external fdi && LABEL="${LABEL}_external-fdi"
+[ -z "$FDI" ] || is_external fdi || LABEL="${LABEL}+${FDI//[:\/]/-}"
 [ -n "$BAG" ] || BAG="$ROOT/bags/$(date +%Y%m%d-%H%M%S)_${LABEL}"
 case "$BAG" in /*) ;; *) BAG="$PWD/$BAG" ;; esac
 
@@ -105,6 +111,7 @@ CHECK=(--scenario "$SCENARIO" --controller "$CONTROLLER" --mode "$MODE" --config
        --prefix run_rig.sh --print-duration)
 [ -z "$PERIOD" ] || CHECK+=(--control-period "$PERIOD")
 [ -z "$DURATION" ] || CHECK+=(--duration "$DURATION")
+[ -z "$FDI" ] || CHECK+=(--fdi "$FDI")
 RUN_SECONDS="$("$PY" -m ehra_ros.ros.rig_check "${CHECK[@]}")" || exit 2
 
 export EHRA_NO_VENV=1
@@ -250,7 +257,9 @@ echo "ehra rig: nodes started as '$(node_cmd '<node>')', parameters from $PARAM_
 [ "$RECORD" = 1 ] && start_node recorder -p "bag_path:=$BAG" -p "run_label:=$LABEL" \
     -p "stop_after_clock_s:=$RUN_SECONDS" -p "stop_wait_for_publishers_s:=20.0"
 is_external controller || start_node controller --params-file "$PARAM_DIR/controller.yaml" -p "controller_type:=$CONTROLLER"
-is_external fdi || start_node fdi --params-file "$PARAM_DIR/fdi.yaml"
+FDI_ARGS=()
+[ -z "$FDI" ] || FDI_ARGS=(-p "fdi_type:=$FDI")
+is_external fdi || start_node fdi --params-file "$PARAM_DIR/fdi.yaml" "${FDI_ARGS[@]}"
 start_node fault_injector --params-file "$PARAM_DIR/plant.yaml"
 PLANT_ARGS=(-p "mode:=$MODE")
 [ -z "$STARTUP_TIMEOUT" ] || PLANT_ARGS+=(-p "startup_timeout_s:=$STARTUP_TIMEOUT")

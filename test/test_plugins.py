@@ -32,7 +32,7 @@ def fdi_of(sample, valid=True):
 def test_our_controllers_implement_the_protocol(kind):
     inner = CONTROLLER_FACTORIES[kind](ControllerConfig(controller_type=kind), PERIOD)
     assert isinstance(inner, Controller)
-    assert isinstance(inner.compute(sample_at(), fdi_of(sample_at()), REFERENCE), float)
+    assert type(inner.compute(sample_at(), fdi_of(sample_at()), REFERENCE)) is float
     code, onset = inner.isolation()
     assert isinstance(code, int) and (math.isnan(onset) or onset >= 0.0)
     assert len(inner.estimates()) == 2
@@ -102,3 +102,164 @@ def test_the_base_defaults():
     assert safe.compute(sample_at(), fdi_of(sample_at()), REFERENCE) == 0.5
     code, onset = safe.isolation()
     assert code == HEALTHY and math.isnan(onset) and safe.estimates() == (0.0, 0.0)
+
+
+# --- naming a plugin and its parameters ---------------------------------------------------------
+
+import dataclasses  # noqa: E402
+import shutil  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from ehra_ros.cli.main import main  # noqa: E402
+from ehra_ros.model import plugins  # noqa: E402
+from ehra_ros.model.controllers import make_controller  # noqa: E402
+from ehra_ros.model.parameters import ConfigError  # noqa: E402
+from ehra_ros.sim import runner  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURES = 'plugin_fixtures'
+
+
+def config_dir_with(tmp_path, controller_plugin: str = '', fdi_plugin: str = '') -> Path:
+    """A copy of config/ whose controller.yaml / fdi.yaml end with these plugin-section lines."""
+    directory = tmp_path / 'config'
+    directory.mkdir()
+    for name in ('rig', 'plant', 'fdi', 'controller'):
+        shutil.copy(ROOT / 'config' / f'{name}.yaml', directory / f'{name}.yaml')
+    for name, lines in (('controller', controller_plugin), ('fdi', fdi_plugin)):
+        if lines:
+            with open(directory / f'{name}.yaml', 'a') as f:
+                f.write('\n    plugin:\n' + ''.join(f'      {line}\n' for line in lines.split(';')))
+    return directory
+
+
+def short_config(controller, duration=0.5, fdi=None, directory=None):
+    config = load_rig_config('case1', controller, directory=directory, fdi_type=fdi)
+    return dataclasses.replace(config, scenario=dataclasses.replace(config.scenario, duration_s=duration))
+
+
+def sim(capsys, *args):
+    status = main(['sim', '--case', '1', '--duration', '0.3', *args])
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def test_a_module_class_name_runs_in_sim(capsys):
+    status, out, err = sim(capsys, '--controller', f'{FIXTURES}:Constant', '--json')
+    assert status == 0 and err == ''
+    assert f'"controller": "{FIXTURES}:Constant"' in out
+
+
+def test_an_entry_point_name_runs(tmp_path, monkeypatch, capsys):
+    """A name an installed package registers in the group ehra_ros.controllers (importlib.metadata)."""
+    info = tmp_path / 'site' / 'fixture_plugins-0.1.dist-info'
+    info.mkdir(parents=True)
+    (info / 'METADATA').write_text('Metadata-Version: 2.1\nName: fixture_plugins\nVersion: 0.1\n')
+    (info / 'entry_points.txt').write_text(f'[ehra_ros.controllers]\nconstant_two = {FIXTURES}:Constant\n'
+                                           f'[ehra_ros.fdis]\npass_through = {FIXTURES}:PassThroughFdi\n')
+    monkeypatch.syspath_prepend(str(tmp_path / 'site'))
+    assert plugins.load_class('constant_two', plugins.CONTROLLER).__name__ == 'Constant'
+    status, out, err = sim(capsys, '--controller', 'constant_two', '--fdi', 'pass_through', '--json')
+    assert status == 0, err
+    assert '"controller": "constant_two+pass_through"' in out
+
+
+def test_plugin_parameters_come_from_its_section(tmp_path):
+    directory = config_dir_with(tmp_path, 'command_V: 2.5')
+    result = runner.run(short_config(f'{FIXTURES}:Constant', directory=directory))
+    assert np.all(result.trace['command_V'] == 2.5)
+    untyped = runner.run(short_config(f'{FIXTURES}:Untyped', directory=directory))
+    assert np.all(untyped.trace['command_V'] == 2.5)       # a dict when it declares no dataclass
+    assert runner.run(short_config(f'{FIXTURES}:Constant')).trace['command_V'][0] == 1.0   # its default
+
+
+@pytest.mark.parametrize('name, lines, expected', [
+    ('no_such_package.module:Law', '', "cannot import module 'no_such_package.module'"),
+    (f'{FIXTURES}:Absent', '', f"module '{FIXTURES}' has no 'Absent'"),
+    (f'{FIXTURES}:NoCompute', '', 'lacks compute'),
+    (f'{FIXTURES}:NotSubclassing', '', 'lacks missed_sample, applied, isolation, estimates, Parameters'),
+    (f'{FIXTURES}:NOT_A_CLASS', '', 'is int, not a class'),
+    (f'{FIXTURES}:FailsToBuild', '', "cannot be built (KeyError: 'calibration table')"),
+    (f'{FIXTURES}:Constant', 'command_V: .nan', 'refuses its parameters'),
+    (f'{FIXTURES}:Constant', 'gain: 3.0', 'unknown parameter(s) gain'),
+    (f'{FIXTURES}:Constant', 'command_V: fast', 'must be float'),
+    ('lqr', '', "unknown controller_type 'lqr'"),
+])
+def test_a_bad_plugin_is_one_line_and_status_2(tmp_path, capsys, name, lines, expected):
+    args = ['--controller', name] + (['--config', str(config_dir_with(tmp_path, lines))] if lines else [])
+    status, out, err = sim(capsys, *args)
+    assert status == 2 and out == ''
+    assert err.count('\n') == 1 and err.startswith('ehra sim: error: ') and 'Traceback' not in err, err
+    assert expected in err, err
+    assert name in err
+
+
+def test_a_module_that_fails_on_import_is_one_line(tmp_path, monkeypatch, capsys):
+    (tmp_path / 'broken_law.py').write_text('import math\nraise RuntimeError("no licence server")\n')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    status, _, err = sim(capsys, '--controller', 'broken_law:Law')
+    assert status == 2 and err.count('\n') == 1
+    assert "cannot import module 'broken_law' (RuntimeError: no licence server)" in err
+
+
+def test_a_bad_fdi_plugin_is_one_line(capsys):
+    status, _, err = sim(capsys, '--fdi', f'{FIXTURES}:Constant')
+    assert status == 2 and err.count('\n') == 1 and "lacks update" in err, err
+
+
+@pytest.mark.parametrize('cls, what', [('RaisesLater', 'RuntimeError: the law broke'),
+                                       ('WrongTypeLater', 'TypeError: compute returned str, not a float'),
+                                       ('NanLater', None)])
+def test_a_plugin_failing_at_run_time_gets_the_safe_state(tmp_path, capsys, cls, what):
+    """From t = 0.2 s on compute fails: the last good command is held for invalid_input_hold_s
+    (20 ms), then the valve is centred; the run completes and says so in one line."""
+    directory = config_dir_with(tmp_path, 'command_V: 1.5;fail_after_s: 0.2')
+    result = runner.run(short_config(f'{FIXTURES}:{cls}', directory=directory))
+    t, u = result.trace['time_s'], result.trace['command_V']
+    assert np.all(u[t < 0.2] == 1.5)
+    assert np.all(u[(t >= 0.2) & (t < 0.2195)] == 1.5)      # held: 20 samples of the 20 ms
+    assert np.all(u[t >= 0.2205] == 0.0)
+    assert 'sample(s) without a finite float command' in result.faults
+    if what:
+        assert f'first at t = 0.2 s: {what}' in result.faults
+    status, _, err = sim(capsys, '--controller', f'{FIXTURES}:{cls}', '--config', str(directory))
+    assert status == 0 and err.count('\n') == 1 and 'held, then 0 V' in err, err
+
+
+def test_an_fdi_plugin_failing_at_run_time_gives_invalid_samples(tmp_path):
+    directory = config_dir_with(tmp_path, fdi_plugin='fail_after_s: 0.2')
+    result = runner.run(short_config('pidc', fdi=f'{FIXTURES}:PassThroughFdi', directory=directory))
+    t, u = result.trace['time_s'], result.trace['command_V']
+    assert np.all(np.isnan(result.trace['estimated_angle_rad'][t >= 0.2]))
+    assert np.all(u[t >= 0.2205] == 0.0) and np.any(u[t < 0.2] != 0.0)   # pidc reads the estimate
+    assert 'where the FDI failed (first at t = 0.2 s: ZeroDivisionError: residual of nothing)' in result.faults
+
+
+def test_rig_check_refuses_a_bad_plugin_in_one_line(capsys):
+    from ehra_ros.ros import rig_check
+
+    assert rig_check.main(['--scenario', 'case1', '--controller', f'{FIXTURES}:NoCompute', '--prefix', 'x']) == 2
+    assert rig_check.main(['--scenario', 'case1', '--fdi', 'no_such_fdi', '--prefix', 'x']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 2 and err.startswith('x: error: ') and 'no_such_fdi' in err
+
+
+def test_robustness_refuses_a_bad_plugin_in_one_line(capsys):
+    assert main(['robustness', '--controllers', f'{FIXTURES}:Absent']) == 2
+    out, err = capsys.readouterr()
+    assert out == '' and err.count('\n') == 1 and err.startswith('ehra robustness: error: ')
+
+
+def test_run_rig_refuses_a_bad_plugin_before_any_node_starts(tmp_path):
+    import subprocess
+
+    bag = tmp_path / 'bag'
+    result = subprocess.run(['bash', str(ROOT / 'scripts' / 'run_rig.sh'), '--controller', 'no_such.module:Law',
+                             '--duration', '0.1', '--bag', str(bag)], capture_output=True, text=True, timeout=120,
+                            env={**__import__('os').environ, 'EHRA_VENV_READY': '1'})
+    assert result.returncode == 2
+    lines = [line for line in result.stderr.splitlines() if line.startswith('run_rig.sh')]
+    assert lines == ["run_rig.sh: error: controller 'no_such.module:Law': cannot import module 'no_such.module' "
+                     "(ModuleNotFoundError: No module named 'no_such')"]
+    assert not bag.exists() and not Path(f'{bag}.logs').exists()

@@ -21,16 +21,18 @@ def _run_one(job):
 
     from ..ros.rig_check import check_rig
 
-    scenario, controller, period, duration_s = job
-    config = check_rig(scenario, controller, period, duration_s)
-    return run(config).metrics
+    scenario, controller, period, duration_s, fdi, config_dir = job
+    config = check_rig(scenario, controller, period, duration_s, config_dir=config_dir, fdi=fdi)
+    result = run(config)
+    return result.metrics, result.faults
 
 
 def simulate(jobs, workers: int | None = None):
-    """Metrics of each (scenario name or file, controller, period) job, in order, over worker processes."""
+    """Metrics of each (scenario name or file, controller, period, duration, fdi, config dir) job, in
+    order, over worker processes."""
     from ..sim.runner import map_runs
 
-    return map_runs(_run_one, jobs, workers)
+    return [metrics for metrics, _ in map_runs(_run_one, jobs, workers)]
 
 
 def add_parser(sub) -> None:
@@ -38,7 +40,14 @@ def add_parser(sub) -> None:
     sim.add_argument('--case', type=int, choices=CASES, default=3)
     sim.add_argument('--scenario', default=None, metavar='NAME|FILE',
                      help='any scenario: a name in config/scenarios/ or a YAML file (instead of --case)')
-    sim.add_argument('--controller', choices=CONTROLLER_TYPES, default='abtsmc')
+    sim.add_argument('--controller', default='abtsmc', metavar='NAME',
+                     help=f'{", ".join(CONTROLLER_TYPES)}, a plugin package.module:Class or an installed entry point '
+                          '(docs/your_algorithm.md); default abtsmc')
+    sim.add_argument('--fdi', default=None, metavar='NAME',
+                     help='nuio, a plugin package.module:Class or an installed entry point (default: fdi.yaml\'s '
+                          'fdi_type, nuio)')
+    sim.add_argument('--config', default=None, metavar='DIR',
+                     help='parameter files (rig, plant, fdi, controller .yaml) instead of config/, as run_rig.sh')
     sim.add_argument('--control-period', type=float, default=None, metavar='S',
                      help='control period [s] (default: config/rig.yaml, 0.001)')
     sim.add_argument('--duration', type=float, default=None, metavar='S',
@@ -55,20 +64,25 @@ def run(args) -> int:
     if args.table:
         from ..model.metrics import CONTROLLER_ORDER
 
-        jobs = [(f'case{case}', controller, args.control_period, args.duration) for case in CASES
-                for controller in CONTROLLER_ORDER]
+        jobs = [(f'case{case}', controller, args.control_period, args.duration, args.fdi, args.config)
+                for case in CASES for controller in CONTROLLER_ORDER]
     else:
         scenario = args.scenario or f'case{args.case}'
-        jobs = [(scenario, args.controller, args.control_period, args.duration)]
+        jobs = [(scenario, args.controller, args.control_period, args.duration, args.fdi, args.config)]
     from ..ros.rig_check import check_rig
+    from ..sim.runner import map_runs
 
     try:  # the checks run_rig.sh makes, one error line
-        for scenario, controller, period, duration in jobs[:1]:
-            check_rig(scenario, controller, period, duration)
+        for scenario, controller, period, duration, fdi, config_dir in jobs[:1]:
+            check_rig(scenario, controller, period, duration, config_dir=config_dir, fdi=fdi)
     except (ConfigError, ValueError, TypeError, OSError) as exc:
         print(f'ehra sim: error: {" ".join(str(exc).split())}', file=sys.stderr)
         return 2
-    rows = simulate(jobs, args.workers)
+    outcomes = map_runs(_run_one, jobs, args.workers)
+    rows = [metrics for metrics, _ in outcomes]
+    for (scenario, *_), (metrics, faults) in zip(jobs, outcomes):   # run-time failures: the safe state, said
+        if faults:
+            print(f'ehra sim: {metrics.controller} in {scenario}: {faults}', file=sys.stderr)
     if args.json:
         print(json.dumps([r.to_dict() for r in rows], indent=1))
     else:

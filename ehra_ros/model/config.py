@@ -19,6 +19,7 @@ from .controllers import BacksteppingParameters, ControllerConfig, FlowFtcParame
 from .isolation import IsolationParameters
 from .nuio_design import NuioDesignParameters
 from .observer import FdiParameters
+from .plugins import NUIO, PLUGIN_SECTION
 from .parameters import ConfigError, PlantParameters, dataclass_subset, reject_unknown
 from .rig import RIG_PARAMETERS
 from .scenario import Scenario, load_scenario
@@ -75,7 +76,13 @@ def controller_config_from(flat: Mapping[str, Any], source: str = '') -> Control
         pid=dataclass_subset(PidParameters, section(flat, 'pid'), source),
         flow_ftc=dataclass_subset(FlowFtcParameters, section(flat, 'flow_ftc'), source),
         isolation=dataclass_subset(IsolationParameters, section(flat, 'isolation'), source),
-        model=dataclass_subset(PlantParameters, section(flat, 'model'), source))
+        model=dataclass_subset(PlantParameters, section(flat, 'model'), source),
+        plugin=plugin_section(flat))
+
+
+def plugin_section(flat: Mapping[str, Any]) -> tuple:
+    """The (key, value) pairs of a file's plugin section (model.plugins), in key order."""
+    return tuple(sorted(section(flat, PLUGIN_SECTION).items()))
 
 
 @dataclass(frozen=True)
@@ -87,6 +94,9 @@ class RigConfig:
     nuio_design: NuioDesignParameters
     fdi_model: PlantParameters
     controller: ControllerConfig
+    #: The FDI: 'nuio' (ours) or a plugin (model.plugins), with its plugin section of fdi.yaml.
+    fdi_type: str = NUIO
+    fdi_plugin: tuple = ()
 
 
 #: The paper's seven RBF centres per axis (eqs 30-33), used on the diagonal c_j = (c, c).
@@ -123,7 +133,8 @@ def read_flat(name: str, directory: Path | None = None) -> dict[str, Any]:
 
 
 def load_rig_config(scenario: str | None = None, controller_type: str | None = None,
-                    control_period_s: float | None = None, directory: Path | None = None) -> RigConfig:
+                    control_period_s: float | None = None, directory: Path | None = None,
+                    fdi_type: str | None = None) -> RigConfig:
     """The full configuration of a run from config/ files, with optional overrides."""
     rig = read_flat('rig', directory)
     plant = read_flat('plant', directory)
@@ -132,8 +143,10 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
     reject_unknown(rig, {'use_sim_time', *(p.name for p in RIG_PARAMETERS)}, 'rig.yaml')
     reject_unknown(plant, field_names(PlantParameters), 'plant.yaml')
     model_names = field_names(PlantParameters, 'model.')
-    reject_unknown(fdi, field_names(FdiParameters) | field_names(NuioDesignParameters) | model_names, 'fdi.yaml')
-    reject_unknown(controller, flat_field_names(ControllerConfig), 'controller.yaml')
+    reject_unknown(without_plugin_section(fdi), {'fdi_type'} | field_names(FdiParameters)
+                   | field_names(NuioDesignParameters) | model_names, 'fdi.yaml')
+    reject_unknown(without_plugin_section(controller), flat_field_names(ControllerConfig) - {'plugin'},
+                   'controller.yaml')
     if controller_type is not None:
         controller['controller_type'] = controller_type
     period = float(control_period_s if control_period_s is not None else rig['control_period_s'])
@@ -147,7 +160,15 @@ def load_rig_config(scenario: str | None = None, controller_type: str | None = N
         fdi=dataclass_subset(FdiParameters, fdi, 'fdi.yaml'),
         nuio_design=dataclass_subset(NuioDesignParameters, fdi, 'fdi.yaml'),
         fdi_model=dataclass_subset(PlantParameters, section(fdi, 'model'), 'fdi.yaml'),
-        controller=controller_config_from(controller, 'controller.yaml'))
+        controller=controller_config_from(controller, 'controller.yaml'),
+        fdi_type=str(fdi_type if fdi_type is not None else fdi.get('fdi_type', NUIO)),
+        fdi_plugin=plugin_section(fdi))
+
+
+def without_plugin_section(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """``flat`` without its plugin section (which the plugin's own dataclass checks)."""
+    start = PLUGIN_SECTION + '.'
+    return {k: v for k, v in flat.items() if not k.startswith(start)}
 
 
 def field_names(cls, prefix: str = '') -> set[str]:

@@ -23,6 +23,7 @@ from .observer import FdiOutput
 from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
 from .protocols import Controller, ControllerBase
+from . import plugins
 
 RBF_CENTRE_LAYOUTS = ('diagonal', 'grid')
 
@@ -508,6 +509,13 @@ class IsolatingFtc(FlowFtc):
         return int(self.isolator.isolation), float(self.isolator.since_s)
 
 
+def _command_value(command) -> float:
+    """A command returned as another number type, as a float; TypeError for anything else."""
+    if isinstance(command, (bool, np.bool_)) or not isinstance(command, (int, np.integer, np.floating)):
+        raise TypeError(f'compute returned {type(command).__name__}, not a float [V]')
+    return float(command)
+
+
 class SafeController:
     """Guards a controller against non-finite inputs (a NaN/inf sensor read-out) and outputs.
 
@@ -527,6 +535,7 @@ class SafeController:
         self.inner = inner
         self._rebuild = rebuild
         self.output_faults = 0
+        self.first_fault = ''     # what the first exception in ``compute`` was, if any
         self.hold_steps = round(hold_s / period_s)
         self.last_command_V = 0.0
         self.invalid_steps = 0
@@ -557,8 +566,12 @@ class SafeController:
                 and all(finite(r) for r in reference)):
             try:
                 command = self.inner.compute(sample, fdi, reference)
-            except ArithmeticError:   # an overflow or a division by an underflowed volume
+                if type(command) is not float:   # a numpy scalar would make the plant's states numpy's
+                    command = _command_value(command)
+            except Exception as exc:   # noqa: BLE001 - an overflow, an underflowed volume, a plugin's bug
                 command = math.nan
+                if not self.first_fault:
+                    self.first_fault = f't = {sample.time_s:g} s: {type(exc).__name__}: {" ".join(str(exc).split())}'
             if finite(command):
                 self.input_valid = True
                 self.invalid_steps = 0
@@ -595,6 +608,8 @@ class ControllerConfig:
     flow_ftc: FlowFtcParameters = field(default_factory=FlowFtcParameters)
     isolation: IsolationParameters = field(default_factory=IsolationParameters)
     model: PlantParameters = field(default_factory=PlantParameters)
+    #: A plugin controller's parameters: the (key, value) pairs of controller.yaml's plugin section.
+    plugin: tuple = ()
 
     def __post_init__(self):
         delay = self.computation_delay_steps
@@ -618,11 +633,14 @@ CONTROLLER_TYPES = tuple(CONTROLLER_FACTORIES)
 
 
 def make_controller(config: ControllerConfig, period_s: float) -> SafeController:
+    """The controller named by controller_type (ours, or a plugin: model.plugins) in its SafeController."""
     kind = config.controller_type
-    if kind not in CONTROLLER_TYPES:
-        raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')
-
-    def inner():
-        return CONTROLLER_FACTORIES[kind](config, period_s)
+    if kind in CONTROLLER_TYPES:
+        def inner():
+            return CONTROLLER_FACTORIES[kind](config, period_s)
+    else:
+        def inner():
+            return plugins.build(kind, plugins.CONTROLLER, dict(config.plugin), config.model, period_s,
+                                 'controller.yaml', CONTROLLER_TYPES)
     return SafeController(inner(), period_s, config.invalid_input_hold_s, config.computation_delay_steps,
                           rebuild=inner)

@@ -31,8 +31,9 @@ from ..model.plant import SensorSample
 from ..ros.announcement import Announcer
 from ..ros.graph_io import GraphIo
 from ..ros.life_cycle import run_node
+from ..model import plugins
 from ..ros.parameters import (ParameterSpec, dataclass_specs, declare_dataclass, declare_parameters,
-                              declare_rig_parameters)
+                              declare_plugin_section, declare_rig_parameters)
 
 
 class Controller(Node):
@@ -40,10 +41,15 @@ class Controller(Node):
         super().__init__('controller')
         self.rig = declare_rig_parameters(self)
         values = declare_parameters(self, [
-            ParameterSpec('controller_type', ControllerConfig.controller_type, f'one of {", ".join(CONTROLLER_TYPES)}'),
+            ParameterSpec('controller_type', ControllerConfig.controller_type,
+                          f'one of {", ".join(CONTROLLER_TYPES)}, or a plugin (package.module:Class or an entry point)'),
             *dataclass_specs(ControllerConfig, only=('invalid_input_hold_s', 'computation_delay_steps'))])
+        kind = values['controller_type']
+        # A plugin's own section (model.plugins): declared from its Parameters dataclass, if it has one.
+        plugin = () if kind in CONTROLLER_TYPES else declare_plugin_section(
+            self, plugins.load_class(kind, plugins.CONTROLLER, CONTROLLER_TYPES).Parameters)
         config = ControllerConfig(
-            controller_type=values['controller_type'], invalid_input_hold_s=values['invalid_input_hold_s'],
+            controller_type=kind, plugin=plugin, invalid_input_hold_s=values['invalid_input_hold_s'],
             computation_delay_steps=values['computation_delay_steps'],
             backstepping=declare_dataclass(self, BacksteppingParameters, 'backstepping.'),
             pid=declare_dataclass(self, PidParameters, 'pid.'),

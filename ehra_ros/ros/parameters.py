@@ -233,3 +233,17 @@ def dataclass_from_parameters(cls, values: dict, prefix: str, source: str):
         return from_mapping(cls, mapping, source)
     except ConfigError as exc:
         raise ConfigError(f'{source}: {exc}' if not str(exc).startswith(source) else str(exc)) from None
+
+
+def declare_plugin_section(node, parameters_type, prefix: str = 'plugin.') -> tuple:
+    """A plugin's parameter section (model.plugins) as (key, value) pairs in key order: declared
+    from its ``Parameters`` dataclass (defaults, types), or, for a plugin without one, the
+    overrides under ``prefix`` declared as they are."""
+    if parameters_type is not None:
+        values = declare_parameters(node, dataclass_specs(parameters_type, prefix))
+        return tuple(sorted((name[len(prefix):], value) for name, value in values.items()))
+    section = {name[len(prefix):]: override.value for name, override in _overrides(node).items()
+               if name.startswith(prefix)}
+    for name, value in section.items():
+        node.declare_parameter(prefix + name, value)
+    return tuple(sorted(section.items()))

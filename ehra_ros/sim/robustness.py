@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from dataclasses import dataclass
 
 from typing import TYPE_CHECKING
 
 from ..model.controllers import CONTROLLER_TYPES
 from ..model.metrics import controller_rank
+from ..model.plugins import run_label
 from ..model.parameters import MISMATCHED_MODEL_FIELDS, ConfigError, mistuned_model
 from ..model.scenario import scenario_from_dict
 
@@ -45,6 +47,8 @@ class StudyConditions:
     delay_steps: int = 1           # computation delay [control periods]
     noise_seed: int | None = 1     # None: no sensor noise
     control_period_s: float | None = None  # None: rig.yaml's
+    fdi_type: str | None = None            # None: fdi.yaml's (nuio)
+    config_dir: str | None = None          # None: config/
 
     def __post_init__(self):
         if not 0.0 <= self.fraction < 1.0:
@@ -68,8 +72,9 @@ def study_config(case: str, controller: str, corner: str, conditions: StudyCondi
     """The RigConfig of one study run (scenario, delay and mistuned controller model)."""
     from ..model.config import load_rig_config     # here, not at import: the cli builds its parser from CASES/CORNERS
 
+    directory = directory or (Path(conditions.config_dir) if conditions.config_dir else None)
     base = load_rig_config('case3' if case == FAULT_FREE else case, controller, conditions.control_period_s,
-                           directory)
+                           directory, conditions.fdi_type)
     scenario = base.scenario.to_dict()
     if case == FAULT_FREE:
         scenario.pop('sensor_fault', None)
@@ -96,8 +101,9 @@ def run_one(job) -> RobustnessRow:
     except ConfigError:
         raise  # a bad setting is an error, not a result
     except ValueError as exc:  # a non-finite command: the loop went unstable
-        return RobustnessRow(case, controller, corner, math.inf, math.nan, None, 0, f'diverged: {exc}')
-    return RobustnessRow(case, controller, corner, m.l2_error_deg, m.max_abs_command_V, m.detection_time_s,
+        return RobustnessRow(case, run_label(controller, config.fdi_type), corner, math.inf, math.nan, None, 0,
+                             f'diverged: {exc}')
+    return RobustnessRow(case, m.controller, corner, m.l2_error_deg, m.max_abs_command_V, m.detection_time_s,
                          m.false_alarms_before_onset)
 
 

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.config import RigConfig, load_rig_config
+from ..model.plugins import SafeFdi, make_fdi
+from ..model.plugins import run_label as plugin_run_label
 from ..model.controllers import make_controller
 from ..model.faults import FaultInjector
 from ..model.metrics import RunMetrics, compute_metrics
 from ..model.nuio_design import cached_design
-from ..model.observer import Nuio
 from ..model.plant import EhraPlant, check_step
 
 TRACE_FIELDS = ('time_s', 'true_angle_rad', 'true_velocity_rad_s', 'chamber_1_pressure_Pa',
@@ -32,10 +33,18 @@ class RunResult:
     config: RigConfig
     trace: dict[str, np.ndarray]
     metrics: RunMetrics
+    #: What went wrong inside the controller or a plugin FDI ('' if nothing): samples answered with
+    #: the safe state instead of their own output (SafeController, model.plugins.SafeFdi).
+    faults: str = ''
 
 
 class Rig:
     """The four model objects of one run (also what each node builds its part from)."""
+
+    @property
+    def nuio(self):
+        """The FDI (our NUIO unless fdi_type names a plugin)."""
+        return self.fdi
 
     def __init__(self, config: RigConfig):
         self.config = config
@@ -43,14 +52,14 @@ class Rig:
         check_step(config.plant, period)
         self.plant = EhraPlant(config.plant, period)
         self.injector = FaultInjector(config.scenario)
-        self.nuio = Nuio(cached_design(config.nuio_design), config.fdi, config.fdi_model, period)
+        self.fdi = make_fdi(config)
         self.controller = make_controller(config.controller, period)
         self.steps = round(config.scenario.duration_s / period)
 
 
 def run(config: RigConfig) -> RunResult:
     rig = Rig(config)
-    plant, injector, nuio, controller = rig.plant, rig.injector, rig.nuio, rig.controller
+    plant, injector, nuio, controller = rig.plant, rig.injector, rig.fdi, rig.controller
     reference = config.scenario.reference
     rows = []
     append = rows.append
@@ -68,7 +77,19 @@ def run(config: RigConfig) -> RunResult:
     columns = np.array(rows, dtype=float).T if rows else np.zeros((len(TRACE_FIELDS), 0))
     trace = dict(zip(TRACE_FIELDS, columns))
     trace['fault_flag'] = trace['fault_flag'].astype(bool)
-    return RunResult(config, trace, metrics_of(config, trace))
+    return RunResult(config, trace, metrics_of(config, trace), fault_report(controller, nuio))
+
+
+def fault_report(controller, fdi) -> str:
+    """One line on the samples the controller or a plugin FDI failed ('' if none)."""
+    parts = []
+    if controller.output_faults:
+        first = f' (first at {controller.first_fault})' if controller.first_fault else ''
+        parts.append(f'{controller.output_faults} sample(s) without a finite float command{first}: held, then 0 V, '
+                     'the controller rebuilt')
+    if isinstance(fdi, SafeFdi) and fdi.faults:
+        parts.append(f'{fdi.faults} sample(s) where the FDI failed (first at {fdi.first_fault}): invalid samples')
+    return '; '.join(parts)
 
 
 _SENSOR_FAULT_ONSET = object()
@@ -85,7 +106,12 @@ def metrics_of(config: RigConfig, trace, sensor_fault_onset_s=_SENSOR_FAULT_ONSE
         command_V=trace['command_V'], fault_flag=trace['fault_flag'], fault_estimate_rad=trace['fault_estimate_rad'],
         true_sensor_fault_rad=trace['true_sensor_fault_rad'], sample_period_s=config.control_period_s,
         sensor_fault_onset_s=sensor_fault_onset_s, scenario_name=config.scenario.name,
-        controller=config.controller.controller_type)
+        controller=run_label(config))
+
+
+def run_label(config: RigConfig) -> str:
+    """The name a run is reported under: its controller, and its FDI when that is not our NUIO."""
+    return plugin_run_label(config.controller.controller_type, config.fdi_type)
 
 
 def run_case(scenario: str, controller_type: str, control_period_s: float | None = None) -> RunResult:
