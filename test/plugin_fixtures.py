@@ -95,3 +95,14 @@ class PassThroughFdi(FdiBase):
             raise ZeroDivisionError('residual of nothing')
         valid = all(math.isfinite(v) for v in sample[1:])
         return FdiOutput(sample.time_s, sample.angle_rad, 0.0, False, sample.angle_rad, valid)
+
+
+class ArrayRaises(Constant):
+    """Says it accepts arrays, and raises from fail_after_s on."""
+
+    accepts_arrays = True
+
+    def compute(self, sample, fdi, reference):
+        if float(sample.time_s[0]) >= self.parameters.fail_after_s:
+            raise RuntimeError('singular matrix')
+        return sample.angle_rad * 0.0 + self.parameters.command_V

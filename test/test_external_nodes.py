@@ -45,6 +45,8 @@ SHORT_SENSOR_FAULT_ONSET_S = 1.0
 #: The example's own imports: rclpy, the standard message packages and the standard library.
 ALLOWED_IMPORTS = {'rclpy', 'std_msgs', 'sensor_msgs', 'rosgraph_msgs', 'builtin_interfaces', 'setuptools',
                    'my_pid_controller'}
+#: The plugins (docs/your_algorithm.md) run inside the rig's own processes: its ROS-free model and numpy.
+PLUGIN_SOURCE, PLUGIN_IMPORTS = 'plugins.py', {'numpy', 'ehra_ros.model.observer', 'ehra_ros.model.protocols'}
 
 
 def _wait_for_text(path: Path, text: str, timeout_s: float, process) -> bool:
@@ -196,9 +198,17 @@ def assert_complete_bag(bag: Path, steps: int = STEPS):
 
 
 def test_example_sources_import_only_rclpy_the_standard_messages_and_the_stdlib():
+    """The example's nodes never import ehra_ros; its plugins only ehra_ros's ROS-free protocols."""
     sources = sorted(EXAMPLE.rglob('*.py'))
-    assert {p.name for p in sources} >= {'setup.py', 'controller.py', 'residual_fdi.py'}
+    assert {p.name for p in sources} >= {'setup.py', 'controller.py', 'residual_fdi.py', PLUGIN_SOURCE}
     for path in sources:
+        if path.name == PLUGIN_SOURCE:
+            imported = {name for node in ast.walk(ast.parse(path.read_text(), str(path)))
+                        for name in ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                                     [node.module] if isinstance(node, ast.ImportFrom) else [])}
+            assert {name for name in imported if name.split('.')[0] not in sys.stdlib_module_names} \
+                <= PLUGIN_IMPORTS | {'__future__'}, imported
+            continue
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Import):
                 names = [alias.name for alias in node.names]

@@ -245,10 +245,14 @@ def test_rig_check_refuses_a_bad_plugin_in_one_line(capsys):
     assert err.count('\n') == 2 and err.startswith('x: error: ') and 'no_such_fdi' in err
 
 
-def test_robustness_refuses_a_bad_plugin_in_one_line(capsys):
+def test_sweep_and_robustness_refuse_a_bad_plugin_in_one_line(capsys):
+    assert main(['sweep', '--scenarios', '1', '--duration', '0.1', '--controllers', 'pid',
+                 f'{FIXTURES}:NotSubclassing']) == 2
+    assert main(['sweep', '--scenarios', '1', '--duration', '0.1', '--fdi', 'nuio', 'no.fdi:Here']) == 2
     assert main(['robustness', '--controllers', f'{FIXTURES}:Absent']) == 2
     out, err = capsys.readouterr()
-    assert out == '' and err.count('\n') == 1 and err.startswith('ehra robustness: error: ')
+    assert out == '' and err.count('\n') == 3 and 'Traceback' not in err
+    assert err.startswith('ehra sweep: error: ') and 'ehra robustness: error: ' in err
 
 
 def test_run_rig_refuses_a_bad_plugin_before_any_node_starts(tmp_path):
@@ -263,3 +267,75 @@ def test_run_rig_refuses_a_bad_plugin_before_any_node_starts(tmp_path):
     assert lines == ["run_rig.sh: error: controller 'no_such.module:Law': cannot import module 'no_such.module' "
                      "(ModuleNotFoundError: No module named 'no_such')"]
     assert not bag.exists() and not Path(f'{bag}.logs').exists()
+
+
+# --- the sweep: a plugin per lane or on arrays, beside our lanes --------------------------------
+
+EXAMPLE = ROOT / 'examples' / 'my_pid_controller'
+ARRAY_PID = 'my_pid_controller.plugins:FeedForwardPid'
+SCALAR_PID = 'my_pid_controller.plugins:ScalarFeedForwardPid'
+RESIDUAL = 'my_pid_controller.plugins:ResidualFdi'
+
+
+@pytest.fixture
+def example_on_path(monkeypatch):
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+
+
+def _scalar_plugin_run(job):
+    scenario, controller, base = job
+    return runner.run(scenario.rig_config(controller, base))
+
+
+@pytest.mark.parametrize('fdi', ['nuio', RESIDUAL])
+def test_plugin_lanes_equal_the_scalar_runner(example_on_path, fdi):
+    """Both kinds of plugin lane (one instance per lane; one on arrays), with our NUIO or a plugin
+    FDI, equal the in-process runner of the same scenario (the tolerance of our own lanes), through
+    a NaN read-out and a computation delay."""
+    from ehra_ros.model.scenario import SensorNanSpec
+    from ehra_ros.sim.sweep.vectorised import run_lanes
+    from test_sweep import SEED, TOLERANCE, _max_relative_difference, _pick_varied
+
+    base = load_rig_config()
+    base = dataclasses.replace(base, fdi_type=fdi, controller=dataclasses.replace(
+        base.controller, computation_delay_steps=1, plugin=(('velocity_feedforward', 0.4),)))
+    picked = _pick_varied(base, SEED, 1.2, count=3)
+    scenarios = [dataclasses.replace(picked[0], scenario=dataclasses.replace(
+        picked[0].scenario, sensor_nan=SensorNanSpec(onset_s=0.5, duration_s=0.03, channel='velocity'))),
+        *picked[1:]]
+    controllers = ('pidc', ARRAY_PID, SCALAR_PID)
+    lanes = run_lanes(scenarios, controllers, base, cached_design(base.nuio_design), record=True)
+    for s, sc in enumerate(scenarios):
+        for c, controller in enumerate(controllers):
+            scalar = _scalar_plugin_run((sc, controller, base))
+            for name in runner.TRACE_FIELDS:
+                difference = _max_relative_difference(scalar.trace[name], lanes.trace[name][:, s, c])
+                assert difference <= TOLERANCE, (sc.index, controller, name, difference)
+    # The array and the per-lane instance of one law give the same bits.
+    assert np.array_equal(lanes.trace['command_V'][:, :, 1], lanes.trace['command_V'][:, :, 2])
+
+
+def test_sweep_reports_a_plugin_fdi_beside_the_nuio(example_on_path, tmp_path, capsys):
+    status = main(['sweep', '--scenarios', '3', '--duration', '1.0', '--workers', '1', '--no-progress',
+                   '--controllers', 'pidc', ARRAY_PID, '--fdi', 'nuio', RESIDUAL, '--out', str(tmp_path),
+                   '--no-plots'])
+    out, _ = capsys.readouterr()
+    assert status == 0
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / 'sweep_results.csv')))
+    labels = [r['controller'] for r in rows]
+    assert labels[:4] == ['pidc', ARRAY_PID, f'pidc+{RESIDUAL}', f'{ARRAY_PID}+{RESIDUAL}']
+    assert len(rows) == 3 * 4
+    fdi_table = out.split('FDI (threshold')[1].split('\n\n')[0]
+    assert f'pidc+{RESIDUAL}' in fdi_table and '\npidc ' in fdi_table
+
+
+def test_an_array_plugin_that_raises_stops_the_sweep_in_one_line(tmp_path, capsys):
+    directory = config_dir_with(tmp_path, 'fail_after_s: 0.05')
+    assert main(['sweep', '--scenarios', '2', '--duration', '0.1', '--workers', '1', '--no-progress',
+                 '--controllers', f'{FIXTURES}:ArrayRaises', '--config', str(directory)]) == 2
+    out, err = capsys.readouterr()
+    assert out == '' and err.count('\n') == 1 and 'Traceback' not in err
+    assert err.startswith(f"ehra sweep: error: controller '{FIXTURES}:ArrayRaises' failed at t = 0.05 s: "
+                          'RuntimeError: singular matrix'), err

@@ -15,9 +15,15 @@ def add_parser(sub) -> None:
                        help='write sweep_results.csv, summary, meta and PNG plots into DIR (default: print only)')
     sweep.add_argument('--duration', type=float, default=20.0, metavar='S', help='simulated time per run [s]')
     # every controller type is vectorised (test_sweep checks it): no import of the sweep here
-    sweep.add_argument('--controllers', nargs='+', choices=CONTROLLER_TYPES, default=list(CONTROLLER_TYPES),
+    sweep.add_argument('--controllers', '--controller', nargs='+', default=list(CONTROLLER_TYPES),
                        metavar='NAME', help=f'controllers to run on every scenario (default all: '
-                                            f'{" ".join(CONTROLLER_TYPES)})')
+                                            f'{" ".join(CONTROLLER_TYPES)}); a plugin: package.module:Class or an '
+                                            'installed entry point (docs/your_algorithm.md)')
+    sweep.add_argument('--fdi', '--fdis', nargs='+', default=None, metavar='NAME', dest='fdis',
+                       help='the FDI(s) every controller runs with, side by side (default: fdi.yaml\'s fdi_type, '
+                            'nuio); a plugin: package.module:Class or an installed entry point')
+    sweep.add_argument('--config', default=None, metavar='DIR',
+                       help='parameter files (rig, plant, fdi, controller .yaml) instead of config/')
     sweep.add_argument('--model-mismatch', type=float, default=0.2, metavar='FRACTION',
                        help='controller-model J, B, beta_e, k_t, C0 scaled by U(1-F, 1+F) (default 0.2)')
     sweep.add_argument('--fault-free-probability', type=float, default=None, metavar='P',
@@ -69,13 +75,29 @@ def run(args) -> int:
         print('ehra sweep: error: --dask-timeout must be > 0', file=sys.stderr)
         return 2
     import dataclasses
+    from pathlib import Path
 
     from ..model.config import load_rig_config
+    from ..model.controllers import make_controller
+    from ..model.parameters import ConfigError
+    from ..model.plugins import NUIO, make_fdi
 
-    base = load_rig_config()
-    base = dataclasses.replace(base, controller=dataclasses.replace(
-        base.controller, computation_delay_steps=args.delay_steps))
+    try:   # every controller and FDI named, imported and built once, before any shard starts
+        if args.config is not None and not Path(args.config).is_dir():
+            raise ConfigError(f'config directory {args.config} does not exist')
+        base = load_rig_config(directory=Path(args.config) if args.config else None)
+        base = dataclasses.replace(base, controller=dataclasses.replace(
+            base.controller, computation_delay_steps=args.delay_steps))
+        for controller in args.controllers:
+            make_controller(dataclasses.replace(base.controller, controller_type=controller), base.control_period_s)
+        for fdi in args.fdis or ():
+            if fdi != NUIO:
+                make_fdi(dataclasses.replace(base, fdi_type=fdi))
+    except (ConfigError, OSError) as exc:
+        print(f'ehra sweep: error: {" ".join(str(exc).split())}', file=sys.stderr)
+        return 2
     options = dict(duration_s=args.duration, controllers=tuple(args.controllers), shard_scenarios=args.shard_scenarios,
+                   fdis=tuple(args.fdis) if args.fdis else None,
                    ranges=SweepRanges(model_mismatch_fraction=args.model_mismatch,
                                       fault_free_probability=args.fault_free_probability,
                                       sensor_noise_probability=args.sensor_noise_probability),
@@ -92,6 +114,9 @@ def run(args) -> int:
                 return 2
         else:
             result = run_sweep(args.scenarios, args.seed, workers=args.workers, **options)
+    except ConfigError as exc:   # a plugin that failed inside the sweep (sim.sweep.plugin_lanes)
+        print(f'ehra sweep: error: {" ".join(str(exc).split())}', file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         stopped = 'queued shards cancelled on the cluster' if args.dask_scheduler else 'workers stopped'
         print(f'\nehra sweep: interrupted ({stopped})', file=sys.stderr)

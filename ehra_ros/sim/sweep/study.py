@@ -18,6 +18,7 @@ false alarms on the fault-free scenarios (any flag in a run without any fault).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -33,6 +34,7 @@ import numpy as np
 from ...model.config import RigConfig, load_rig_config
 from ...model.metrics import controller_rank
 from ...model.nuio_design import NuioDesign, cached_design
+from ...model.plugins import NUIO, run_label
 from ...model.isolation import ISOLATING_CONTROLLERS, expected_sensor
 from .scenarios import NO_SENSOR_FAULT, POSITION_FAULT_CLASSES, SENSOR_FAULT_CLASSES, SweepRanges, generate_scenarios
 from .vectorised import LANE_CONTROLLERS, LaneResults, run_lanes
@@ -55,6 +57,8 @@ class ShardTask:
     base: RigConfig
     design: NuioDesign
     ranges: SweepRanges = SweepRanges()
+    #: The FDIs each controller runs with (a run of all lanes per FDI): 'nuio' and/or plugins.
+    fdis: tuple = (NUIO,)
 
 
 @dataclass
@@ -72,10 +76,25 @@ def run_shard(task: ShardTask, progress_queue=None) -> ShardResult:
     scenarios = generate_scenarios(task.seed, task.indices, task.duration_s, task.base, task.ranges)
     steps = round(task.duration_s / task.base.control_period_s)
     every = max(1, steps // PROGRESS_REPORTS)
-    report = None if progress_queue is None else (lambda done, total: progress_queue.put((task.shard, done)))
-    lanes = run_lanes(scenarios, task.controllers, task.base, task.design, progress=report, progress_every=every)
+    parts = []
+    for part, fdi in enumerate(task.fdis):
+        report = None if progress_queue is None else (
+            lambda done, total, offset=part * steps: progress_queue.put((task.shard, offset + done)))
+        base = task.base if fdi == task.base.fdi_type else dataclasses.replace(task.base, fdi_type=fdi)
+        lanes = run_lanes(scenarios, task.controllers, base, task.design, progress=report, progress_every=every)
+        parts.append(dataclasses.replace(lanes, controllers=tuple(run_label(c, fdi) for c in lanes.controllers)))
+    lanes = parts[0] if len(parts) == 1 else merge_lanes(parts)
     return ShardResult(task.shard, [sc.describe() for sc in scenarios], lanes,
                        time.process_time() - cpu0, time.perf_counter() - wall0)
+
+
+def merge_lanes(parts: list[LaneResults]) -> LaneResults:
+    """The LaneResults of runs of the same scenarios side by side (their controllers concatenated)."""
+    first = parts[0]
+    return dataclasses.replace(
+        first, controllers=tuple(c for part in parts for c in part.controllers),
+        metrics={name: np.concatenate([part.metrics[name] for part in parts], axis=1) for name in first.metrics},
+        true_fault_crossing_s=np.concatenate([part.true_fault_crossing_s for part in parts], axis=1), trace=None)
 
 
 class _LocalProgress:
@@ -151,7 +170,7 @@ def _shards(n: int, size: int) -> list[tuple]:
 def run_sweep(scenarios: int, seed: int, duration_s: float = 20.0, controllers: tuple | None = None,
               workers: int | None = None, executor: Executor | None = None, shard_scenarios: int | None = None,
               base: RigConfig | None = None, ranges: SweepRanges = SweepRanges(), progress: bool = True,
-              progress_stream=None) -> SweepResult:
+              progress_stream=None, fdis: tuple | None = None) -> SweepResult:
     """Run ``scenarios`` random scenarios of ``seed`` with every controller.
 
     ``executor``: any concurrent.futures.Executor (e.g. Dask's ``client.get_executor()``, see
@@ -160,12 +179,13 @@ def run_sweep(scenarios: int, seed: int, duration_s: float = 20.0, controllers: 
     """
     base = base or load_rig_config()
     controllers = tuple(controllers or LANE_CONTROLLERS)
+    fdis = tuple(fdis or (base.fdi_type,))
     design = cached_design(base.nuio_design)
     workers = workers or os.cpu_count() or 1
     size = shard_scenarios or max(1, min(MAX_SHARD_SCENARIOS, math.ceil(scenarios / workers)))
-    tasks = [ShardTask(i, seed, indices, duration_s, controllers, base, design, ranges)
+    tasks = [ShardTask(i, seed, indices, duration_s, controllers, base, design, ranges, fdis)
              for i, indices in enumerate(_shards(scenarios, size))]
-    steps = round(duration_s / base.control_period_s)
+    steps = round(duration_s / base.control_period_s) * len(fdis)
     total = steps * len(tasks)
     bar = ProgressBar(total, f'sweep {scenarios} x {len(controllers)}', progress_stream) if progress else None
     done_steps = {t.shard: 0 for t in tasks}
@@ -216,7 +236,8 @@ def run_sweep(scenarios: int, seed: int, duration_s: float = 20.0, controllers: 
         rows.extend(lane_rows(results[shard], base.fdi.threshold_deg))
     p = base.plant
     return SweepResult(seed=seed, scenarios=scenarios, duration_s=duration_s, control_period_s=base.control_period_s,
-                       controllers=controllers, threshold_deg=base.fdi.threshold_deg, rows=rows, wall_s=wall,
+                       controllers=tuple(run_label(c, fdi) for fdi in fdis for c in controllers),
+                       threshold_deg=base.fdi.threshold_deg, rows=rows, wall_s=wall,
                        cpu_s=sum(r.cpu_s for r in results.values()), workers=1 if executor is None else workers,
                        shards=len(tasks),
                        # The plant's vane stops (inelastic: a lane that reaches one rests exactly on it).

@@ -38,6 +38,7 @@ from ...model.controllers import (CONTROLLER_TYPES, BacksteppingParameters, Back
                                   FlowLawTerms, PidParameters, backstepping_law, flow_law_command,
                                   flow_law_motion_rad)
 from ...model.nuio_design import NuioDesign
+from ...model.plugins import NUIO
 from ...model.observer import FdiParameters, NuioTerms, next_flag, z_update_channels
 from ...model.faults import NOISE_DRAWS_PER_STEP, SensorFault, noise_generator
 from ...model.isolation import IsolatingEstimator
@@ -561,6 +562,9 @@ class LaneController:
     reads_angle_channel = True
     reads_velocity_channel = True
     reads_fdi_estimate = True
+    #: True: it keeps SafeController's rules (held command, computation delay, missed samples) on its
+    #: lanes itself (sim.sweep.plugin_lanes), and the loop leaves them to it.
+    guards_itself = False
     #: The isolating estimator whose alarms the sweep reports (ISOLATION_RESULTS), if any.
     isolator: IsolatingEstimator | None = None
     #: Per-lane signals recorded in the trace (model.protocols.Controller.estimates / isolation).
@@ -837,9 +841,9 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
     ``progress(done_steps, total_steps)`` is called every ``progress_every`` steps (0: never).
     ``record``: the trace of every ``record_every``-th step (a 600 s run needs no 600 000 rows).
     """
-    unknown = [c for c in controllers if c not in LANE_CONTROLLERS]
-    if unknown:
-        raise ValueError(f'controller(s) {unknown} not vectorised; vectorised: {sorted(LANE_CONTROLLERS)}')
+    from .plugin_lanes import PluginFdiLanes, PluginFdiOutputs, plugin_lane_factory
+
+    factories = [LANE_CONTROLLERS[c] if c in LANE_CONTROLLERS else plugin_lane_factory(c) for c in controllers]
     period = base.control_period_s
     order, n_leak_only, n_both, n_dist_only = _group_order(scenarios)
     ordered = [scenarios[i] for i in order]
@@ -855,9 +859,18 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
                       slice(dist_scen.start * c_count, dist_scen.stop * c_count))
     injector = LaneInjector(ordered, period, c_count)
     faults = injector.faults
-    nuio = LaneNuio(design, base.fdi, base.fdi_model, period, n)
+    plugin_fdi = base.fdi_type != NUIO
+    nuio = PluginFdiLanes(base, n) if plugin_fdi else LaneNuio(design, base.fdi, base.fdi_model, period, n)
     models = [sc.controller_model for sc in ordered]
-    lane_controllers = [LANE_CONTROLLERS[c](base.controller, models, period) for c in controllers]
+    lane_controllers = [factory(base.controller, models, period) for factory in factories]
+    guarding = np.array([controller.guards_itself for controller in lane_controllers])
+    if guarding.any():
+        fdi_outputs = PluginFdiOutputs(nuio, s_count, c_count, nuio.sensor_valid if plugin_fdi else None)
+        for c, controller in enumerate(lane_controllers):
+            if controller.guards_itself:
+                controller.attach(fdi_outputs, c)
+    # The lanes whose command the loop delays (those of the controllers that do not guard themselves).
+    delayed = None if not guarding.any() else np.tile(~guarding, s_count)
     hold_steps = round(base.controller.invalid_input_hold_s / period)
     # Computation delay (model.controllers.SafeController): the command of sample k leaves at k + d.
     delay_steps = int(base.controller.computation_delay_steps)
@@ -926,7 +939,10 @@ def run_lanes(scenarios: list[SweepScenario], controllers: tuple, base: RigConfi
                 slot = pending[k % delay_steps]
                 np.copyto(tmp, slot)
                 np.copyto(slot, u)
-                np.copyto(u, tmp)
+                if delayed is None:
+                    np.copyto(u, tmp)
+                else:
+                    np.copyto(u, tmp, where=delayed)
             if not valid:  # controllers that account for the periods without a sample
                 for c, controller in enumerate(lane_controllers):
                     controller.missed_samples(u_sc[:, c], ~good_sc[:, c])
@@ -1013,6 +1029,9 @@ def _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, 
     velocity, estimate = np.isfinite(measured[1]), np.isfinite(nuio.x_hat[0])
     good_sc = np.empty(u_sc.shape, dtype=bool)
     for c, controller in enumerate(lane_controllers):
+        if controller.guards_itself:
+            good_sc[:, c] = True
+            continue
         good = pressures.copy()
         for reads, channel in ((controller.reads_angle_channel, angle), (controller.reads_velocity_channel, velocity),
                                (controller.reads_fdi_estimate, estimate)):
@@ -1021,6 +1040,10 @@ def _guarded_compute(lane_controllers, measured, meas_sc, nuio, sel_sc, est_sc, 
         good_sc[:, c] = good.reshape(u_sc.shape)[:, c]
     good = good_sc.reshape(-1)
     for c, controller in enumerate(lane_controllers):
+        if controller.guards_itself:
+            controller.compute(meas_sc[0, :, c], meas_sc[1, :, c], meas_sc[2, :, c], meas_sc[3, :, c],
+                               sel_sc[:, c], est_sc[:, c], ref, u_sc[:, c])
+            continue
         saved = [a.copy() for a in controller.state_arrays()]
         controller.compute(meas_sc[0, :, c], meas_sc[1, :, c], meas_sc[2, :, c], meas_sc[3, :, c],
                            sel_sc[:, c], est_sc[:, c], ref, u_sc[:, c])
