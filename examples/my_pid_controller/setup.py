@@ -21,5 +21,8 @@ setup(
             'controller = my_pid_controller.controller:main',
             'residual_fdi = my_pid_controller.residual_fdi:main',
         ],
+        # Plugins for the rig's own nodes and fast paths (docs/your_algorithm.md): --controller ff_pid, --fdi residual.
+        'ehra_ros.controllers': ['ff_pid = my_pid_controller.plugins:FeedForwardPid'],
+        'ehra_ros.fdis': ['residual = my_pid_controller.plugins:ResidualFdi'],
     },
 )
