@@ -45,7 +45,8 @@ def installed(tmp_path_factory):
 
 
 def environment(target: Path) -> dict:
-    return {**os.environ, 'PYTHONPATH': os.pathsep.join([str(target), os.environ.get('PYTHONPATH', '')])}
+    paths = [str(target)] + ([os.environ['PYTHONPATH']] if os.environ.get('PYTHONPATH') else [])
+    return {**os.environ, 'PYTHONPATH': os.pathsep.join(paths)}
 
 
 def test_the_entry_points_are_found_and_run_in_sim(installed, capsys):
@@ -71,6 +72,7 @@ def test_a_small_sweep_local_and_on_dask_give_the_same_csv(installed, tmp_path, 
     args = ['sweep', '--scenarios', '4', '--seed', '3', '--duration', '1.0', '--no-progress', '--no-plots',
             '--controllers', 'pidc', CONTROLLER, '--fdi', 'nuio', FDI, '--shard-scenarios', '2']
     assert main(args + ['--workers', '2', '--out', str(tmp_path / 'local')]) == 0
+    saved = os.environ.get('PYTHONPATH')
     os.environ['PYTHONPATH'] = environment(installed)['PYTHONPATH']   # the Dask workers' import path
     try:
         with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host='127.0.0.1',
@@ -79,7 +81,10 @@ def test_a_small_sweep_local_and_on_dask_give_the_same_csv(installed, tmp_path, 
             assert main(args + ['--dask-scheduler', local_cluster.scheduler_address,
                                 '--out', str(tmp_path / 'dask')]) == 0
     finally:
-        os.environ['PYTHONPATH'] = os.environ['PYTHONPATH'].split(os.pathsep, 1)[1]
+        if saved is None:
+            del os.environ['PYTHONPATH']
+        else:
+            os.environ['PYTHONPATH'] = saved
     capsys.readouterr()
     local = (tmp_path / 'local' / 'sweep_results.csv').read_bytes()
     assert local == (tmp_path / 'dask' / 'sweep_results.csv').read_bytes()

@@ -84,16 +84,7 @@ def load_class(name: str, kind: PluginKind, ours: tuple = ()) -> type:
             except AttributeError:
                 raise ConfigError(f'{kind.role} {name!r}: module {module_name!r} has no {attribute!r}') from None
     else:
-        points = [point for point in importlib.metadata.entry_points(group=kind.group) if point.name == name]
-        if not points:
-            raise ConfigError(f'unknown {kind.key} {name!r}: choose one of {", ".join(ours)}, a '
-                              f'package.module:Class, or an entry point of an installed package in the group '
-                              f'{kind.group}')
-        try:
-            obj = points[0].load()
-        except Exception as exc:   # noqa: BLE001
-            raise ConfigError(f'{kind.role} {name!r}: entry point {points[0].value!r} cannot be loaded '
-                              f'({_one_line(exc)})') from None
+        obj = _entry_point_object(name, kind, ours)
     if not isinstance(obj, type):
         raise ConfigError(f'{kind.role} {name!r} is {type(obj).__name__}, not a class')
     # The protocol's methods and its class attributes (Parameters, accepts_arrays) are checked
@@ -104,6 +95,29 @@ def load_class(name: str, kind: PluginKind, ours: tuple = ()) -> type:
         raise ConfigError(f'{kind.role} {name!r} ({obj.__module__}.{obj.__qualname__}) lacks '
                           f'{", ".join(missing)} of ehra_ros.model.protocols.{kind.protocol.__name__} (subclass '
                           f'{kind.protocol.__name__}Base for the defaults of the optional ones)')
+    return obj
+
+
+#: Entry points loaded so far, (group, name) -> object: a sweep builds a plugin once per lane, and
+#: scanning the installed distributions for a group takes milliseconds.
+_LOADED_ENTRY_POINTS: dict[tuple[str, str], Any] = {}
+
+
+def _entry_point_object(name: str, kind: PluginKind, ours: tuple):
+    key = (kind.group, name)
+    if key in _LOADED_ENTRY_POINTS:
+        return _LOADED_ENTRY_POINTS[key]
+    points = [point for point in importlib.metadata.entry_points(group=kind.group) if point.name == name]
+    if not points:
+        raise ConfigError(f'unknown {kind.key} {name!r}: choose one of {", ".join(ours)}, a '
+                          f'package.module:Class, or an entry point of an installed package in the group '
+                          f'{kind.group}')
+    try:
+        obj = points[0].load()
+    except Exception as exc:   # noqa: BLE001
+        raise ConfigError(f'{kind.role} {name!r}: entry point {points[0].value!r} cannot be loaded '
+                          f'({_one_line(exc)})') from None
+    _LOADED_ENTRY_POINTS[key] = obj
     return obj
 
 
