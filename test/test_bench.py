@@ -57,3 +57,17 @@ def test_node_report_lines_are_read_back_as_written():
     # A node log from an earlier version (the format these parsers keep reading).
     assert node_reports.parse_resource_lines('[fdi] peak RSS 81.1 MiB, CPU 4.626 s (3.922 s after start-up)') == {
         'fdi': node_reports.ResourceUsage(81.1, 4.626, 3.922)}
+
+
+def test_plugin_cost_is_measured_on_the_three_kinds_of_lane_and_reported():
+    """`ehra bench --plugins` on a tiny sweep: every figure measured (not its size: that is the bench's)."""
+    from ehra_ros.bench import plugin_cost
+
+    result = plugin_cost.measure(scenarios=2, duration_s=0.02, repeat=1)
+    lanes = result['lane_cpu_s']
+    assert set(lanes) == {plugin_cost.OURS, plugin_cost.ARRAY_PLUGIN, plugin_cost.SCALAR_PLUGIN}
+    assert all(seconds > 0.0 for seconds in lanes.values()) and result['one_sim_run_cpu_s'] > 0.0
+    assert result['array_plugin_over_ours'] == lanes[plugin_cost.ARRAY_PLUGIN] / lanes[plugin_cost.OURS]
+    text = plugin_cost.markdown(result)
+    assert f'{result["array_plugin_over_ours"]:.2f} x ours' in text
+    assert f'{result["scalar_plugin_lane_over_one_sim_run"]:.2f} x one `ehra sim` run' in text

@@ -267,6 +267,9 @@ def add_arguments(parser) -> None:
     parser.add_argument('--graph-repeat', type=int, default=1, help='graph runs of each kind')
     parser.add_argument('--duration', type=float, default=20.0, help='simulated seconds per graph run')
     parser.add_argument('--update-readme', action='store_true', help="rewrite the bench section (docs/performance.md)")
+    parser.add_argument('--plugins', action='store_true',
+                        help='instead: the cost of a plugin controller in the sweep (bench.plugin_cost; with '
+                             '--update-readme: rewrite its block in docs/your_algorithm.md)')
     parser.add_argument('--ab', metavar='CHECKOUT', default=None,
                         help='instead: A/B of the graph against another checkout of this repository '
                              '(e.g. `git worktree add ../base main`), runs alternating; --graph-repeat rounds')
@@ -274,6 +277,14 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     progress = (lambda msg: print(msg, file=sys.stderr, flush=True))
+    if args.plugins:
+        from . import plugin_cost
+
+        result = plugin_cost.measure(repeat=max(1, args.repeat))
+        print(json.dumps(result, indent=1) if args.json else plugin_cost.markdown(result))
+        if args.update_readme:
+            replace_readme_section(plugin_cost.markdown(result), plugin_cost.README_START, plugin_cost.README_END)
+        return 0
     if args.ab:
         result = run_ab(Path(args.ab), runs=args.graph_repeat, duration_s=args.duration, progress=progress)
         print(json.dumps(result, indent=1) if args.json else markdown_ab(result))
