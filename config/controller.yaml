@@ -1,4 +1,6 @@
 # Controllers: the paper's abtsmc (default), tsmc, pidc, pid (eqs 24-44), and flow_ftc, isolating_ftc (ours).
+# controller_type may also name a plugin (package.module:Class or an installed entry point; its parameters
+# in a section plugin: docs/your_algorithm.md).
 /**:
   ros__parameters:
     controller_type: abtsmc

@@ -1,6 +1,8 @@
 # NUIO fault detection and identification (eqs 10-23).
 /**:
   ros__parameters:
+    fdi_type: nuio                           # ours, or a plugin (package.module:Class or an installed entry point;
+                                             # its parameters in a section plugin: docs/your_algorithm.md)
     threshold_deg: 5.0                       # chi of eq 23
     flag_policy: latched                     # latched (eq 23 once) | hysteresis | literal (eq 23 each sample)
     clear_threshold_deg: 2.5                 # hysteresis only: clear below this

@@ -20,9 +20,11 @@ class Constant(ControllerBase):
     """u = command_V until fail_after_s, then ``failure``."""
 
     Parameters = ConstantParameters
+    builds = 0      # instances built so far (SafeController rebuilds a controller after a fault)
 
     def __init__(self, parameters, model, period_s):
         self.parameters = parameters
+        Constant.builds += 1
 
     def compute(self, sample, fdi, reference):
         if sample.time_s >= self.parameters.fail_after_s:

@@ -150,7 +150,7 @@ def in_process_metrics(controller: str, scenario_file: Path | None = None, fdi=N
     class Rig(runner.Rig):
         def __init__(self, config):
             super().__init__(config)
-            self.nuio = fdi
+            self.fdi = fdi
 
     original = runner.Rig
     runner.Rig = Rig

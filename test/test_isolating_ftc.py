@@ -128,7 +128,7 @@ def test_a_leakage_fault_drops_the_flow_law_while_the_encoder_is_isolated():
     for _ in range(rig.steps):
         raw = rig.plant.sample()
         measured, actuator, _truth = rig.injector.step(raw)
-        u = rig.controller.compute(measured, rig.nuio.update(measured), config.scenario.reference(raw.time_s))
+        u = rig.controller.compute(measured, rig.fdi.update(measured), config.scenario.reference(raw.time_s))
         if dropped_s is None and isolator.mode == POSITION_FAULTY and not isolator.fusing:
             dropped_s = raw.time_s
         rig.plant.advance(u, actuator)

@@ -214,8 +214,15 @@ def test_a_bad_fdi_plugin_is_one_line(capsys):
 def test_a_plugin_failing_at_run_time_gets_the_safe_state(tmp_path, capsys, cls, what):
     """From t = 0.2 s on compute fails: the last good command is held for invalid_input_hold_s
     (20 ms), then the valve is centred; the run completes and says so in one line."""
+    from plugin_fixtures import Constant
+
     directory = config_dir_with(tmp_path, 'command_V: 1.5;fail_after_s: 0.2')
-    result = runner.run(short_config(f'{FIXTURES}:{cls}', directory=directory))
+    config = short_config(f'{FIXTURES}:{cls}', directory=directory)
+    Constant.builds = 0
+    result = runner.run(config)
+    faults = int(result.faults.split()[0])
+    assert faults == round((config.scenario.duration_s - 0.2) / config.control_period_s)
+    assert Constant.builds == 1 + faults          # rebuilt from its constructor after every fault
     t, u = result.trace['time_s'], result.trace['command_V']
     assert np.all(u[t < 0.2] == 1.5)
     assert np.all(u[(t >= 0.2) & (t < 0.2195)] == 1.5)      # held: 20 samples of the 20 ms
@@ -339,3 +346,26 @@ def test_an_array_plugin_that_raises_stops_the_sweep_in_one_line(tmp_path, capsy
     assert out == '' and err.count('\n') == 1 and 'Traceback' not in err
     assert err.startswith(f"ehra sweep: error: controller '{FIXTURES}:ArrayRaises' failed at t = 0.05 s: "
                           'RuntimeError: singular matrix'), err
+
+
+@pytest.mark.parametrize('command, expected', [(np.float32(0.5), 0.5), (np.array(0.25), 0.25), (2, 2.0),
+                                               (np.int64(-1), -1.0)])
+def test_a_command_of_another_real_type_is_taken_as_a_float(command, expected):
+    class Returns(ControllerBase):
+        def compute(self, sample, fdi, reference):
+            return command
+
+    safe = SafeController(Returns(), PERIOD, hold_s=0.01)
+    u = safe.compute(sample_at(), fdi_of(sample_at()), REFERENCE)
+    assert type(u) is float and u == expected and safe.output_faults == 0
+
+
+@pytest.mark.parametrize('command', ['1.0', None, True, np.array([1.0, 2.0]), 1j])
+def test_a_command_that_is_not_a_real_number_is_a_fault(command):
+    class Returns(ControllerBase):
+        def compute(self, sample, fdi, reference):
+            return command
+
+    safe = SafeController(Returns(), PERIOD, hold_s=0.01)
+    assert safe.compute(sample_at(), fdi_of(sample_at()), REFERENCE) == 0.0
+    assert safe.output_faults == 1 and not safe.input_valid and 'TypeError' in safe.first_fault

@@ -510,7 +510,10 @@ class IsolatingFtc(FlowFtc):
 
 
 def _command_value(command) -> float:
-    """A command returned as another number type, as a float; TypeError for anything else."""
+    """A command returned as another real number type (a numpy scalar or 0-d array, an int), as a
+    float; TypeError for anything else."""
+    if isinstance(command, np.ndarray) and command.shape == () and command.dtype.kind in 'iuf':
+        command = command[()]
     if isinstance(command, (bool, np.bool_)) or not isinstance(command, (int, np.integer, np.floating)):
         raise TypeError(f'compute returned {type(command).__name__}, not a float [V]')
     return float(command)

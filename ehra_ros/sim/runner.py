@@ -41,11 +41,6 @@ class RunResult:
 class Rig:
     """The four model objects of one run (also what each node builds its part from)."""
 
-    @property
-    def nuio(self):
-        """The FDI (our NUIO unless fdi_type names a plugin)."""
-        return self.fdi
-
     def __init__(self, config: RigConfig):
         self.config = config
         period = config.control_period_s
