@@ -18,10 +18,12 @@ import numpy as np
 
 from .hydraulics import chamber_volumes, valve_root_sum
 from .numerics import ordered_sum, power
-from .isolation import HEALTHY, IsolatingEstimator, IsolationParameters
+from .isolation import IsolatingEstimator, IsolationParameters
 from .observer import FdiOutput
 from .parameters import DEG, ConfigError, PlantParameters, info, validate
 from .plant import SensorSample
+from .protocols import Controller, ControllerBase
+from . import plugins
 
 RBF_CENTRE_LAYOUTS = ('diagonal', 'grid')
 #: The model of x2' in the derivatives of the virtual controls (BacksteppingParameters).
@@ -234,7 +236,7 @@ def backstepping_law(c, x1, x2, p1, p2, reference):
     return u, s, weight_rates, d_hat, modelled_gain
 
 
-class BacksteppingTsmc:
+class BacksteppingTsmc(ControllerBase):
     """ABTSMC (eqs 24-44) with RBF network and projection law; TSMC without them.
 
     Reference derivatives are analytic; the unknown acceleration terms in the derivatives
@@ -313,7 +315,7 @@ class BacksteppingTsmc:
         return u
 
 
-class Pid:
+class Pid(ControllerBase):
     """u = kp e + ki int(e) + kd de/dt, e = q_d - position [rad].
 
     ``use_observer`` True (PIDC): position = x_bar_1 of eq 23; False (PID): the measured
@@ -401,7 +403,7 @@ def flow_law_motion_rad(terms: FlowLawTerms, period_s: float, command_V, p1, p2,
     return period_s * (flow - terms.c0 * (p1 - p2)) / terms.area
 
 
-class FlowFtc:
+class FlowFtc(ControllerBase):
     """Fault-tolerant position control through the valve's flow (beyond the paper).
 
     The paper's backstepping makes the load pressure follow a designed acceleration, so
@@ -538,6 +540,16 @@ class IsolatingFtc(FlowFtc):
         return int(self.isolator.isolation), float(self.isolator.since_s)
 
 
+def _command_value(command) -> float:
+    """A command returned as another real number type (a numpy scalar or 0-d array, an int), as a
+    float; TypeError for anything else."""
+    if isinstance(command, np.ndarray) and command.shape == () and command.dtype.kind in 'iuf':
+        command = command[()]
+    if isinstance(command, (bool, np.bool_)) or not isinstance(command, (int, np.integer, np.floating)):
+        raise TypeError(f'compute returned {type(command).__name__}, not a float [V]')
+    return float(command)
+
+
 class SafeController:
     """Guards a controller against non-finite inputs (a NaN/inf sensor read-out) and outputs.
 
@@ -553,20 +565,20 @@ class SafeController:
     replaced by a fresh one (``rebuild``), counted in ``output_faults``.
     """
 
-    def __init__(self, inner, period_s: float, hold_s: float, delay_steps: int = 0, rebuild=None):
+    def __init__(self, inner: Controller, period_s: float, hold_s: float, delay_steps: int = 0, rebuild=None):
         self.inner = inner
         self._rebuild = rebuild
         self.output_faults = 0
+        self.first_fault = ''     # what the first exception in ``compute`` was, if any
         self.hold_steps = round(hold_s / period_s)
         self.last_command_V = 0.0
         self.invalid_steps = 0
         self.input_valid = True
         # Computation delay: the command computed from sample k leaves at sample k + delay.
         self._pending_V = collections.deque([0.0] * delay_steps)
-        self._reads_angle = getattr(inner, 'reads_angle_channel', True)
-        self._reads_velocity = getattr(inner, 'reads_velocity_channel', True)
-        self._reads_fdi_estimate = getattr(inner, 'reads_fdi_estimate', True)
-        self._applied = getattr(inner, 'applied', None)
+        self._reads_angle = inner.reads_angle_channel
+        self._reads_velocity = inner.reads_velocity_channel
+        self._reads_fdi_estimate = inner.reads_fdi_estimate
 
     def compute(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
         command = self._guarded(sample, fdi, reference)
@@ -575,12 +587,8 @@ class SafeController:
             pending.append(command)
             command = pending.popleft()
         if not self.input_valid:
-            # A controller that keeps its own account of the periods without a sample.
-            missed = getattr(self.inner, 'missed_sample', None)
-            if missed is not None:
-                missed(command)
-        if self._applied is not None:
-            self._applied(command, self.input_valid)
+            self.inner.missed_sample(command)
+        self.inner.applied(command, self.input_valid)
         return command
 
     def _guarded(self, sample: SensorSample, fdi: FdiOutput, reference) -> float:
@@ -592,8 +600,12 @@ class SafeController:
                 and all(finite(r) for r in reference)):
             try:
                 command = self.inner.compute(sample, fdi, reference)
-            except ArithmeticError:   # an overflow or a division by an underflowed volume
+                if type(command) is not float:   # a numpy scalar would make the plant's states numpy's
+                    command = _command_value(command)
+            except Exception as exc:   # noqa: BLE001 - an overflow, an underflowed volume, a plugin's bug
                 command = math.nan
+                if not self.first_fault:
+                    self.first_fault = f't = {sample.time_s:g} s: {type(exc).__name__}: {" ".join(str(exc).split())}'
             if finite(command):
                 self.input_valid = True
                 self.invalid_steps = 0
@@ -602,20 +614,18 @@ class SafeController:
             self.output_faults += 1
             if self._rebuild is not None:
                 self.inner = self._rebuild()
-                self._applied = getattr(self.inner, 'applied', None)
         self.input_valid = False
         self.invalid_steps += 1
         return self.last_command_V if self.invalid_steps <= self.hold_steps else 0.0
 
     def estimates(self) -> tuple[float, float]:
         """(d_hat [rad/s^2], f_a_hat [rad/s^3]) of the ABTSMC; zeros for the others."""
-        return (getattr(self.inner, 'last_disturbance_estimate', 0.0), getattr(self.inner, 'leakage_estimate', 0.0))
+        return self.inner.estimates()
 
     def isolation(self) -> tuple[int, float]:
         """(sensor isolation code of model.isolation, its onset estimate [s] or NaN); (0, NaN) for a
         controller without an isolating estimator."""
-        isolation = getattr(self.inner, 'isolation', None)
-        return isolation() if isolation is not None else (HEALTHY, math.nan)
+        return self.inner.isolation()
 
 
 @dataclass(frozen=True)
@@ -632,6 +642,8 @@ class ControllerConfig:
     flow_ftc: FlowFtcParameters = field(default_factory=FlowFtcParameters)
     isolation: IsolationParameters = field(default_factory=IsolationParameters)
     model: PlantParameters = field(default_factory=PlantParameters)
+    #: A plugin controller's parameters: the (key, value) pairs of controller.yaml's plugin section.
+    plugin: tuple = ()
 
     def __post_init__(self):
         delay = self.computation_delay_steps
@@ -655,11 +667,14 @@ CONTROLLER_TYPES = tuple(CONTROLLER_FACTORIES)
 
 
 def make_controller(config: ControllerConfig, period_s: float) -> SafeController:
+    """The controller named by controller_type (ours, or a plugin: model.plugins) in its SafeController."""
     kind = config.controller_type
-    if kind not in CONTROLLER_TYPES:
-        raise ConfigError(f'unknown controller_type {kind!r}; choose one of {", ".join(CONTROLLER_TYPES)}')
-
-    def inner():
-        return CONTROLLER_FACTORIES[kind](config, period_s)
+    if kind in CONTROLLER_TYPES:
+        def inner():
+            return CONTROLLER_FACTORIES[kind](config, period_s)
+    else:
+        def inner():
+            return plugins.build(kind, plugins.CONTROLLER, dict(config.plugin), config.model, period_s,
+                                 'controller.yaml', CONTROLLER_TYPES)
     return SafeController(inner(), period_s, config.invalid_input_hold_s, config.computation_delay_steps,
                           rebuild=inner)
