@@ -123,7 +123,7 @@ def test_signal_to_the_script_stops_every_node_and_finalises_the_bag(tmp_path, r
                              f'{time.monotonic() - deadline + 60:.1f} s after start; mcap '
                              f'{mcap.stat().st_size} bytes\n{script.stderr.read()}\n{logs}')
     script.send_signal(sig)
-    _, stderr = script.communicate(timeout=60)
+    _, stderr = script.communicate(timeout=150)   # the script's own stop bounds (20 s per node, 30 s the recorder) and a loaded machine
     assert script.returncode == 130, stderr[-2000:]
     assert 'did not stop on SIGINT' not in stderr, stderr[-2000:]   # each node stopped itself, none killed
     assert (bag / 'metadata.yaml').exists()

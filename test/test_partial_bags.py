@@ -128,6 +128,7 @@ def test_replay_fdi_of_a_bag_without_measured_readings_is_one_line(tmp_path, cap
     assert not (tmp_path / 'out').exists() and not (tmp_path / 'out.logs').exists()
 
 
+@pytest.mark.graph
 def test_replay_fdi_says_in_one_line_when_the_fdi_cannot_start(tmp_path, capsys, ros_domain_id):
     """Before: the player waited its 60 s for the dead fdi, then printed its log's tail."""
     import time

@@ -227,5 +227,5 @@ def test_a_second_graph_on_the_domain_each_names_the_other_and_stops(tmp_path):
     for run in (first, second):
         named = [line for line in run.stderr.splitlines()
                  if 'second graph on this domain' in line or 'foreign publisher on' in line]
-        assert named and '(gid ' in named[0], run.stderr
+        assert named and '(gid ' in named[0], run.stderr + '\n== plant.log\n' + run.log('plant')[-3000:]
         assert 'watchdog' not in run.stderr, run.stderr

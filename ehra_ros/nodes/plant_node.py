@@ -204,7 +204,13 @@ class Plant(Node):
         for event in self.startup.on_run_info(text, self.started, sender):
             if event.fail and self.exit_code is not None:
                 continue
-            {'info': log.info, 'warning': log.warning, 'error': log.error}[event.level](event.text)
+            # One call site per severity: rclpy's logger refuses a second severity from one line.
+            if event.level == 'error':
+                log.error(event.text)
+            elif event.level == 'warning':
+                log.warning(event.text)
+            else:
+                log.info(event.text)
             if event.fail:
                 self.finish(event.code)
 

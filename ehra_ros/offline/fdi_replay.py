@@ -25,7 +25,7 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
-from ..ros import contract
+from ..ros import contract, contract_v1
 from .bag_analysis import BagError, read_bag
 
 #: Default replay speed: what the recorder keeps up with (it records ~11 messages per step).
@@ -113,7 +113,9 @@ def replay_fdi(bag: str | Path, out_bag: str | Path, overrides: list[str] = (), 
         run = read_bag(bag)
     except BagError as exc:
         raise FdiReplayError(str(exc)) from None
-    lacking = [t for t in contract.MEASURED_SENSOR_TOPICS if not run.counts.get(t)]
+    # A contract-1 bag holds the measured sensors as one vector topic (the player converts it).
+    measured = (contract.MEASURED_SENSOR_TOPICS if run.contract_version >= 2 else (contract_v1.MEASURED_SENSORS,))
+    lacking = [t for t in measured if not run.counts.get(t)]
     if lacking:
         raise FdiReplayError(f'bag {bag} holds no {", ".join(lacking)}: the FDI has nothing to replay')
     for override in overrides:
