@@ -113,8 +113,13 @@ def test_signal_to_the_script_stops_every_node_and_finalises_the_bag(tmp_path, r
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     mcap = bag / f'{bag.name}.mcap'
-    while time.monotonic() < deadline and not (mcap.exists() and mcap.stat().st_size > 200_000):
+    plant_log = Path(f'{bag}.logs') / 'plant.log'
+    # Mid-run: 2 s after the plant began stepping (the bag's size says little: the recorder
+    # writes in chunks and can lag the graph on a loaded machine; the run lasts 20 s of sim time).
+    while time.monotonic() < deadline and not (plant_log.exists() and 'all nodes ready: stepping'
+                                               in plant_log.read_text(errors='replace')):
         time.sleep(0.1)
+    time.sleep(2.0)
     assert mcap.exists(), 'the run did not start recording'
     if script.poll() is not None:  # nothing to interrupt: say why, with the node logs
         logs = '\n'.join(f'== {log.name}\n' + log.read_text()[-1500:]

@@ -159,13 +159,14 @@ def test_fdi_yaml_matches_the_defaults():
     top = {k: v for k, v in flat.items() if '.' not in k}
     fdi_names = set(dataclass_defaults(FdiParameters))
     design_names = set(dataclass_defaults(NuioDesignParameters))
+    assert top.pop('fdi_type') == 'nuio' == load_rig_config('case1').fdi_type      # ours (model.plugins: or a plugin)
     assert set(top) == fdi_names | design_names
     _check_values({k: v for k, v in top.items() if k in fdi_names}, FdiParameters)
     _check_values({k: v for k, v in top.items() if k in design_names}, NuioDesignParameters)
     model = section(flat, 'model')
     _check_keys(model, PlantParameters, 'fdi.yaml model')
     _check_values(model, PlantParameters)
-    assert {k.split('.')[0] for k in flat} <= set(top) | {'model'}
+    assert {k.split('.')[0] for k in flat} <= set(top) | {'model', 'fdi_type'}
     config = load_rig_config('case1')
     assert config.fdi == FdiParameters() and config.nuio_design == NuioDesignParameters()
     assert config.fdi_model == PlantParameters()

@@ -57,7 +57,7 @@ NODES = (*contract.GRAPH_NODES, contract.RECORDER)
 #: 200 Hz: the graph at 500 Hz takes most of a 2-core machine and starves the ros2 calls.
 CONTROL_PERIOD_S = 0.005
 #: Long enough for the ros2 calls on a loaded 2-core machine (one takes 2-10 s there).
-RUN_DURATION_S = 45.0
+RUN_DURATION_S = 90.0
 #: One ros2 call; the run itself gets RUN_DURATION_S + RUN_MARGIN_S.
 CLI_TIMEOUT_S = 60.0
 RUN_MARGIN_S = 90.0

@@ -133,6 +133,8 @@ def test_realtime_commands_queued_during_a_freeze_are_stale_and_the_run_ends_non
 
 @pytest.mark.graph
 @pytest.mark.timing   # realtime
+@pytest.mark.slow     # the rogue must win every sample's race against the graph's own fault_injector,
+                      # which a loaded 2-core machine does not guarantee (the rule itself: the unit tests above)
 def test_realtime_run_without_any_usable_sample_ends_non_zero_with_the_reason(tmp_path):
     """A foreign node named fault_injector publishes NaN vane readings from the start: the
     controller cannot tell it from the graph's own and drops every sample, so no command ever
