@@ -106,11 +106,19 @@ def test_bag_metadata_has_no_unknown_qos(case1_graph_run):
     assert 'storage_identifier: mcap' in metadata
 
 
+def _default_signal_dispositions() -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_to_the_script_stops_every_node_and_finalises_the_bag(tmp_path, ros_domain_id, sig):
     bag = tmp_path / 'interrupted'
+    # Started as from a user's shell, SIGINT and SIGTERM at their defaults: a test worker may have
+    # SIGINT ignored, which a child inherits and a non-interactive bash then cannot trap.
     script = subprocess.Popen(['bash', str(RUN_RIG), '--case', '1', '--bag', str(bag)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              preexec_fn=_default_signal_dispositions)
     deadline = time.monotonic() + 60
     mcap = bag / f'{bag.name}.mcap'
     plant_log = Path(f'{bag}.logs') / 'plant.log'

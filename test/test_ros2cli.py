@@ -227,8 +227,11 @@ def rig(ament_prefix, tmp_path_factory):
     command = ['bash', str(RUN_RIG), '--case', '1', '--controller', 'pidc', '--mode', 'realtime',
                '--control-period', str(CONTROL_PERIOD_S), '--duration', str(RUN_DURATION_S), '--bag', str(bag)]
     with open(stdout_path, 'w') as stdout, open(stderr_path, 'w') as stderr:
+        # SIGINT at its default, as from a user's shell (a test process may have it ignored, which
+        # the script would inherit and could not trap).
         process = subprocess.Popen(command, env=env, cwd=REPO, stdout=stdout, stderr=stderr,
-                                   stdin=subprocess.DEVNULL, start_new_session=True)
+                                   stdin=subprocess.DEVNULL, start_new_session=True,
+                                   preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     rig = Rig(process, env, domain_id, bag, stdout_path, stderr_path, ament_prefix.prefix)
     try:
         # every node up and matched: the plant starts stepping (realtime from here on)
