@@ -297,7 +297,9 @@ def render_suite_time(log: str, date: str | None = None) -> str:
     import datetime
 
     part = _PART_LINE.search(log)
-    summaries = [m.group('counts') for m in _PYTEST_SUMMARY.finditer(log)]
+    # The suite's two pytest summaries are the last two before its closing line (a log of
+    # .ci/run goes on with the slow tests it runs after the suite).
+    summaries = [m.group('counts') for m in _PYTEST_SUMMARY.finditer(log[:part.start()] if part else log)]
     if part is None or len(summaries) < 2:
         raise ValueError('not the output of scripts/test.sh (its closing "== tests: part 1 ..." line and two '
                          'pytest summaries)')

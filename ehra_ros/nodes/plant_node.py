@@ -217,6 +217,11 @@ class Plant(Node):
     def try_start(self) -> None:
         if self.started or self.exit_code is not None:
             return
+        # Never open the gate on an announcement not yet attributed to its node: a foreign one
+        # among them must refuse the start, not be ignored after it.
+        self.name_pending_run_info()
+        if self.pending_run_info or self.exit_code is not None:
+            return
         unmatched = []
         aliases = self.startup.aliases()
         for pub, need in self.own_requirements:
