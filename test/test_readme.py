@@ -100,9 +100,9 @@ def test_the_suite_time_block_is_made_from_a_ci_log_and_refuses_a_failed_or_fore
            '== tests, part 2 of 2: the timing tests, one at a time\n'
            '28 passed, 591 deselected in 150.02s (0:02:30)\n'
            '== tests: part 1 passed in 352 s, part 2 passed in 151 s\n')
-    block = readme_sections.render_suite_time(log + '== tests, part 1 of 2: ...\n2 passed, 700 deselected in 190.0s\n'
-                                              '== tests: part 1 passed in 191 s, part 2 no tests selected in 3 s\n',
-                                              date='2026-12-23')
+    slow_first = ('== tests, part 1 of 2: ...\n2 passed, 700 deselected in 90.0s\n'
+                  '== tests: part 1 passed in 91 s, part 2 no tests selected in 3 s\n')
+    block = readme_sections.render_suite_time(slow_first + log, date='2026-12-23')
     assert 'part 1 (610 passed, 9 deselected) 352 s' in block and '(28 passed, 591 deselected) 151 s' in block
     assert '8 min 23 s of tests' in block and '2026-12-23' in block
     with pytest.raises(ValueError, match='did not pass'):

@@ -296,9 +296,9 @@ def render_suite_time(log: str, date: str | None = None) -> str:
     two summaries): tests run per part and the seconds each took."""
     import datetime
 
-    part = _PART_LINE.search(log)
-    # The suite's two pytest summaries are the last two before its closing line (a log of
-    # .ci/run goes on with the slow tests it runs after the suite).
+    # The suite's closing line is the log's last (.ci/run runs its slow tests before the suite),
+    # and its two pytest summaries are the last two before it.
+    part = ([None] + list(_PART_LINE.finditer(log)))[-1]
     summaries = [m.group('counts') for m in _PYTEST_SUMMARY.finditer(log[:part.start()] if part else log)]
     if part is None or len(summaries) < 2:
         raise ValueError('not the output of scripts/test.sh (its closing "== tests: part 1 ..." line and two '
