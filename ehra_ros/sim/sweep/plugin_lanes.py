@@ -56,24 +56,31 @@ class PluginFdiOutputs:
         return np.isfinite(measured_angle) & np.isfinite(velocity) & np.isfinite(p1) & np.isfinite(p2)
 
 
-class ScalarPluginLanes(LaneController):
-    """A plugin controller, one instance per lane, each in its SafeController (make_controller)."""
+class _PluginColumn(LaneController):
+    """What both plugin lane kinds share: the channels the plugin declares it reads, and the
+    sweep's FDI outputs of its column (attach)."""
 
     guards_itself = True
 
-    def __init__(self, name: str, config: ControllerConfig, models: list[PlantParameters], period_s: float):
-        self.period_s = period_s
-        self.lanes = [make_controller(dataclasses.replace(config, controller_type=name, model=model), period_s)
-                      for model in models]
-        inner = self.lanes[0].inner
-        self.reads_angle_channel = inner.reads_angle_channel
-        self.reads_velocity_channel = inner.reads_velocity_channel
-        self.reads_fdi_estimate = inner.reads_fdi_estimate
+    def _take_channels(self, plugin) -> None:
+        self.reads_angle_channel = plugin.reads_angle_channel
+        self.reads_velocity_channel = plugin.reads_velocity_channel
+        self.reads_fdi_estimate = plugin.reads_fdi_estimate
         self._step = 0
         self.fdi_outputs, self.column = None, 0
 
     def attach(self, fdi_outputs: PluginFdiOutputs, column: int) -> None:
         self.fdi_outputs, self.column = fdi_outputs, column
+
+
+class ScalarPluginLanes(_PluginColumn):
+    """A plugin controller, one instance per lane, each in its SafeController (make_controller)."""
+
+    def __init__(self, name: str, config: ControllerConfig, models: list[PlantParameters], period_s: float):
+        self.period_s = period_s
+        self.lanes = [make_controller(dataclasses.replace(config, controller_type=name, model=model), period_s)
+                      for model in models]
+        self._take_channels(self.lanes[0].inner)
 
     def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
         t = self._step * self.period_s
@@ -109,28 +116,19 @@ def _restore_lanes(before, after, bad: np.ndarray) -> None:
             vars(after)[name] = np.where(bad, old, new)
 
 
-class ArrayPluginLanes(LaneController):
+class ArrayPluginLanes(_PluginColumn):
     """A plugin controller that accepts arrays: one instance for all lanes of its column."""
-
-    guards_itself = True
 
     def __init__(self, name: str, config: ControllerConfig, models: list[PlantParameters], period_s: float):
         self.name, self.period_s = name, period_s
         self.inner = plugins.build(name, plugins.CONTROLLER, dict(config.plugin), lane_model(models), period_s,
                                    'controller.yaml')
-        self.reads_angle_channel = self.inner.reads_angle_channel
-        self.reads_velocity_channel = self.inner.reads_velocity_channel
-        self.reads_fdi_estimate = self.inner.reads_fdi_estimate
+        self._take_channels(self.inner)
         s = len(models)
         self.hold_steps = round(config.invalid_input_hold_s / period_s)
         self.invalid_steps = np.zeros(s, dtype=np.int64)
         self.last_command = np.zeros(s)
         self._pending = collections.deque(np.zeros(s) for _ in range(config.computation_delay_steps))
-        self._step = 0
-        self.fdi_outputs, self.column = None, 0
-
-    def attach(self, fdi_outputs: PluginFdiOutputs, column: int) -> None:
-        self.fdi_outputs, self.column = fdi_outputs, column
 
     def compute(self, measured_angle, velocity, p1, p2, selected, estimated, reference, out) -> None:
         t = self._step * self.period_s
